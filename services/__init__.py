@@ -1,0 +1,1 @@
+"""TeLL-Drive services: each is ``services.<name>.app:create_app(settings)``."""

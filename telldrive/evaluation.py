@@ -1,0 +1,155 @@
+"""Evaluate a driving policy over episodes: success, return, speed, delta TTCP, decision time."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from telldrive.driving import action_index, make_env, scene_from_env
+from telldrive.schemas import Scene
+from telldrive.teachers import RandomPolicy, RuleTeacher
+
+POLICIES = ("rule", "random", "idm")
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    success: bool
+    crashed: bool
+    timed_out: bool
+    episode_return: float
+    mean_speed: float
+    mean_delta_ttcp: float | None
+    decision_ms: float
+    steps: int
+
+
+@dataclass(frozen=True)
+class EvalSummary:
+    scenario: str
+    policy: str
+    episodes: int
+    seed: int
+    success_rate: float
+    crash_rate: float
+    timeout_rate: float
+    mean_return: float
+    mean_speed: float
+    mean_delta_ttcp: float | None
+    decision_ms: float
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def critical_delta_ttcp(scene: Scene) -> float | None:
+    """|delta TTCP| of the most critical conflict (smallest TTCP), None without conflict."""
+    best: tuple[float, float] | None = None
+    for v in scene.vehicles:
+        c = v.conflict
+        if c is None or c.ttcp is None or c.delta_ttcp is None:
+            continue
+        if best is None or c.ttcp < best[0]:
+            best = (c.ttcp, abs(c.delta_ttcp))
+    return None if best is None else best[1]
+
+
+Chooser = Callable[[Any, Scene], int]
+
+
+def make_chooser(policy: str, seed: int) -> tuple[Chooser, dict[str, Any]]:
+    """A function (env, scene) -> action index, and the env config the policy needs."""
+    if policy == "rule":
+        teacher = RuleTeacher()
+        return (lambda env, scene: action_index(env, teacher.advise_one(scene).action)), {}
+    if policy == "random":
+        rnd = RandomPolicy(seed)
+        return (lambda env, scene: action_index(env, rnd.choose(scene))), {}
+    if policy == "idm":
+        # highway-env's IDM/MOBIL drives the ego vehicle; the action is ignored.
+        return (lambda env, scene: action_index(env, "cruise")), {"ego_policy": "idm"}
+    raise ValueError(f"unknown policy {policy!r}; expected one of {', '.join(POLICIES)}")
+
+
+def run_episodes(
+    scenario: str,
+    chooser: Chooser,
+    episodes: int,
+    seed: int,
+    env_config: dict[str, Any] | None = None,
+) -> Iterator[EpisodeResult]:
+    """Episode k uses seed ``seed + k``: the same seed gives the same episodes for every policy."""
+    env = make_env(scenario, env_config)
+    try:
+        for k in range(episodes):
+            env.reset(seed=seed + k)
+            done, ret, decide_s, steps = False, 0.0, 0.0, 0
+            speeds: list[float] = []
+            deltas: list[float] = []
+            info: dict[str, Any] = {}
+            while not done:
+                scene = scene_from_env(env)
+                t0 = time.perf_counter()
+                action = chooser(env, scene)
+                decide_s += time.perf_counter() - t0
+                d = critical_delta_ttcp(scene)
+                if d is not None and math.isfinite(d):
+                    deltas.append(d)
+                _, reward, terminated, truncated, info = env.step(action)
+                ret += float(reward)
+                speeds.append(float(info["speed"]))
+                steps += 1
+                done = terminated or truncated
+            yield EpisodeResult(
+                success=bool(info["success"]),
+                crashed=bool(info["crashed"]),
+                timed_out=bool(not info["success"] and not info["crashed"]),
+                episode_return=ret,
+                mean_speed=float(np.mean(speeds)),
+                mean_delta_ttcp=float(np.mean(deltas)) if deltas else None,
+                decision_ms=1000.0 * decide_s / max(steps, 1),
+                steps=steps,
+            )
+    finally:
+        env.close()
+
+
+def summarize(scenario: str, policy: str, seed: int, results: list[EpisodeResult]) -> EvalSummary:
+    n = len(results)
+    deltas = [r.mean_delta_ttcp for r in results if r.mean_delta_ttcp is not None]
+    return EvalSummary(
+        scenario=scenario,
+        policy=policy,
+        episodes=n,
+        seed=seed,
+        success_rate=sum(r.success for r in results) / n,
+        crash_rate=sum(r.crashed for r in results) / n,
+        timeout_rate=sum(r.timed_out for r in results) / n,
+        mean_return=float(np.mean([r.episode_return for r in results])),
+        mean_speed=float(np.mean([r.mean_speed for r in results])),
+        mean_delta_ttcp=float(np.mean(deltas)) if deltas else None,
+        decision_ms=float(np.mean([r.decision_ms for r in results])),
+    )
+
+
+def evaluate(
+    scenario: str,
+    policy: str,
+    episodes: int,
+    seed: int = 0,
+    env_config: dict[str, Any] | None = None,
+    progress: Callable[[EpisodeResult], None] | None = None,
+) -> EvalSummary:
+    chooser, policy_config = make_chooser(policy, seed)
+    config = {**(env_config or {}), **policy_config}
+    results = []
+    for r in run_episodes(scenario, chooser, episodes, seed, config):
+        results.append(r)
+        if progress is not None:
+            progress(r)
+    return summarize(scenario, policy, seed, results)

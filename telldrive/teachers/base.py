@@ -1,0 +1,16 @@
+"""The Teacher protocol: anything that turns scenes into advice."""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+from telldrive.schemas import Advice, Scene
+
+
+@runtime_checkable
+class Teacher(Protocol):
+    """A teacher advises on a batch of scenes, one Advice per scene, in order."""
+
+    name: str
+
+    def advise(self, scenes: list[Scene]) -> list[Advice]: ...
