@@ -6,10 +6,12 @@ import importlib
 import importlib.util
 import json
 import sys
+from pathlib import Path
 from typing import Any, NoReturn
 
 import typer
 
+from telldrive.cli_memory import memory_app
 from telldrive.schemas import SCENARIOS
 
 app = typer.Typer(
@@ -24,6 +26,7 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
+app.add_typer(memory_app, name="memory")
 
 SERVICES = ("memory", "teacher", "student", "trainer", "dashboard")
 
@@ -86,6 +89,9 @@ def eval_cmd(
     env_config: str | None = typer.Option(None, "--env-config", help="JSON file of env overrides"),
     as_json: bool = typer.Option(False, "--json", help="print JSON instead of a table"),
     progress: bool = typer.Option(True, help="show a progress bar on stderr"),
+    checkpoint: str | None = typer.Option(
+        None, "--checkpoint", help="evaluate a trained student (a checkpoint directory)"
+    ),
 ) -> None:
     """Evaluate a policy: success rate, return, speed, delta TTCP and decision time per step."""
     from tqdm import tqdm
@@ -93,7 +99,9 @@ def eval_cmd(
     from telldrive.driving import ConfigError, check_config
     from telldrive.evaluation import POLICIES, evaluate
 
-    if policy not in POLICIES:
+    if checkpoint is not None:
+        policy = "checkpoint"
+    elif policy not in POLICIES:
         fail(f"--policy: unknown policy {policy!r}; expected one of {', '.join(POLICIES)}")
     if episodes < 1:
         fail(f"--episodes must be >= 1, got {episodes}")
@@ -113,18 +121,41 @@ def eval_cmd(
             disable=not progress,
             file=sys.stderr,
         )
-        wins = 0
+        wins, done = 0, 0
 
         def tick(result: Any, bar: Any = bar) -> None:
-            nonlocal wins
-            wins += int(result.success)
+            nonlocal wins, done
+            wins, done = wins + int(result.success), done + 1
             bar.update(1)
-            bar.set_postfix(success=f"{wins / bar.n:.0%}")
+            bar.set_postfix(success=f"{wins / done:.0%}")
 
-        summary = evaluate(name, policy, episodes, seed, overrides, progress=tick)
+        if checkpoint is not None:
+            summary = _evaluate_checkpoint(checkpoint, name, episodes, seed, overrides, tick)
+        else:
+            summary = evaluate(name, policy, episodes, seed, overrides, progress=tick)
         bar.close()
         rows.append(summary.as_dict())
     typer.echo(json.dumps(rows, indent=2) if as_json else format_table(rows))
+
+
+def _evaluate_checkpoint(
+    path: str, scenario: str, episodes: int, seed: int, overrides: dict[str, Any], tick: Any
+) -> Any:
+    from telldrive.driving import make_env
+    from telldrive.evaluation import run_episodes, summarize
+    from telldrive.rl import CheckpointError, load_checkpoint
+    from telldrive.rl.trainer import policy_chooser
+
+    space = make_env(scenario, overrides).observation_space
+    try:
+        policy, cfg, _, _, _ = load_checkpoint(Path(path), scenario, space.shape)
+    except CheckpointError as exc:
+        fail(f"--checkpoint: {exc}")
+    results = []
+    for r in run_episodes(scenario, policy_chooser(policy), episodes, seed, overrides):
+        results.append(r)
+        tick(r)
+    return summarize(scenario, cfg.algo, seed, results)
 
 
 @app.command("scene")
@@ -168,24 +199,105 @@ def scene_cmd(
     typer.echo("\nRule teacher:\n" + advice.reasoning)
 
 
+@app.command("train")
+def train_cmd(
+    scenario: str = typer.Option(..., help="intersection, merge or highway"),
+    algo: str = typer.Option("la-ppo", help="la-ppo (teacher-guided, ours), a-ppo, v-ppo"),
+    teacher: str = typer.Option("rule", help="teacher backend for la-ppo: rule"),
+    steps: int = typer.Option(100_000, help="total env steps"),
+    seed: int = typer.Option(0),
+    num_envs: int = typer.Option(2, "--num-envs", help="parallel envs"),
+    out: str = typer.Option("runs/latest", help="run directory"),
+    env_config: str | None = typer.Option(None, "--env-config", help="JSON file of env overrides"),
+    resume: str | None = typer.Option(None, "--resume", help="continue the run in this directory"),
+    rollout_steps: int = typer.Option(1600, help="steps per rollout, all envs together"),
+    batch_size: int = typer.Option(128),
+    epochs: int = typer.Option(10),
+    eval_every: int = typer.Option(500, help="env steps between evaluations"),
+    eval_episodes: int = typer.Option(5),
+    guide_prob: float = typer.Option(0.0, help="la-ppo: act on the teacher's advice at first"),
+    progress: bool = typer.Option(True, help="progress bar on stderr"),
+) -> None:
+    """Train a student with PPO; la-ppo is guided by the teacher for the first 10% of steps."""
+    from pydantic import ValidationError
+
+    from telldrive.driving import ConfigError, check_config
+    from telldrive.rl import ALGOS, CheckpointError, TrainConfig
+    from telldrive.rl.trainer import Trainer
+
+    if resume is not None:
+        try:
+            trainer = Trainer.resume(Path(resume), progress=progress)
+        except CheckpointError as exc:
+            fail(f"--resume: {exc}")
+    else:
+        (name,) = _scenarios(scenario)[:1]
+        if algo not in ALGOS:
+            fail(f"--algo: unknown algo {algo!r}; expected one of {', '.join(ALGOS)}")
+        if algo == "la-ppo" and teacher != "rule":
+            fail(f"--teacher: unknown teacher {teacher!r}; expected rule")
+        if steps < 1:
+            fail(f"--steps must be >= 1, got {steps}")
+        overrides = _env_config(env_config)
+        try:
+            check_config(name, overrides)
+            cfg = TrainConfig(
+                scenario=name,  # type: ignore[arg-type]
+                algo=algo,
+                teacher=teacher,
+                steps=steps,
+                seed=seed,
+                num_envs=num_envs,
+                env_config=overrides,
+                rollout_steps=rollout_steps,
+                batch_size=batch_size,
+                epochs=epochs,
+                eval_every=eval_every,
+                eval_episodes=eval_episodes,
+                guide_prob=guide_prob,
+            )
+        except ConfigError as exc:
+            fail(f"--env-config: {exc}")
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            fail(
+                f"--{str(err['loc'][0]).replace('_', '-')}: {err['msg']}"
+                if err["loc"]
+                else err["msg"]
+            )
+        trainer = Trainer(cfg, Path(out), progress=progress)
+    state = trainer.train()
+    typer.echo(
+        f"{trainer.cfg.algo} on {trainer.cfg.scenario}: {state.global_step} steps, "
+        f"best eval success {max(state.best_success, 0):.0%}, run in {trainer.out}"
+    )
+
+
 @app.command("serve")
 def serve_cmd(
     name: str = typer.Argument(..., help=f"service: {', '.join(SERVICES)}"),
-    host: str = typer.Option("127.0.0.1", help="bind address"),
-    port: int = typer.Option(8000, help="TCP port"),
+    host: str | None = typer.Option(None, help="bind address (default: the service's settings)"),
+    port: int | None = typer.Option(None, help="TCP port (default: the service's settings)"),
 ) -> None:
-    """Start a service (uvicorn) with settings from the environment."""
+    """Start a service (uvicorn); settings come from the environment (TELLDRIVE_<NAME>_*)."""
     if name not in SERVICES:
         fail(f"unknown service {name!r}; expected one of {', '.join(SERVICES)}")
-    if not 0 < port < 65536:
+    if port is not None and not 0 < port < 65536:
         fail(f"--port must be in 1..65535, got {port}")
-    module = f"services.{name}.app"
     if importlib.util.find_spec(f"services.{name}") is None:
         fail(f"service {name!r} is not implemented in this version")
     import uvicorn
+    from pydantic import ValidationError
 
-    create_app = importlib.import_module(module).create_app
-    uvicorn.run(create_app(), host=host, port=port, log_level="info")
+    try:
+        application = importlib.import_module(f"services.{name}.app").create_app()
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        fail(f"settings of {name}: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}")
+    settings = getattr(application.state, "settings", None)
+    bind = host or str(getattr(settings, "host", "127.0.0.1"))
+    tcp = port or int(getattr(settings, "port", 8000))
+    uvicorn.run(application, host=bind, port=tcp, log_level="info")
 
 
 def main() -> None:

@@ -7,9 +7,10 @@ since JSON has no infinity.
 from __future__ import annotations
 
 import math
-from typing import Literal
+from datetime import datetime
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 SCHEMA_VERSION = 1
 
@@ -169,3 +170,224 @@ class Advice(_Model):
     def probability_vector(self) -> list[float]:
         """Probabilities in the order of ``ACTIONS``."""
         return [float(self.probabilities.get(a, 0.0)) for a in ACTIONS]
+
+
+# --- Memory Repository (services/memory) -------------------------------------------------------
+
+MemorySource = Literal["seed", "episode", "reflection", "human"]
+LessonKind = Literal["constraint", "prompt", "policy"]
+MemoryWriteStatus = Literal["created", "updated", "evicted"]
+#: A float that JSON NaN / Infinity (or an overflowing 1e999) never passes.
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+MAX_MEMORY_TEXT = 20_000  # [characters] per text field
+MAX_MEMORY_DIM = 1024  # longest accepted feature vector; the service checks the exact length
+MAX_MEMORY_BATCH = 1000  # records per POST /memories
+MAX_SEARCH_K = 100
+#: Ids, seeds and episodes are SQLite INTEGERs (int64).
+Int64 = Annotated[int, Field(ge=-(2**63), le=2**63 - 1)]
+
+_Z_EXAMPLE: list[Any] = [0.33, 1.0, 0.0, 0.5] + [0.0] * 25
+
+
+class MemoryCreate(_Model):
+    """One experience for the Memory Repository: the scene key z, what was done, what followed.
+
+    Give ``z`` (the feature vector, ``scene_features``) or ``scene`` (the service derives z and
+    the text from it), and ``scene_text`` unless ``scene`` is given.
+    """
+
+    model_config = ConfigDict(
+        frozen=True,
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "scenario": "intersection",
+                    "z": _Z_EXAMPLE,
+                    "scene_text": "Ego at 10 m/s, 20 m before the junction; a car crosses in 3 s.",
+                    "action": "slow_down",
+                    "reasoning": "Crossing car reaches the conflict point first: yield.",
+                    "reward": 0.4,
+                    "crashed": False,
+                    "omega": 0.33,
+                    "source": "episode",
+                    "seed": 7,
+                    "episode": 12,
+                }
+            ]
+        },
+    )
+
+    scenario: ScenarioName
+    z: list[FiniteFloat] | None = Field(
+        default=None,
+        min_length=1,
+        max_length=MAX_MEMORY_DIM,
+        description="scene feature vector z_t",
+    )
+    scene: Scene | None = Field(
+        default=None, description="the scene itself, instead of z / scene_text"
+    )
+    scene_text: str | None = Field(default=None, max_length=MAX_MEMORY_TEXT)
+    action: ActionName
+    reasoning: str = Field(default="", max_length=MAX_MEMORY_TEXT)
+    reward: FiniteFloat = Field(default=0.0, description="reward that followed the action")
+    crashed: bool = Field(default=False, description="the action ended in a crash")
+    omega: FiniteFloat = Field(default=0.0, ge=0.0, description="risk Omega(s, a) of the step")
+    source: MemorySource = "episode"
+    seed: Int64 | None = Field(default=None, description="env seed of the episode")
+    episode: Int64 | None = Field(
+        default=None, ge=0, description="episode that produced the record"
+    )
+
+    @model_validator(mode="after")
+    def _key_and_text(self) -> MemoryCreate:
+        if self.z is None and self.scene is None:
+            raise ValueError("give z (the scene feature vector) or scene")
+        if self.scene_text is None and self.scene is None:
+            raise ValueError("give scene_text or scene")
+        if self.scene is not None and self.scene.scenario != self.scenario:
+            raise ValueError(
+                f"scene.scenario is {self.scene.scenario!r} but scenario is {self.scenario!r}"
+            )
+        return self
+
+
+class MemoryPublic(_Model):
+    id: int
+    scenario: ScenarioName
+    z: list[float]
+    scene_text: str
+    action: ActionName
+    reasoning: str
+    reward: float
+    crashed: bool
+    omega: float
+    source: MemorySource
+    seed: int | None
+    episode: int | None
+    created_at: datetime
+    updated_at: datetime = Field(description="last near-duplicate update (else created_at)")
+    last_hit_at: datetime | None = Field(description="last time a search returned it")
+    hit_count: int = Field(description="times a search returned it")
+
+
+class MemoryWriteResult(_Model):
+    id: int = Field(description="the record written (for 'updated': the existing record)")
+    status: MemoryWriteStatus = Field(
+        description="created; updated: a near-duplicate (same action, similarity >= threshold) "
+        "was updated instead; evicted: created, then evicted at once by the capacity limit"
+    )
+    similarity: float | None = Field(
+        default=None, description="for 'updated': similarity to the record"
+    )
+
+
+class MemoryWriteResponse(_Model):
+    results: list[MemoryWriteResult] = Field(description="one per input record, in order")
+    evicted: list[int] = Field(description="ids removed by the capacity limit")
+
+
+class MemoryPage(_Model):
+    items: list[MemoryPublic]
+    total: int
+    limit: int
+    offset: int
+
+
+class SearchRequest(_Model):
+    """Search by a feature vector z (with its scenario) or by a Scene."""
+
+    model_config = ConfigDict(
+        frozen=True,
+        extra="forbid",
+        json_schema_extra={
+            "examples": [{"scenario": "intersection", "z": _Z_EXAMPLE, "k": 3}],
+        },
+    )
+
+    scenario: ScenarioName | None = Field(
+        default=None, description="required with z; default: scene's"
+    )
+    z: list[FiniteFloat] | None = Field(default=None, min_length=1, max_length=MAX_MEMORY_DIM)
+    scene: Scene | None = None
+    k: int = Field(default=3, ge=1, le=MAX_SEARCH_K, description="how many records at most")
+    min_similarity: FiniteFloat | None = Field(default=None, ge=-1.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _one_key(self) -> SearchRequest:
+        if (self.z is None) == (self.scene is None):
+            raise ValueError("give exactly one of z and scene")
+        if self.z is not None and self.scenario is None:
+            raise ValueError("scenario is required with z")
+        if self.scene is not None and self.scenario not in (None, self.scene.scenario):
+            raise ValueError(
+                f"scene.scenario is {self.scene.scenario!r} but scenario is {self.scenario!r}"
+            )
+        return self
+
+    @property
+    def target_scenario(self) -> ScenarioName:
+        if self.scenario is not None:
+            return self.scenario
+        assert self.scene is not None  # the validator guarantees it
+        return self.scene.scenario
+
+
+class SearchHit(_Model):
+    similarity: float = Field(description="cosine similarity to the query, in [-1, 1]")
+    memory: MemoryPublic
+
+
+class SearchResponse(_Model):
+    scenario: ScenarioName
+    k: int
+    hits: list[SearchHit] = Field(description="most similar first; empty for an empty store")
+
+
+class LessonCreate(_Model):
+    """A reflection lesson (Delta Constraint / Delta Prompt / Delta Policy) for one scenario."""
+
+    model_config = ConfigDict(
+        frozen=True,
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "scenario": "intersection",
+                    "kind": "constraint",
+                    "text": "Never enter the junction while a crossing car's TTCP is under 2 s.",
+                    "episode": 12,
+                }
+            ]
+        },
+    )
+
+    scenario: ScenarioName
+    kind: LessonKind
+    text: str = Field(min_length=1, max_length=MAX_MEMORY_TEXT)
+    episode: Int64 | None = Field(
+        default=None, ge=0, description="the episode whose reflection produced it"
+    )
+    active: bool = True
+
+
+class LessonUpdate(_Model):
+    model_config = ConfigDict(
+        frozen=True, extra="forbid", json_schema_extra={"examples": [{"active": False}]}
+    )
+
+    kind: LessonKind | None = None
+    text: str | None = Field(default=None, min_length=1, max_length=MAX_MEMORY_TEXT)
+    active: bool | None = None
+
+
+class LessonPublic(_Model):
+    id: int
+    scenario: ScenarioName
+    kind: LessonKind
+    text: str
+    episode: int | None
+    active: bool
+    created_at: datetime
+    updated_at: datetime

@@ -17,12 +17,14 @@ from typing import Any
 
 import numpy as np
 from highway_env import utils
+from highway_env.envs.common.observation import KinematicObservation
 from highway_env.envs.highway_env import HighwayEnv
 from highway_env.envs.intersection_env import IntersectionEnv
 from highway_env.envs.merge_env import MergeEnv
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle
 
+from telldrive.driving import fast
 from telldrive.driving.vehicles import ProfiledIDMVehicle, TrafficConfig
 
 
@@ -71,6 +73,7 @@ class TellDriveMixin:
     road: Any
     vehicle: Any
     controlled_vehicles: list[Any]
+    observation_type: Any
 
     @staticmethod
     def common_config() -> dict[str, Any]:
@@ -79,7 +82,26 @@ class TellDriveMixin:
             # model drives the ego vehicle and actions are ignored (a baseline).
             "ego_policy": "agent",
             "traffic": {},
+            # "fast": telldrive.driving.fast (same trajectories, ~3x faster); "stock": upstream.
+            "simulation": "fast",
         }
+
+    def _fast(self) -> bool:
+        mode = self.config.get("simulation", "fast")
+        if mode not in fast.SIMULATIONS:
+            raise ValueError(f"simulation must be one of {fast.SIMULATIONS}, got {mode!r}")
+        return bool(mode == "fast")
+
+    def _accelerate_road(self) -> None:
+        if self._fast():
+            fast.accelerate(self.road)
+
+    def define_spaces(self) -> None:
+        super().define_spaces()  # type: ignore[misc]
+        obs_type: Any = self.observation_type
+        if self._fast() and type(obs_type) is KinematicObservation:
+            config = self.config["observation"]
+            self.observation_type = fast.FastKinematicObservation(self, **config)
 
     def _install_traffic(self) -> None:
         self.road.traffic = TrafficConfig(**self.config["traffic"])
@@ -132,6 +154,7 @@ class IntersectionScenario(TellDriveMixin, IntersectionEnv):
 
     def _reset(self) -> None:
         self._make_road()
+        self._accelerate_road()
         self._install_traffic()
         self._make_vehicles(self.config["initial_vehicle_count"])
         self._maybe_idm_ego()
@@ -177,6 +200,7 @@ class MergeScenario(TellDriveMixin, MergeEnv):
 
     def _reset(self) -> None:
         self._make_road()
+        self._accelerate_road()
         self._install_traffic()
         self._make_vehicles()
         self._maybe_idm_ego()
@@ -271,6 +295,7 @@ class HighwayScenario(TellDriveMixin, HighwayEnv):
 
     def _reset(self) -> None:
         self._create_road()
+        self._accelerate_road()
         self._install_traffic()
         self._create_vehicles()
         self._maybe_idm_ego()

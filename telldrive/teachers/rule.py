@@ -285,10 +285,15 @@ class RuleTeacher:
             and (left.speed_ahead or 0) <= v + 2
         ):
             return slower  # a vehicle just ahead in lane 1: drop behind it
+        # Match the traffic we will merge into: the leader in lane 1 even far ahead (it sets
+        # the speed of the gap behind it), a follower only when close.
         near = [
             (g, sp)
-            for g, sp in ((left.gap_ahead, left.speed_ahead), (left.gap_behind, left.speed_behind))
-            if g is not None and sp is not None and g < 60.0
+            for g, sp, reach in (
+                (left.gap_ahead, left.speed_ahead, 150.0),
+                (left.gap_behind, left.speed_behind, 60.0),
+            )
+            if g is not None and sp is not None and g < reach
         ]
         if not near:
             return faster
@@ -317,8 +322,17 @@ class RuleTeacher:
                 continue
             safe, why = lane_change_safe(scene, gap)
             if not safe:
-                scores[action] = -5.0
+                scores[action] = -50.0
                 notes[action] = f"{action}: unsafe, {why}"
+                continue
+            # Long-term: the new lane's leader and follower, at the current speed or braking.
+            target_violation = self._target_lane_violation(scene, gap)
+            if target_violation > 0:
+                scores[action] = -20.0 * target_violation
+                notes[action] = (
+                    f"{action}: {why}, but the gap in lane {gap.lane} would close "
+                    f"(missing separation {target_violation:.2f})"
+                )
                 continue
             if scene.scenario == "merge" and not e.on_main_road and action == "turn_left":
                 scores[action] = 3.0  # merging is the task
@@ -338,6 +352,19 @@ class RuleTeacher:
                 bias = 0.05 if action == "turn_right" else 0.0  # keep right when free
                 scores[action] = 0.5 + bias if gain > 30 else 0.2 + bias
                 notes[action] = f"{action}: possible ({why}) but little to gain"
+
+    @staticmethod
+    def _target_lane_violation(scene: Scene, gap: LaneGap) -> float:
+        best = math.inf
+        for then in ("cruise", "slow_down"):
+            plan = predict_plan(scene, "cruise", then=then)
+            v = 0.0
+            if gap.gap_ahead is not None:
+                v = max(v, _following_violation(plan, gap.gap_ahead, gap.speed_ahead or 0.0))
+            if gap.gap_behind is not None:
+                v = max(v, _behind_violation(plan, gap.gap_behind, gap.speed_behind or 0.0))
+            best = min(best, v)
+        return best
 
     @staticmethod
     def _lane_gain(current: LaneGap | None, target: LaneGap, speed: float) -> float:

@@ -1,0 +1,135 @@
+"""Learning curves: la-ppo vs a-ppo vs v-ppo, several seeds, 95% confidence bands.
+
+    python bench/learning.py --scenarios intersection,merge --steps 30000 --seeds 0,1,2 --jobs 2
+
+Runs land in runs/learning/<scenario>/<algo>/seed<k> (finished runs are reused); the plots and
+bench/results/learning.md are written from their eval records.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ALGOS = ("la-ppo", "a-ppo", "v-ppo")
+
+
+def run_dir(root: Path, scenario: str, algo: str, seed: int) -> Path:
+    return root / scenario / algo / f"seed{seed}"
+
+
+def train(root: Path, scenario: str, algo: str, seed: int, steps: int, envs: int) -> Path:
+    out = run_dir(root, scenario, algo, seed)
+    meta = out / "checkpoints" / "last" / "meta.json"
+    if meta.exists() and json.loads(meta.read_text())["state"]["global_step"] >= steps:
+        return out
+    cmd = [sys.executable, "-m", "telldrive.cli", "train", "--no-progress"]
+    if meta.exists():
+        cmd += ["--resume", str(out)]
+    else:
+        cmd += [
+            "--scenario",
+            scenario,
+            "--algo",
+            algo,
+            "--steps",
+            str(steps),
+            "--seed",
+            str(seed),
+            "--num-envs",
+            str(envs),
+            "--out",
+            str(out),
+        ]
+    subprocess.run(cmd, check=True)
+    return out
+
+
+def curve(out: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    evals = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    evals = [e for e in evals if e["type"] == "eval"]
+    return (
+        np.array([e["step"] for e in evals]),
+        np.array([e["success_rate"] for e in evals]),
+        np.array([e["mean_return"] for e in evals]),
+    )
+
+
+def band(curves: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    n = min(len(c) for c in curves)
+    m = np.stack([c[:n] for c in curves])
+    mean = m.mean(0)
+    half = 1.96 * m.std(0, ddof=1) / np.sqrt(len(curves)) if len(curves) > 1 else 0 * mean
+    return mean, half
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenarios", default="intersection,merge")
+    ap.add_argument("--steps", type=int, default=30_000)
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--num-envs", type=int, default=1)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--root", default="runs/learning")
+    ap.add_argument("--out", default="bench/results")
+    a = ap.parse_args()
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    root = Path(a.root)
+    seeds = [int(s) for s in a.seeds.split(",")]
+    cells = [(s, al, k) for s in a.scenarios.split(",") for al in ALGOS for k in seeds]
+    with ThreadPoolExecutor(a.jobs) as pool:
+        list(pool.map(lambda c: train(root, c[0], c[1], c[2], a.steps, a.num_envs), cells))
+    rows = []
+    for scenario in a.scenarios.split(","):
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        for algo in ALGOS:
+            cs = [curve(run_dir(root, scenario, algo, k)) for k in seeds]
+            steps = cs[0][0][: min(len(c[0]) for c in cs)]
+            for ax, idx, label in ((axes[0], 1, "success rate"), (axes[1], 2, "eval return")):
+                mean, half = band([c[idx] for c in cs])
+                ax.plot(steps, mean, label=algo)
+                ax.fill_between(steps, mean - half, mean + half, alpha=0.2)
+                ax.set_xlabel("env steps")
+                ax.set_ylabel(label)
+            s_mean, _ = band([c[1] for c in cs])
+            reach = steps[np.argmax(s_mean >= 0.7)] if np.any(s_mean >= 0.7) else None
+            rows.append(
+                (scenario, algo, float(s_mean[-1]), float(band([c[2] for c in cs])[0][-1]), reach)
+            )
+        axes[0].legend()
+        fig.suptitle(f"{scenario}: mean and 95% CI over seeds {a.seeds}")
+        fig.tight_layout()
+        fig.savefig(Path(a.out) / f"learning-{scenario}.png", dpi=100)
+    table = [
+        "| scenario | algo | final success | final return | steps to 70% success |",
+        "|---|---|---|---|---|",
+    ]
+    table += [
+        f"| {s} | {al} | {sr:.0%} | {r:.2f} | {reach if reach is not None else 'not reached'} |"
+        for s, al, sr, r, reach in rows
+    ]
+    text = (
+        "# Learning: la-ppo vs a-ppo vs v-ppo\n\n"
+        f"Command: `python {' '.join(sys.argv)}`\n"
+        f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC, {os.cpu_count()} cores\n\n"
+        + "\n".join(table)
+        + "\n"
+    )
+    (Path(a.out) / "learning.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()

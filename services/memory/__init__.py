@@ -1,0 +1,1 @@
+"""The Memory Repository service: past scenes as vectors, retrieved by cosine similarity."""

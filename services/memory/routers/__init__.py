@@ -1,0 +1,1 @@
+"""Thin routers: validate, call the store, map its errors to status codes."""

@@ -1,0 +1,154 @@
+"""``telldrive memory ...``: fill the Memory Repository from rule-teacher episodes.
+
+``seed`` drives the rule-based expert through episodes and stores every ``--stride``-th decision
+(and every crash) as a record with ``source="seed"``. It writes either to a running memory
+service (``--url``, over HTTP, with the bearer token if one is set) or straight into the
+service's SQLite file (``--db``, through the service's own store, so dedup, capacity and the
+generation counter behave exactly as on the server; a server running on the same file picks the
+records up at its next request).
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import typer
+
+from telldrive.schemas import MAX_MEMORY_BATCH, MemoryCreate, MemoryWriteResponse
+
+memory_app = typer.Typer(
+    help="The teacher's Memory Repository: seed it from rule-teacher episodes.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+
+
+def rule_episode_records(
+    scenario: str, seed: int, episode: int, stride: int = 3, max_steps: int = 0
+) -> list[MemoryCreate]:
+    """One rule-teacher episode on ``make_env(scenario, seed=seed)`` as memory records.
+
+    Outcome of a record: the step's reward, whether the step crashed, and
+    Omega(s, a) = max(1 / tau_min, beta * 1{crash}) of the scene.
+    """
+    from telldrive.driving import (
+        action_index,
+        describe_scene,
+        make_env,
+        scene_features,
+        scene_from_env,
+    )
+    from telldrive.driving.risk import omega
+    from telldrive.teachers import RuleTeacher
+
+    env = make_env(scenario, seed=seed)
+    env.reset()
+    teacher = RuleTeacher()
+    records: list[MemoryCreate] = []
+    step = 0
+    try:
+        while True:
+            scene = scene_from_env(env)
+            advice = teacher.advise_one(scene)
+            _, reward, terminated, truncated, info = env.step(action_index(env, advice.action))
+            crashed = bool(info.get("crashed", False))
+            if step % stride == 0 or crashed:
+                tau = math.inf if scene.tau_min is None else scene.tau_min
+                records.append(
+                    MemoryCreate(
+                        scenario=scene.scenario,
+                        z=scene_features(scene).tolist(),
+                        scene_text=describe_scene(scene),
+                        action=advice.action,
+                        reasoning=advice.reasoning,
+                        reward=float(reward),
+                        crashed=crashed,
+                        omega=omega(tau, crashed),
+                        source="seed",
+                        seed=seed,
+                        episode=episode,
+                    )
+                )
+            step += 1
+            if terminated or truncated or (max_steps and step >= max_steps):
+                return records
+    finally:
+        env.close()
+
+
+def seed_records(
+    scenario: str, episodes: int, seed: int, stride: int, max_steps: int
+) -> Iterator[list[MemoryCreate]]:
+    """Episode k runs with seed + k; yields the records of each episode."""
+    for k in range(episodes):
+        yield rule_episode_records(scenario, seed + k, k, stride, max_steps)
+
+
+def _http_writer(url: str, token: str | None) -> tuple[Callable[[list[MemoryCreate]], Any], Any]:
+    from telldrive.memory_client import MemoryClient
+
+    client = MemoryClient(url, token=token)
+    return client.add, client.close
+
+
+def _db_writer(db: str) -> tuple[Callable[[list[MemoryCreate]], Any], Any]:
+    # Like `telldrive serve`, the CLI is the one place that may load a service by name.
+    settings_mod = importlib.import_module("services.memory.settings")
+    store_mod = importlib.import_module("services.memory.store")
+    store = store_mod.MemoryStore(settings_mod.Settings(db_path=db)).open()
+    return store.add, store.close
+
+
+@memory_app.command("seed")
+def seed_cmd(
+    scenario: str = typer.Option("intersection", help="intersection, merge, highway, or all"),
+    episodes: int = typer.Option(5, help="rule-teacher episodes per scenario"),
+    seed: int = typer.Option(0, help="episode k uses seed + k"),
+    stride: int = typer.Option(3, help="store every stride-th decision (crashes always)"),
+    max_steps: int = typer.Option(0, help="cut episodes after this many steps; 0: no cut"),
+    url: str | None = typer.Option(None, help="memory service URL, e.g. http://127.0.0.1:8001"),
+    db: str | None = typer.Option(None, "--db", help="SQLite file of the store, written directly"),
+    token: str | None = typer.Option(
+        None, envvar="TELLDRIVE_API_TOKEN", help="bearer token for --url", show_default=False
+    ),
+) -> None:
+    """Fill the store from rule-teacher episodes, so a teacher never starts on an empty one."""
+    from telldrive.cli import _scenarios, fail
+    from telldrive.memory_client import MemoryServiceError
+
+    if (url is None) == (db is None):
+        fail("give exactly one of --url (a running memory service) and --db (a SQLite file)")
+    for name, value, low in (
+        ("episodes", episodes, 1),
+        ("stride", stride, 1),
+        ("max-steps", max_steps, 0),
+    ):
+        if value < low:
+            fail(f"--{name} must be >= {low}, got {value}")
+    names = _scenarios(scenario)
+    try:
+        write, close = _http_writer(url, token) if url is not None else _db_writer(str(db))
+    except Exception as exc:  # an unreadable file, a bad URL: one line, not a traceback
+        fail(f"cannot open the memory store: {exc}")
+    try:
+        for name in names:
+            counts = {"created": 0, "updated": 0, "evicted": 0}
+            sent = 0
+            for records in seed_records(name, episodes, seed, stride, max_steps):
+                for i in range(0, len(records), MAX_MEMORY_BATCH):
+                    result: MemoryWriteResponse = write(records[i : i + MAX_MEMORY_BATCH])
+                    sent += len(records[i : i + MAX_MEMORY_BATCH])
+                    for r in result.results:
+                        counts["updated" if r.status == "updated" else "created"] += 1
+                    counts["evicted"] += len(result.evicted)
+            typer.echo(
+                f"{name}: {episodes} episodes, {sent} records sent: {counts['created']} created, "
+                f"{counts['updated']} updated (near-duplicates), {counts['evicted']} evicted"
+            )
+    except MemoryServiceError as exc:
+        fail(f"memory service: {exc}")
+    finally:
+        close()

@@ -1,0 +1,156 @@
+"""Lane geometry over many points at once, bit-identical to highway-env's per-point code.
+
+highway-env computes ``np.dot(delta, direction)`` on 2-vectors, which goes through BLAS (and may
+use fused multiply-adds); ``np.vecdot`` runs the same dot kernel row by row, so it reproduces
+those values exactly where ``dx * ux + dy * uy`` would not. ``np.linalg.norm`` of a 2-vector is
+``sqrt(x.dot(x))``, so it is ``sqrt(vecdot(d, d))`` here. Every other expression follows the
+upstream evaluation order.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
+
+PI = np.pi
+TWO_PI = 2 * np.pi
+
+
+def wrap_to_pi(x: Any) -> Any:
+    """``highway_env.utils.wrap_to_pi``, elementwise."""
+    return ((x + PI) % TWO_PI) - PI
+
+
+def supported(lane: AbstractLane) -> bool:
+    return type(lane) in (StraightLane, SineLane, CircularLane)
+
+
+def local_coordinates(lane: AbstractLane, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``lane.local_coordinates`` of every row of ``points`` (shape (n, 2))."""
+    kind = type(lane)
+    if kind is StraightLane or kind is SineLane:
+        delta = points - lane.start
+        s = np.vecdot(delta, lane.direction)
+        r = np.vecdot(delta, lane.direction_lateral)
+        if kind is SineLane:
+            r = r - lane.amplitude * np.sin(lane.pulsation * s + lane.phase)
+        return s, r
+    if kind is CircularLane:
+        c: Any = lane
+        delta = points - c.center
+        phi = np.arctan2(delta[:, 1], delta[:, 0])
+        phi = c.start_phase + wrap_to_pi(phi - c.start_phase)
+        rad = np.sqrt(np.vecdot(delta, delta))
+        s = c.direction * (phi - c.start_phase) * c.radius
+        r = c.direction * (c.radius - rad)
+        return s, r
+    raise TypeError(f"no vectorized geometry for {kind.__name__}")
+
+
+class LaneTable:
+    """All lanes of a network, stacked by kind, for the closest-lane search of one point."""
+
+    def __init__(self, lanes: list[AbstractLane]) -> None:
+        self.size = len(lanes)
+        st = [i for i, lane in enumerate(lanes) if type(lane) in (StraightLane, SineLane)]
+        ci = [i for i, lane in enumerate(lanes) if type(lane) is CircularLane]
+        self.other = [(i, lane) for i, lane in enumerate(lanes) if not supported(lane)]
+        self.st_idx = np.array(st, dtype=np.intp)
+        sl: list[Any] = [lanes[i] for i in st]
+        self.st_start = np.array([lane.start for lane in sl], dtype=float).reshape(-1, 2)
+        self.st_dir = np.array([lane.direction for lane in sl], dtype=float).reshape(-1, 2)
+        self.st_lat = np.array([lane.direction_lateral for lane in sl], dtype=float).reshape(-1, 2)
+        self.st_len = np.array([lane.length for lane in sl], dtype=float)
+        self.st_heading = np.array([lane.heading for lane in sl], dtype=float)
+        sine = [k for k, lane in enumerate(sl) if type(lane) is SineLane]
+        self.sine = np.array(sine, dtype=np.intp)
+        self.sine_amp = np.array([sl[k].amplitude for k in sine], dtype=float)
+        self.sine_puls = np.array([sl[k].pulsation for k in sine], dtype=float)
+        self.sine_phase = np.array([sl[k].phase for k in sine], dtype=float)
+        self.ci_idx = np.array(ci, dtype=np.intp)
+        cl: list[Any] = [lanes[i] for i in ci]
+        self.ci_center = np.array([lane.center for lane in cl], dtype=float).reshape(-1, 2)
+        self.ci_radius = np.array([lane.radius for lane in cl], dtype=float)
+        self.ci_phase0 = np.array([lane.start_phase for lane in cl], dtype=float)
+        self.ci_dir = np.array([lane.direction for lane in cl], dtype=float)
+        self.ci_len = np.array([lane.length for lane in cl], dtype=float)
+
+    def distances(self, position: np.ndarray, heading: float | None) -> np.ndarray:
+        """``lane.distance_with_heading(position, heading)`` of every lane, in network order."""
+        if self.other:
+            out = np.empty(self.size)
+            for i, lane in self.other:
+                out[i] = lane.distance_with_heading(position, heading)
+            if self.size > len(self.other):
+                many = self.distances_many(
+                    np.asarray(position, dtype=np.float64).reshape(1, 2),
+                    None if heading is None else np.array([heading], dtype=np.float64),
+                    skip_other=True,
+                )[0]
+                mask = np.ones(self.size, dtype=bool)
+                mask[[i for i, _ in self.other]] = False
+                out[mask] = many[mask]
+            return out
+        return self.distances_many(
+            np.asarray(position, dtype=np.float64).reshape(1, 2),
+            None if heading is None else np.array([heading], dtype=np.float64),
+        )[0]
+
+    def distances_many(
+        self, positions: np.ndarray, headings: np.ndarray | None, skip_other: bool = False
+    ) -> np.ndarray:
+        """Distances of n points (n, 2) with their headings (n,) to every lane: (n, lanes)."""
+        n = positions.shape[0]
+        out = np.empty((n, self.size))
+        pts = positions[:, None, :]
+        hd = None if headings is None else headings[:, None]
+        if len(self.st_idx):
+            delta = pts - self.st_start
+            s = np.vecdot(delta, self.st_dir)
+            r = np.vecdot(delta, self.st_lat)
+            lane_heading = np.broadcast_to(self.st_heading, s.shape)
+            if len(self.sine):
+                k = self.sine
+                arg_s = self.sine_puls * s[:, k] + self.sine_phase
+                r = r.copy()
+                r[:, k] = r[:, k] - self.sine_amp * np.sin(arg_s)
+                if hd is not None:
+                    lane_heading = lane_heading.copy()
+                    lane_heading[:, k] = lane_heading[:, k] + np.arctan(
+                        self.sine_amp * self.sine_puls * np.cos(arg_s)
+                    )
+            out[:, self.st_idx] = self._combine(s, r, self.st_len, lane_heading, hd)
+        if len(self.ci_idx):
+            delta = pts - self.ci_center
+            phi = np.arctan2(delta[..., 1], delta[..., 0])
+            phi = self.ci_phase0 + wrap_to_pi(phi - self.ci_phase0)
+            rad = np.sqrt(np.vecdot(delta, delta))
+            s = self.ci_dir * (phi - self.ci_phase0) * self.ci_radius
+            r = self.ci_dir * (self.ci_radius - rad)
+            ci_heading = None
+            if hd is not None:
+                psi = self.ci_dir * s / self.ci_radius + self.ci_phase0
+                ci_heading = psi + PI / 2 * self.ci_dir
+            out[:, self.ci_idx] = self._combine(s, r, self.ci_len, ci_heading, hd)
+        if not skip_other:
+            for i, lane in self.other:
+                for row in range(n):
+                    out[row, i] = lane.distance_with_heading(
+                        positions[row], None if headings is None else headings[row]
+                    )
+        return out
+
+    @staticmethod
+    def _combine(
+        s: np.ndarray,
+        r: np.ndarray,
+        length: np.ndarray,
+        lane_heading: np.ndarray | None,
+        heading: np.ndarray | None,
+    ) -> np.ndarray:
+        d = np.abs(r) + np.maximum(s - length, 0) + np.maximum(0 - s, 0)
+        if heading is None or lane_heading is None:
+            return d
+        return d + 1.0 * np.abs(wrap_to_pi(heading - lane_heading))

@@ -1,0 +1,235 @@
+"""HTTP clients for the memory service (the teacher's Memory Repository).
+
+``MemoryClient`` (sync) and ``AsyncMemoryClient`` speak the service's JSON API with the models of
+``telldrive.schemas``; a 4xx/5xx answer raises ``MemoryServiceError`` with the server's message.
+Nothing connects until the first request.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, Self
+
+import httpx
+
+from telldrive.schemas import (
+    LessonCreate,
+    LessonKind,
+    LessonPublic,
+    LessonUpdate,
+    MemoryCreate,
+    MemoryPage,
+    MemoryPublic,
+    MemoryWriteResponse,
+    ScenarioName,
+    Scene,
+    SearchRequest,
+    SearchResponse,
+)
+
+
+class MemoryServiceError(RuntimeError):
+    """The service refused a request (status_code) or could not be reached (status_code None)."""
+
+    def __init__(self, message: str, status_code: int | None = None) -> None:
+        super().__init__(message if status_code is None else f"{status_code}: {message}")
+        self.message = message
+        self.status_code = status_code
+
+
+def _headers(token: str | None) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"} if token else {}
+
+
+def _check(response: httpx.Response) -> httpx.Response:
+    if response.is_success:
+        return response
+    try:
+        body = response.json()
+        message = body.get("message") or body.get("detail") or response.text
+    except ValueError:
+        message = response.text
+    raise MemoryServiceError(str(message), response.status_code)
+
+
+def _records(records: MemoryCreate | Sequence[MemoryCreate]) -> Any:
+    if isinstance(records, MemoryCreate):
+        return records.model_dump(mode="json", exclude_none=True)
+    return [r.model_dump(mode="json", exclude_none=True) for r in records]
+
+
+def _search(
+    scenario: ScenarioName | None,
+    z: Sequence[float] | None,
+    scene: Scene | None,
+    k: int,
+    min_similarity: float | None,
+) -> Any:
+    request = SearchRequest(
+        scenario=scenario,
+        z=None if z is None else [float(v) for v in z],
+        scene=scene,
+        k=k,
+        min_similarity=min_similarity,
+    )
+    return request.model_dump(mode="json", exclude_none=True)
+
+
+def _lesson_update(
+    kind: LessonKind | None, text: str | None, active: bool | None
+) -> dict[str, Any]:
+    return LessonUpdate(kind=kind, text=text, active=active).model_dump(exclude_none=True)
+
+
+def _params(**kwargs: Any) -> dict[str, Any]:
+    return {
+        k: (str(v).lower() if isinstance(v, bool) else v)
+        for k, v in kwargs.items()
+        if v is not None
+    }
+
+
+class MemoryClient:
+    """Blocking client: ``with MemoryClient(url, token) as memory: memory.search(...)``."""
+
+    def __init__(
+        self,
+        base_url: str,
+        token: str | None = None,
+        timeout: float = 10.0,
+        transport: httpx.BaseTransport | None = None,
+    ) -> None:
+        self._http = httpx.Client(
+            base_url=base_url, headers=_headers(token), timeout=timeout, transport=transport
+        )
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._http.close()
+
+    def _call(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        try:
+            return _check(self._http.request(method, path, **kwargs))
+        except httpx.HTTPError as exc:
+            raise MemoryServiceError(f"memory service unreachable: {exc}") from exc
+
+    def add(self, records: MemoryCreate | Sequence[MemoryCreate]) -> MemoryWriteResponse:
+        """Store one record or a batch (one transaction on the server)."""
+        response = self._call("POST", "/memories", json=_records(records))
+        return MemoryWriteResponse.model_validate(response.json())
+
+    def search(
+        self,
+        scenario: ScenarioName | None = None,
+        z: Sequence[float] | None = None,
+        scene: Scene | None = None,
+        k: int = 3,
+        min_similarity: float | None = None,
+    ) -> SearchResponse:
+        body = _search(scenario, z, scene, k, min_similarity)
+        return SearchResponse.model_validate(
+            self._call("POST", "/memories/search", json=body).json()
+        )
+
+    def get(self, memory_id: int) -> MemoryPublic:
+        return MemoryPublic.model_validate(self._call("GET", f"/memories/{memory_id}").json())
+
+    def delete(self, memory_id: int) -> None:
+        self._call("DELETE", f"/memories/{memory_id}")
+
+    def list_memories(
+        self, scenario: ScenarioName | None = None, limit: int = 100, offset: int = 0
+    ) -> MemoryPage:
+        params = _params(scenario=scenario, limit=limit, offset=offset)
+        return MemoryPage.model_validate(self._call("GET", "/memories", params=params).json())
+
+    def add_lesson(self, lesson: LessonCreate) -> LessonPublic:
+        response = self._call("POST", "/lessons", json=lesson.model_dump(mode="json"))
+        return LessonPublic.model_validate(response.json())
+
+    def lessons(
+        self, scenario: ScenarioName | None = None, active: bool | None = None
+    ) -> list[LessonPublic]:
+        response = self._call("GET", "/lessons", params=_params(scenario=scenario, active=active))
+        return [LessonPublic.model_validate(x) for x in response.json()]
+
+    def update_lesson(
+        self,
+        lesson_id: int,
+        kind: LessonKind | None = None,
+        text: str | None = None,
+        active: bool | None = None,
+    ) -> LessonPublic:
+        body = _lesson_update(kind, text, active)
+        response = self._call("PATCH", f"/lessons/{lesson_id}", json=body)
+        return LessonPublic.model_validate(response.json())
+
+    def healthz(self) -> dict[str, Any]:
+        body: dict[str, Any] = self._call("GET", "/healthz").json()
+        return body
+
+
+class AsyncMemoryClient:
+    """The same API for asyncio callers (the teacher service)."""
+
+    def __init__(
+        self,
+        base_url: str,
+        token: str | None = None,
+        timeout: float = 10.0,
+        transport: httpx.AsyncBaseTransport | None = None,
+    ) -> None:
+        self._http = httpx.AsyncClient(
+            base_url=base_url, headers=_headers(token), timeout=timeout, transport=transport
+        )
+
+    async def __aenter__(self) -> Self:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    async def aclose(self) -> None:
+        await self._http.aclose()
+
+    async def _call(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        try:
+            return _check(await self._http.request(method, path, **kwargs))
+        except httpx.HTTPError as exc:
+            raise MemoryServiceError(f"memory service unreachable: {exc}") from exc
+
+    async def add(self, records: MemoryCreate | Sequence[MemoryCreate]) -> MemoryWriteResponse:
+        response = await self._call("POST", "/memories", json=_records(records))
+        return MemoryWriteResponse.model_validate(response.json())
+
+    async def search(
+        self,
+        scenario: ScenarioName | None = None,
+        z: Sequence[float] | None = None,
+        scene: Scene | None = None,
+        k: int = 3,
+        min_similarity: float | None = None,
+    ) -> SearchResponse:
+        body = _search(scenario, z, scene, k, min_similarity)
+        response = await self._call("POST", "/memories/search", json=body)
+        return SearchResponse.model_validate(response.json())
+
+    async def get(self, memory_id: int) -> MemoryPublic:
+        response = await self._call("GET", f"/memories/{memory_id}")
+        return MemoryPublic.model_validate(response.json())
+
+    async def lessons(
+        self, scenario: ScenarioName | None = None, active: bool | None = None
+    ) -> list[LessonPublic]:
+        params = _params(scenario=scenario, active=active)
+        response = await self._call("GET", "/lessons", params=params)
+        return [LessonPublic.model_validate(x) for x in response.json()]
+
+    async def add_lesson(self, lesson: LessonCreate) -> LessonPublic:
+        response = await self._call("POST", "/lessons", json=lesson.model_dump(mode="json"))
+        return LessonPublic.model_validate(response.json())

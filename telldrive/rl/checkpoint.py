@@ -1,0 +1,119 @@
+"""Checkpoints in a safe format: safetensors weights plus a JSON sidecar; nothing is unpickled."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from telldrive.rl.config import TrainConfig
+from telldrive.rl.networks import StudentPolicy
+
+FORMAT = "telldrive-checkpoint/1"
+
+
+class CheckpointError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class ObservationSpec:
+    shape: tuple[int, ...]
+    action_names: tuple[str, ...]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"shape": list(self.shape), "action_names": list(self.action_names)}
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def save_checkpoint(
+    directory: Path,
+    policy: StudentPolicy,
+    config: TrainConfig,
+    spec: ObservationSpec,
+    state: dict[str, Any],
+    tensors: dict[str, torch.Tensor] | None = None,
+) -> Path:
+    """Write model.safetensors + meta.json into ``directory`` (each file replaced atomically)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    weights = {f"policy.{k}": v.detach().contiguous() for k, v in policy.state_dict().items()}
+    weights.update({k: v.contiguous() for k, v in (tensors or {}).items()})
+    tmp = directory / "model.safetensors.tmp"
+    save_file(weights, str(tmp))
+    os.replace(tmp, directory / "model.safetensors")
+    meta = {
+        "format": FORMAT,
+        "config": config.model_dump(mode="json"),
+        "observation": spec.as_dict(),
+        "state": state,
+    }
+    _atomic_write(directory / "meta.json", json.dumps(meta, indent=2).encode())
+    return directory
+
+
+def read_meta(directory: Path) -> dict[str, Any]:
+    meta_path = Path(directory) / "meta.json"
+    try:
+        meta = json.loads(meta_path.read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"no checkpoint at {str(directory)!r} (meta.json missing)") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"unreadable checkpoint {str(meta_path)!r}: {exc}") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CheckpointError(f"{str(meta_path)!r} is not a {FORMAT} checkpoint")
+    return meta
+
+
+def load_checkpoint(
+    directory: Path,
+    scenario: str | None = None,
+    obs_shape: tuple[int, ...] | None = None,
+) -> tuple[StudentPolicy, TrainConfig, ObservationSpec, dict[str, Any], dict[str, torch.Tensor]]:
+    """Rebuild the policy; refuse a checkpoint for another scenario or observation shape."""
+    directory = Path(directory)
+    meta = read_meta(directory)
+    try:
+        config = TrainConfig.model_validate(meta["config"])
+        spec = ObservationSpec(
+            tuple(meta["observation"]["shape"]), tuple(meta["observation"]["action_names"])
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {str(directory)!r} has a bad meta.json: {exc}") from None
+    if scenario is not None and config.scenario != scenario:
+        raise CheckpointError(
+            f"checkpoint {str(directory)!r} is for scenario {config.scenario!r}, not {scenario!r}"
+        )
+    if obs_shape is not None and tuple(obs_shape) != spec.shape:
+        raise CheckpointError(
+            f"checkpoint {str(directory)!r} expects observations of shape {spec.shape}, "
+            f"the env gives {tuple(obs_shape)}"
+        )
+    try:
+        weights = load_file(str(directory / "model.safetensors"))
+    except Exception as exc:  # safetensors raises its own error types
+        raise CheckpointError(f"unreadable weights in {str(directory)!r}: {exc}") from None
+    obs_dim = 1
+    for d in spec.shape:
+        obs_dim *= d
+    policy = StudentPolicy(
+        obs_dim, len(spec.action_names), config.algo, config.hidden, config.heads
+    )
+    sd = {k[len("policy.") :]: v for k, v in weights.items() if k.startswith("policy.")}
+    try:
+        policy.load_state_dict(sd)
+    except RuntimeError as exc:
+        raise CheckpointError(
+            f"checkpoint {str(directory)!r} does not fit its network: {exc}"
+        ) from None
+    extra = {k: v for k, v in weights.items() if not k.startswith("policy.")}
+    return policy, config, spec, meta.get("state", {}), extra

@@ -1,0 +1,95 @@
+"""One typed, frozen config for a training run; the paper's hyperparameter table is the default."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from telldrive.schemas import ScenarioName
+
+Algo = Literal["la-ppo", "a-ppo", "v-ppo"]
+ALGOS: tuple[Algo, ...] = ("la-ppo", "a-ppo", "v-ppo")
+TEACHERS = ("rule", "none")
+
+
+class TrainConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    scenario: ScenarioName = Field(description="intersection, merge or highway")
+    algo: Algo = Field(default="la-ppo", description="la-ppo (ours), a-ppo, v-ppo")
+    teacher: str = Field(default="rule", description="teacher backend for la-ppo")
+    steps: int = Field(default=100_000, ge=1, description="total env steps (paper: >= 1e5)")
+    seed: int = Field(default=0, description="seeds torch, numpy, envs")
+    num_envs: int = Field(default=2, ge=1, le=64, description="parallel envs (AsyncVectorEnv)")
+    env_config: dict[str, Any] = Field(default_factory=dict, description="env overrides")
+    # PPO (paper, Implementation Details)
+    learning_rate: float = Field(default=5e-4, gt=0, description="Adam step size")
+    gamma: float = Field(default=0.99, gt=0, le=1, description="discount")
+    gae_lambda: float = Field(default=0.95, ge=0, le=1, description="GAE lambda")
+    clip_range: float = Field(default=0.2, gt=0, description="initial clip, decays linearly")
+    rollout_steps: int = Field(default=1600, ge=2, description="steps per rollout, all envs")
+    batch_size: int = Field(default=128, ge=1, description="minibatch size")
+    epochs: int = Field(default=10, ge=1, description="passes over each rollout")
+    ent_coef: float = Field(default=0.01, ge=0, description="entropy bonus")
+    vf_coef: float = Field(default=0.5, ge=0, description="value loss weight")
+    max_grad_norm: float = Field(default=0.5, gt=0, description="gradient clipping")
+    hidden: int = Field(default=128, ge=8, description="encoder width (MLP hidden x hidden)")
+    heads: int = Field(default=2, ge=1, description="attention heads, each `hidden` wide")
+    # Teacher guidance (la-ppo)
+    teacher_fraction: float = Field(
+        default=0.1, ge=0, le=1, description="share of steps whose states the teacher labels"
+    )
+    sigma_start: float = Field(default=0.05, gt=0, description="KL bound while the teacher guides")
+    sigma_end: float = Field(default=1.0, gt=0, description="KL bound once fully relaxed")
+    relax_until: float = Field(
+        default=0.5, ge=0, le=1, description="share of steps by which sigma reaches sigma_end"
+    )
+    lagrange_lr: float = Field(default=0.05, gt=0, description="dual ascent step of the multiplier")
+    lagrange_init: float = Field(default=1.0, ge=0, description="initial KL multiplier")
+    distill_coef: float = Field(default=1.0, ge=0, description="weight of -log pi_hat_T(a_T|s)")
+    qhat_coef: float = Field(default=0.5, ge=0, description="weight of the Q_hat_T regression")
+    guide_prob: float = Field(
+        default=0.0, ge=0, le=1, description="start probability of acting on the teacher's advice"
+    )
+    advice_deadline_s: float = Field(default=30.0, gt=0, description="wait for a rollout's advice")
+    teacher_buffer: int = Field(default=20_000, ge=1, description="teacher-labelled states kept")
+    # Evaluation and checkpoints
+    eval_every: int = Field(default=500, ge=1, description="env steps between evaluations")
+    eval_episodes: int = Field(default=5, ge=1, description="episodes per evaluation")
+    eval_seed: int = Field(default=10_000, description="eval episodes use eval_seed + k")
+
+    @model_validator(mode="after")
+    def _check(self) -> TrainConfig:
+        if self.algo == "la-ppo" and self.teacher not in ("rule",):
+            raise ValueError(f"teacher: unknown teacher {self.teacher!r}; expected rule")
+        if self.rollout_steps < self.num_envs:
+            raise ValueError("rollout_steps must be >= num_envs")
+        return self
+
+    @property
+    def steps_per_env(self) -> int:
+        return max(self.rollout_steps // self.num_envs, 1)
+
+    @property
+    def batch_steps(self) -> int:
+        return self.steps_per_env * self.num_envs
+
+    @property
+    def iterations(self) -> int:
+        return max(-(-self.steps // self.batch_steps), 1)
+
+    @property
+    def teacher_steps(self) -> int:
+        return int(self.teacher_fraction * self.steps) if self.algo == "la-ppo" else 0
+
+    def sigma(self, step: int) -> float:
+        """KL bound at a step: sigma_start while the teacher guides, then widened linearly."""
+        t0, t1 = self.teacher_steps, max(int(self.relax_until * self.steps), self.teacher_steps + 1)
+        if step <= t0:
+            return self.sigma_start
+        frac = min((step - t0) / (t1 - t0), 1.0)
+        return self.sigma_start + frac * (self.sigma_end - self.sigma_start)
+
+    def clip(self, step: int) -> float:
+        return self.clip_range * max(1.0 - step / self.steps, 0.0)

@@ -1,0 +1,496 @@
+"""PPO with teacher guidance (LA-PPO) and its ablations: rollout, GAE, update, evaluate, save.
+
+Each iteration resets every env with a seed derived from (run seed, iteration, env) and reseeds
+torch and numpy the same way, so a run resumed from its last checkpoint gives the same numbers
+as one that was never interrupted. A rollout's last step is bootstrapped with V(s_T), so the
+reset at the iteration boundary is a time-limit truncation, not a termination.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import math
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch.distributions import Categorical
+
+from telldrive.driving import action_names, make_env, scene_from_env
+from telldrive.evaluation import run_episodes, summarize
+from telldrive.rl import losses
+from telldrive.rl.buffer import Rollout, TeacherBuffer, compute_gae, minibatches
+from telldrive.rl.checkpoint import ObservationSpec, load_checkpoint, save_checkpoint
+from telldrive.rl.config import TrainConfig
+from telldrive.rl.networks import StudentPolicy
+from telldrive.schemas import ACTIONS, Advice, Scene
+from telldrive.teachers import RuleTeacher, Teacher
+
+
+class SceneInfo(gym.Wrapper):
+    """Adds the Scene (JSON) of the state the policy acts on next to ``info["scene"]``."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.scenes = True
+
+    def set_scenes(self, enabled: bool) -> bool:
+        self.scenes = enabled
+        return enabled
+
+    def reset(self, **kwargs: Any) -> Any:
+        obs, info = self.env.reset(**kwargs)
+        if self.scenes:
+            info["scene"] = scene_from_env(self.env).model_dump_json()
+        return obs, info
+
+    def step(self, action: Any) -> Any:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if self.scenes:
+            info["scene"] = scene_from_env(self.env).model_dump_json()
+        return obs, reward, terminated, truncated, info
+
+
+def _env_fn(scenario: str, env_config: dict[str, Any]) -> Callable[[], gym.Env]:
+    def make() -> gym.Env:
+        torch.set_num_threads(1)
+        return SceneInfo(make_env(scenario, env_config))
+
+    return make
+
+
+def make_vector_env(cfg: TrainConfig) -> Any:
+    fns = [_env_fn(cfg.scenario, cfg.env_config) for _ in range(cfg.num_envs)]
+    mode = gym.vector.AutoresetMode.SAME_STEP
+    if cfg.num_envs == 1:
+        return gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)
+    return gym.vector.AsyncVectorEnv(fns, autoreset_mode=mode, context="fork")
+
+
+def derive_seed(*parts: int) -> int:
+    return int(np.random.SeedSequence(list(parts)).generate_state(1)[0])
+
+
+@dataclass
+class TrainState:
+    iteration: int = 0
+    global_step: int = 0
+    multiplier: float = 1.0
+    best_success: float = -1.0
+    teacher_requests: int = 0
+    teacher_misses: int = 0
+    last_eval_step: int = 0
+    last_success: float | None = None
+    elapsed_s: float = 0.0
+    learn_s: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class Trainer:
+    cfg: TrainConfig
+    out: Path
+    teacher: Teacher | None = None
+    progress: bool = True
+    state: TrainState = field(default_factory=TrainState)
+
+    def __post_init__(self) -> None:
+        self.out = Path(self.out)
+        torch.set_num_threads(1)  # tiny network: threads only add overhead
+        probe = make_env(self.cfg.scenario, self.cfg.env_config)
+        obs_space = probe.observation_space
+        assert obs_space.shape is not None
+        self.obs_shape: tuple[int, ...] = tuple(obs_space.shape)
+        self.names = action_names(probe)
+        probe.close()
+        self.obs_dim = int(np.prod(self.obs_shape))
+        self.spec = ObservationSpec(self.obs_shape, tuple(self.names))
+        # Column k of a teacher probability vector is env action k.
+        self._perm = [ACTIONS.index(n) for n in self.names]
+        torch.manual_seed(self.cfg.seed)
+        self.policy = StudentPolicy(
+            self.obs_dim, len(self.names), self.cfg.algo, self.cfg.hidden, self.cfg.heads
+        )
+        self.optimizer = torch.optim.Adam(
+            self.policy.parameters(), lr=self.cfg.learning_rate, eps=1e-5
+        )
+        self.teacher_data = TeacherBuffer(self.cfg.teacher_buffer, self.obs_dim, len(self.names))
+        self.state.multiplier = self.cfg.lagrange_init
+        if self.cfg.algo == "la-ppo" and self.teacher is None:
+            self.teacher = RuleTeacher()
+        self._stop = False
+        self._tb: Any = None
+
+    # -- persistence ---------------------------------------------------------------------
+
+    @classmethod
+    def resume(cls, out: Path, progress: bool = True, teacher: Teacher | None = None) -> Trainer:
+        policy, cfg, _, state, extra = load_checkpoint(Path(out) / "checkpoints" / "last")
+        trainer = cls(cfg, Path(out), teacher=teacher, progress=progress)
+        trainer.policy.load_state_dict(policy.state_dict())
+        trainer.state = TrainState(**state)
+        trainer._load_optimizer(extra)
+        if "teacher.obs" in extra:
+            trainer.teacher_data.load(
+                {
+                    "obs": extra["teacher.obs"].numpy(),
+                    "probs": extra["teacher.probs"].numpy(),
+                    "actions": extra["teacher.actions"].numpy(),
+                }
+            )
+        return trainer
+
+    def _optimizer_tensors(self) -> dict[str, torch.Tensor]:
+        out: dict[str, torch.Tensor] = {}
+        for i, p in enumerate(self.policy.parameters()):
+            st = self.optimizer.state.get(p)
+            if st:
+                out[f"optim.{i}.exp_avg"] = st["exp_avg"]
+                out[f"optim.{i}.exp_avg_sq"] = st["exp_avg_sq"]
+                out[f"optim.{i}.step"] = torch.as_tensor(st["step"], dtype=torch.float32).reshape(1)
+        return out
+
+    def _load_optimizer(self, extra: dict[str, torch.Tensor]) -> None:
+        for i, p in enumerate(self.policy.parameters()):
+            if f"optim.{i}.exp_avg" in extra:
+                self.optimizer.state[p] = {
+                    "step": extra[f"optim.{i}.step"].reshape(()).clone(),
+                    "exp_avg": extra[f"optim.{i}.exp_avg"].clone(),
+                    "exp_avg_sq": extra[f"optim.{i}.exp_avg_sq"].clone(),
+                }
+
+    def save(self, name: str) -> Path:
+        tensors = self._optimizer_tensors()
+        data = self.teacher_data.state()
+        if len(data["actions"]):
+            tensors.update({f"teacher.{k}": torch.as_tensor(v) for k, v in data.items()})
+        return save_checkpoint(
+            self.out / "checkpoints" / name,
+            self.policy,
+            self.cfg,
+            self.spec,
+            self.state.as_dict(),
+            tensors,
+        )
+
+    def _log(self, record: dict[str, Any]) -> None:
+        with (self.out / "log.jsonl").open("a") as f:
+            f.write(json.dumps(record) + "\n")
+        if self._tb is not None:
+            step = record["step"]
+            for k, v in record.items():
+                if isinstance(v, (int, float)) and k != "step" and math.isfinite(v):
+                    self._tb.add_scalar(f"{record['type']}/{k}", v, step)
+
+    # -- the loop ------------------------------------------------------------------------
+
+    def train(self, max_iterations: int | None = None) -> TrainState:
+        """Run to the end (or for at most ``max_iterations`` more iterations)."""
+        stop_at = self.cfg.iterations
+        if max_iterations is not None:
+            stop_at = min(stop_at, self.state.iteration + max_iterations)
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "config.json").write_text(self.cfg.model_dump_json(indent=2))
+        self._tb = _tensorboard(self.out / "tb")
+        previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        envs = make_vector_env(self.cfg)
+        bar = _bar(self.cfg.steps, self.state.global_step, self.progress)
+        try:
+            while self.state.iteration < stop_at and not self._stop:
+                t0 = time.perf_counter()
+                record = self._iteration(envs)
+                if record is None:  # interrupted mid-rollout: the last checkpoint stands
+                    break
+                self.state.elapsed_s += time.perf_counter() - t0
+                record["sps"] = self.state.global_step / max(self.state.elapsed_s, 1e-9)
+                record["learn_share"] = self.state.learn_s / max(self.state.elapsed_s, 1e-9)
+                self._log(record)
+                self._maybe_evaluate()
+                self.save("last")
+                bar.update(record["steps"])
+                bar.set_postfix(
+                    sps=f"{record['sps']:.0f}",
+                    success="-"
+                    if self.state.last_success is None
+                    else f"{self.state.last_success:.0%}",
+                )
+        finally:
+            bar.close()
+            envs.close()
+            if self._tb is not None:
+                self._tb.close()
+            for s, h in previous.items():
+                signal.signal(s, h)
+        return self.state
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        self._stop = True
+
+    def _iteration(self, envs: Any) -> dict[str, Any] | None:
+        cfg, st = self.cfg, self.state
+        it = st.iteration
+        torch.manual_seed(derive_seed(cfg.seed, it, 1))
+        rng = np.random.default_rng(derive_seed(cfg.seed, it, 2))
+        steps_left = cfg.steps - st.global_step
+        T = min(cfg.steps_per_env, max(-(-steps_left // cfg.num_envs), 1))
+        guided = cfg.algo == "la-ppo" and st.global_step < cfg.teacher_steps
+        envs.call("set_scenes", guided)
+        seeds = [derive_seed(cfg.seed, it, 3, i) % (2**31) for i in range(cfg.num_envs)]
+        obs, info = envs.reset(seed=seeds)
+        ro = Rollout.empty(T, cfg.num_envs, self.obs_shape)
+        scenes: list[list[str | None]] = []
+        advice_mask = np.zeros((T, cfg.num_envs), bool)
+        teacher_probs = np.zeros((T, cfg.num_envs, len(self.names)), np.float32)
+        ep_returns: list[float] = []
+        ep_success: list[float] = []
+        running = np.zeros(cfg.num_envs)
+        guide_p = cfg.guide_prob * max(1.0 - st.global_step / max(cfg.teacher_steps, 1), 0.0)
+        for t in range(T):
+            if self._stop:
+                return None
+            current: list[str | None] = (
+                _scene_column(info, cfg.num_envs) if guided else [None] * cfg.num_envs
+            )
+            scenes.append(current)
+            with torch.no_grad():
+                out = self.policy(torch.as_tensor(obs, dtype=torch.float32))
+                dist = Categorical(logits=out.logits)
+                action = dist.sample()
+            act = action.numpy().copy()
+            if guided and guide_p > 0:
+                self._label_step(t, current, advice_mask, teacher_probs)
+                for e in range(cfg.num_envs):
+                    if advice_mask[t, e] and rng.uniform() < guide_p:
+                        act[e] = int(np.argmax(teacher_probs[t, e]))
+                action = torch.as_tensor(act)
+            ro.obs[t], ro.actions[t] = obs, act
+            ro.logp[t] = dist.log_prob(action).numpy()
+            ro.values[t] = out.value.numpy()
+            obs, reward, terminated, truncated, info = envs.step(act)
+            reward = reward.astype(np.float32)
+            running += reward
+            done = terminated | truncated
+            if np.any(truncated):  # bootstrap time-limit truncations with V(final_obs)
+                final = np.stack([info["final_obs"][e] for e in np.flatnonzero(truncated)])
+                with torch.no_grad():
+                    v_final = self.policy(torch.as_tensor(final, dtype=torch.float32)).value
+                reward[truncated] += cfg.gamma * v_final.numpy() * (~terminated[truncated])
+            ro.rewards[t], ro.dones[t] = reward, done
+            for k in np.flatnonzero(done):
+                ep_returns.append(float(running[k]))
+                ep_success.append(float(info["final_info"]["success"][k]))
+                running[k] = 0.0
+        steps = T * cfg.num_envs
+        if guided and guide_p == 0:
+            self._label_rollout(scenes, advice_mask, teacher_probs)
+        if advice_mask.any():
+            idx = np.flatnonzero(advice_mask.reshape(-1))
+            self.teacher_data.add(
+                ro.obs.reshape(T * cfg.num_envs, -1)[idx],
+                teacher_probs.reshape(-1, len(self.names))[idx],
+                teacher_probs.reshape(-1, len(self.names))[idx].argmax(-1),
+            )
+        with torch.no_grad():
+            last_values = self.policy(torch.as_tensor(obs, dtype=torch.float32)).value.numpy()
+        adv, returns = compute_gae(
+            ro.rewards, ro.values, ro.dones, last_values, cfg.gamma, cfg.gae_lambda
+        )
+        t_learn = time.perf_counter()
+        metrics = self._update(ro, adv, returns, rng)
+        st.learn_s += time.perf_counter() - t_learn
+        st.global_step += steps
+        st.iteration += 1
+        return {
+            "type": "train",
+            "step": st.global_step,
+            "iteration": st.iteration,
+            "steps": steps,
+            "episodes": len(ep_returns),
+            "ep_return": float(np.mean(ep_returns)) if ep_returns else None,
+            "ep_success": float(np.mean(ep_success)) if ep_success else None,
+            "teacher_coverage": float(advice_mask.mean()) if guided else 0.0,
+            "teacher_misses": st.teacher_misses,
+            "guide_prob": guide_p,
+            "sigma": cfg.sigma(st.global_step),
+            "lagrange_multiplier": st.multiplier,
+            "clip_range": cfg.clip(st.global_step - steps),
+            **metrics,
+        }
+
+    # -- teacher -------------------------------------------------------------------------
+
+    def _advise(self, scenes: list[Scene]) -> list[Advice | None]:
+        """Advice for a batch within the deadline; a missing answer is None (masked out)."""
+        assert self.teacher is not None
+        self.state.teacher_requests += len(scenes)
+        pool = cf.ThreadPoolExecutor(max_workers=1)
+        try:
+            fut = pool.submit(self.teacher.advise, scenes)
+            result: list[Advice | None] = list(fut.result(timeout=self.cfg.advice_deadline_s))
+        except (cf.TimeoutError, Exception):
+            result = [None] * len(scenes)
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+        result = (result + [None] * len(scenes))[: len(scenes)]
+        self.state.teacher_misses += sum(r is None for r in result)
+        return result
+
+    def _fill(
+        self,
+        cells: list[tuple[int, int]],
+        advice: list[Advice | None],
+        mask: np.ndarray,
+        probs: np.ndarray,
+    ) -> None:
+        for (t, e), a in zip(cells, advice, strict=True):
+            if a is None:
+                continue
+            vec = np.asarray(a.probability_vector(), np.float32)[self._perm]
+            probs[t, e], mask[t, e] = vec, True
+
+    def _label_step(
+        self, t: int, column: list[str | None], mask: np.ndarray, probs: np.ndarray
+    ) -> None:
+        cells = [(t, e) for e, s in enumerate(column) if s is not None]
+        scenes = [Scene.model_validate_json(column[e] or "") for _, e in cells]
+        self._fill(cells, self._advise(scenes), mask, probs)
+
+    def _label_rollout(
+        self, scenes: list[list[str | None]], mask: np.ndarray, probs: np.ndarray
+    ) -> None:
+        cells = [(t, e) for t, col in enumerate(scenes) for e, s in enumerate(col) if s is not None]
+        batch = [Scene.model_validate_json(scenes[t][e] or "") for t, e in cells]
+        if batch:
+            self._fill(cells, self._advise(batch), mask, probs)
+
+    # -- update --------------------------------------------------------------------------
+
+    def _update(
+        self, ro: Rollout, adv: np.ndarray, returns: np.ndarray, rng: np.random.Generator
+    ) -> dict[str, float]:
+        cfg, st = self.cfg, self.state
+        clip = cfg.clip(st.global_step)
+        sigma = cfg.sigma(st.global_step)
+        use_teacher = cfg.algo == "la-ppo" and self.teacher_data.size > 0
+        sums: dict[str, float] = {}
+        n = 0
+        kl_values: list[float] = []
+        for _ in range(cfg.epochs):
+            for mb in minibatches(ro, adv, returns, cfg.batch_size, rng):
+                out = self.policy(mb.obs)
+                dist = Categorical(logits=out.logits)
+                new_logp = dist.log_prob(mb.actions)
+                a = mb.advantages
+                if a.numel() > 1:
+                    a = (a - a.mean()) / (a.std() + 1e-8)
+                pl = losses.ppo_policy_loss(new_logp, mb.logp, a, clip)
+                v_loss = losses.value_loss(out.value, mb.returns)
+                entropy = dist.entropy().mean()
+                loss = pl.pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
+                terms = {
+                    "pg_loss": pl.pg_loss.item(),
+                    "value_loss": v_loss.item(),
+                    "entropy": entropy.item(),
+                    "approx_kl": pl.approx_kl.item(),
+                    "clipfrac": pl.clipfrac.item(),
+                }
+                if out.teacher_q is not None:
+                    q_taken = out.teacher_q.gather(1, mb.actions[:, None]).squeeze(1)
+                    q_loss = losses.value_loss(q_taken, mb.returns)
+                    loss = loss + cfg.qhat_coef * q_loss
+                    terms["qhat_loss"] = q_loss.item()
+                if out.alpha_teacher is not None:
+                    terms["alpha_teacher"] = out.alpha_teacher.mean().item()
+                if use_teacher:
+                    t_obs, t_probs, t_act = self.teacher_data.sample(cfg.batch_size, rng)
+                    t_out = self.policy(t_obs)
+                    kl = losses.kl_to_teacher(t_out.logits, t_probs)
+                    assert t_out.teacher_logits is not None
+                    distill = losses.distillation_loss(t_out.teacher_logits, t_act)
+                    loss = loss + st.multiplier * kl + cfg.distill_coef * distill
+                    kl_values.append(kl.item())
+                    terms["kl_to_teacher"] = kl.item()
+                    terms["distill_loss"] = distill.item()
+                self.optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
+                self.optimizer.step()
+                for k, v in terms.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                n += 1
+        if kl_values:  # dual ascent once per update on the mean KL
+            st.multiplier = losses.lagrange_update(
+                st.multiplier, float(np.mean(kl_values)), sigma, cfg.lagrange_lr
+            )
+        metrics = {k: v / max(n, 1) for k, v in sums.items()}
+        var = float(np.var(returns))
+        metrics["explained_variance"] = (
+            float(1 - np.var(returns - ro.values) / var) if var > 1e-8 else 0.0
+        )
+        return metrics
+
+    # -- evaluation ----------------------------------------------------------------------
+
+    def _maybe_evaluate(self) -> None:
+        st, cfg = self.state, self.cfg
+        due = st.global_step - st.last_eval_step >= cfg.eval_every
+        if not (due or st.iteration >= cfg.iterations):
+            return
+        st.last_eval_step = st.global_step
+        summary = evaluate_policy(self.policy, cfg, cfg.eval_episodes, cfg.eval_seed)
+        st.last_success = summary["success_rate"]
+        self._log({"type": "eval", "step": st.global_step, **summary})
+        if summary["success_rate"] > st.best_success:
+            st.best_success = summary["success_rate"]
+            self.save("best")
+
+
+def policy_chooser(policy: StudentPolicy, deterministic: bool = True) -> Callable[[Any, Any], int]:
+    def choose(env: Any, scene: Any) -> int:
+        obs = env.unwrapped.observation_type.observe()
+        with torch.no_grad():
+            logits = policy(torch.as_tensor(obs, dtype=torch.float32)[None]).logits[0]
+        if deterministic:
+            return int(torch.argmax(logits))
+        return int(Categorical(logits=logits).sample())
+
+    return choose
+
+
+def evaluate_policy(
+    policy: StudentPolicy, cfg: TrainConfig, episodes: int, seed: int
+) -> dict[str, Any]:
+    results = list(
+        run_episodes(cfg.scenario, policy_chooser(policy), episodes, seed, cfg.env_config)
+    )
+    return summarize(cfg.scenario, cfg.algo, seed, results).as_dict()
+
+
+def _scene_column(info: dict[str, Any], n: int) -> list[str | None]:
+    if "scene" not in info:
+        return [None] * n
+    mask = info.get("_scene", np.ones(n, bool))
+    return [str(info["scene"][e]) if mask[e] else None for e in range(n)]
+
+
+def _bar(total: int, initial: int, enabled: bool) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="step", disable=not enabled, dynamic_ncols=True)
+
+
+def _tensorboard(path: Path) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is optional: the JSONL log has everything
+        return None
+    return SummaryWriter(str(path))

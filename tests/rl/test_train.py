@@ -1,0 +1,159 @@
+"""Tiny real training runs: train, evaluate, resume, interrupt; checkpoints refuse bad input."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from telldrive.cli import app
+from telldrive.rl import CheckpointError, TrainConfig, load_checkpoint
+from telldrive.rl.trainer import Trainer
+
+TINY = {
+    "steps": 60,
+    "num_envs": 1,
+    "rollout_steps": 30,
+    "batch_size": 16,
+    "epochs": 2,
+    "eval_every": 30,
+    "eval_episodes": 1,
+    "teacher_fraction": 0.5,
+    "env_config": {"duration": 8},
+}
+
+
+def records(run: Path) -> list[dict]:
+    return [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+
+
+def strip_timing(rs: list[dict]) -> list[dict]:
+    drop = {"sps", "learn_share", "decision_ms"}
+    return [{k: v for k, v in r.items() if k not in drop} for r in rs]
+
+
+@pytest.mark.parametrize("algo", ["la-ppo", "a-ppo", "v-ppo"])
+def test_smoke_train_eval_for_every_algo(algo: str, tmp_path: Path) -> None:
+    cfg = TrainConfig(scenario="intersection", algo=algo, seed=1, **TINY)  # type: ignore[arg-type]
+    state = Trainer(cfg, tmp_path, progress=False).train()
+    assert state.global_step == 60 and state.iteration == 2
+    rs = records(tmp_path)
+    train = [r for r in rs if r["type"] == "train"]
+    evals = [r for r in rs if r["type"] == "eval"]
+    assert len(train) == 2 and len(evals) == 2
+    for key in ("approx_kl", "clipfrac", "entropy", "value_loss", "explained_variance", "sps"):
+        assert key in train[-1]
+    if algo == "la-ppo":
+        assert train[0]["teacher_coverage"] == 1.0  # the rule teacher answers every state
+        assert "kl_to_teacher" in train[-1] and "lagrange_multiplier" in train[-1]
+    assert {"success_rate", "mean_return", "mean_speed", "decision_ms"} <= set(evals[-1])
+    policy, loaded_cfg, spec, _, _ = load_checkpoint(tmp_path / "checkpoints" / "last")
+    assert loaded_cfg == cfg and spec.shape == (10, 7)
+    result = CliRunner().invoke(
+        app,
+        [
+            "eval",
+            "--checkpoint",
+            str(tmp_path / "checkpoints" / "last"),
+            "--scenario",
+            "intersection",
+            "--episodes",
+            "1",
+            "--json",
+            "--no-progress",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)[0]["policy"] == algo
+
+
+def test_resumed_run_matches_uninterrupted_run(tmp_path: Path) -> None:
+    cfg = TrainConfig(scenario="intersection", algo="la-ppo", seed=3, **TINY)
+    full = Trainer(cfg, tmp_path / "full", progress=False)
+    full.train()
+    Trainer(cfg, tmp_path / "part", progress=False).train(max_iterations=1)
+    resumed = Trainer.resume(tmp_path / "part", progress=False)
+    assert resumed.state.iteration == 1
+    resumed.train()
+    a, b = strip_timing(records(tmp_path / "full")), strip_timing(records(tmp_path / "part"))
+    assert [r for r in a if r["type"] == "train"] == [r for r in b if r["type"] == "train"]
+    for (k, va), vb in zip(
+        full.policy.state_dict().items(), resumed.policy.state_dict().values(), strict=True
+    ):
+        assert torch.equal(va, vb), k
+
+
+def test_checkpoint_for_another_scenario_or_shape_is_refused(tmp_path: Path) -> None:
+    cfg = TrainConfig(scenario="intersection", algo="v-ppo", **{**TINY, "steps": 30})
+    Trainer(cfg, tmp_path, progress=False).train()
+    ckpt = tmp_path / "checkpoints" / "last"
+    with pytest.raises(CheckpointError, match="scenario 'intersection', not 'merge'"):
+        load_checkpoint(ckpt, scenario="merge")
+    with pytest.raises(CheckpointError, match="shape"):
+        load_checkpoint(ckpt, obs_shape=(5, 7))
+    (ckpt / "model.safetensors").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="unreadable weights"):
+        load_checkpoint(ckpt)
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_checkpoint(tmp_path / "nowhere")
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--algo", "dqn"], "--algo: unknown algo 'dqn'"),
+        (["--teacher", "oracle"], "--teacher: unknown teacher 'oracle'"),
+        (["--steps", "0"], "--steps must be >= 1"),
+        (["--resume", "/nonexistent-run"], "--resume: no checkpoint"),
+    ],
+)
+def test_train_bad_input(args: list[str], message: str) -> None:
+    result = CliRunner().invoke(app, ["train", "--scenario", "intersection", *args])
+    assert result.exit_code == 2
+    assert message in result.output and "Traceback" not in result.output
+
+
+def test_sigterm_leaves_a_loadable_checkpoint_and_an_intact_log(tmp_path: Path) -> None:
+    cmd = [
+        sys.executable,
+        "-m",
+        "telldrive.cli",
+        "train",
+        "--scenario",
+        "intersection",
+        "--algo",
+        "v-ppo",
+        "--steps",
+        "100000",
+        "--num-envs",
+        "1",
+        "--rollout-steps",
+        "30",
+        "--batch-size",
+        "16",
+        "--epochs",
+        "1",
+        "--eval-every",
+        "1000000",
+        "--no-progress",
+        "--out",
+        str(tmp_path),
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while not (tmp_path / "checkpoints" / "last" / "meta.json").exists():
+        assert time.time() < deadline and proc.poll() is None, (
+            proc.stderr.read() if proc.stderr else ""
+        )
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGTERM)
+    proc.wait(timeout=60)
+    load_checkpoint(tmp_path / "checkpoints" / "last")
+    rs = records(tmp_path)  # every line parses
+    assert rs and all(r["type"] in ("train", "eval") for r in rs)

@@ -1,0 +1,94 @@
+"""Settings from the environment, the library's client, and `telldrive memory seed`."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from typer.testing import CliRunner
+
+from services.memory.app import create_app
+from services.memory.settings import Settings
+from services.memory.store import MemoryStore
+from telldrive.cli import app as cli
+from telldrive.memory_client import AsyncMemoryClient, MemoryServiceError
+from telldrive.schemas import LessonCreate, MemoryCreate, SearchRequest
+
+from .conftest import DIM, TOKEN
+
+
+def test_settings_come_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("TELLDRIVE_MEMORY_DB_PATH", "/tmp/x.sqlite3")
+    monkeypatch.setenv("TELLDRIVE_MEMORY_CAPACITY", "0")
+    monkeypatch.setenv("TELLDRIVE_MEMORY_PORT", "9123")
+    monkeypatch.setenv("TELLDRIVE_API_TOKEN", "shared")
+    settings = Settings()
+    assert (settings.db_path, settings.capacity, settings.port) == ("/tmp/x.sqlite3", 0, 9123)
+    assert settings.api_token is not None and settings.api_token.get_secret_value() == "shared"
+    monkeypatch.setenv("TELLDRIVE_MEMORY_API_TOKEN", "own")
+    assert Settings().token_matches("own") and not Settings().token_matches("shared")
+
+
+def test_defaults_are_the_papers() -> None:
+    settings = Settings(_env_file=None)  # type: ignore[call-arg]
+    assert settings.capacity == 20 and settings.dedup_similarity == 0.99
+    assert settings.api_token is None and settings.token_matches(None)
+
+
+def test_async_client_round_trip(make_settings: Any) -> None:
+    app = create_app(make_settings(api_token=TOKEN))
+
+    async def main() -> None:
+        async with app.router.lifespan_context(app):
+            transport = httpx.ASGITransport(app=app)
+            async with AsyncMemoryClient("http://memory", TOKEN, transport=transport) as memory:
+                z = [1.0] + [0.0] * (DIM - 1)
+                written = await memory.add(
+                    MemoryCreate(scenario="merge", z=z, scene_text="t", action="cruise")
+                )
+                found = await memory.search("merge", z=z)
+                assert found.hits[0].memory.id == written.results[0].id
+                await memory.add_lesson(LessonCreate(scenario="merge", kind="prompt", text="x"))
+                assert [x.text for x in await memory.lessons("merge", active=True)] == ["x"]
+            async with AsyncMemoryClient("http://memory", "wrong", transport=transport) as bad:
+                with pytest.raises(MemoryServiceError) as err:
+                    await bad.add(
+                        MemoryCreate(scenario="merge", z=z, scene_text="t", action="cruise")
+                    )
+                assert err.value.status_code == 401
+                with pytest.raises(MemoryServiceError, match="expects 29"):
+                    await bad.search("merge", z=[1.0, 2.0])
+
+    asyncio.run(main())
+
+
+@pytest.mark.slow
+def test_seed_fills_an_empty_store_from_rule_teacher_episodes(tmp_path: Path) -> None:
+    db = tmp_path / "seed.sqlite3"
+    result = CliRunner().invoke(
+        cli,
+        ["memory", "seed", "--scenario", "merge", "--episodes", "1", "--max-steps", "3",
+         "--stride", "1", "--db", str(db)],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "merge: 1 episodes, 3 records sent" in result.output
+    store = MemoryStore(Settings(db_path=str(db))).open()
+    try:
+        page = store.list_memories("merge", 10, 0)
+        assert 1 <= page.total <= 3  # near-duplicate steps merge
+        assert {m.source for m in page.items} == {"seed"}
+        assert all(m.action in ("slow_down", "cruise", "speed_up", "turn_left", "turn_right")
+                   for m in page.items)  # fmt: skip
+        hits = store.search(SearchRequest(scenario="merge", z=page.items[0].z, k=1)).hits
+        assert hits[0].memory.id == page.items[0].id
+    finally:
+        store.close()
+
+
+def test_seed_needs_exactly_one_target() -> None:
+    result = CliRunner().invoke(cli, ["memory", "seed", "--episodes", "1"])
+    assert result.exit_code == 2
+    assert "give exactly one of --url" in result.output

@@ -1,0 +1,77 @@
+"""The telldrive command: bad input gets one line and a non-zero exit; eval prints numbers."""
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from telldrive.cli import app
+
+runner = CliRunner()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["eval", "--policy", "genius"], "--policy: unknown policy 'genius'"),
+        (["eval", "--episodes", "-3"], "--episodes must be >= 1"),
+        (["eval", "--scenario", "moon"], "--scenario: unknown scenario 'moon'"),
+        (["eval", "--env-config", "/nonexistent.json"], "cannot read env config"),
+        (["serve", "nonsense"], "unknown service 'nonsense'"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args: list[str], message: str) -> None:
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2
+    out = result.output.strip()
+    assert message in out
+    assert "Traceback" not in out
+    assert len(out.splitlines()) == 1
+
+
+def test_bad_env_config_key_is_named(tmp_path: Path) -> None:
+    f = tmp_path / "env.json"
+    f.write_text(json.dumps({"vehicles_count": 5, "colour": "red"}))
+    result = runner.invoke(app, ["eval", "--scenario", "highway", "--env-config", str(f)])
+    assert result.exit_code == 2
+    assert "unknown config key 'colour'" in result.output
+
+
+def test_malformed_json_is_rejected(tmp_path: Path) -> None:
+    f = tmp_path / "env.json"
+    f.write_text("{not json")
+    result = runner.invoke(app, ["eval", "--env-config", str(f)])
+    assert result.exit_code == 2 and "not valid JSON" in result.output
+
+
+def test_eval_json_reports_the_metrics(tmp_path: Path) -> None:
+    f = tmp_path / "env.json"
+    f.write_text(json.dumps({"duration": 3}))
+    result = runner.invoke(
+        app,
+        [
+            "eval",
+            "--policy",
+            "rule",
+            "--scenario",
+            "highway",
+            "--episodes",
+            "1",
+            "--json",
+            "--env-config",
+            str(f),
+            "--no-progress",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    (row,) = json.loads(result.output)
+    assert row["scenario"] == "highway" and row["episodes"] == 1
+    assert row["success_rate"] in (0.0, 1.0)
+    assert row["mean_speed"] > 0 and row["decision_ms"] > 0
+
+
+def test_help_explains_itself() -> None:
+    result = runner.invoke(app, ["--help"])
+    assert result.exit_code == 0
+    assert "intersection" in result.output and "eval" in result.output
