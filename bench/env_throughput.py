@@ -90,8 +90,12 @@ def measure(scenarios: list[str], steps: int, async_steps: int, rounds: int) -> 
         for env in envs.values():
             env.close()
         if async_steps:
-            for mode in MODES:
-                vector[scenario, mode].append(run_async(scenario, mode, async_steps, seed=7))
+            async_rounds = min(rounds, 2)
+            for r in range(async_rounds):
+                for mode in MODES:
+                    vector[scenario, mode].append(
+                        run_async(scenario, mode, async_steps // async_rounds, seed=7 + r)
+                    )
         print(
             scenario,
             {m: round(float(np.median(single[scenario, m])), 1) for m in MODES},
@@ -160,7 +164,8 @@ def report(args: argparse.Namespace, results: dict[str, Any], profiles: dict[str
         f"- Command: `{' '.join(['.venv/bin/python', *sys.argv])}`",
         f"- Single process: {args.steps} policy steps per scenario and variant, in "
         f"{args.rounds} interleaved rounds (median of the rounds); async: "
-        f"AsyncVectorEnv, 2 workers, {args.async_steps} vector steps (env steps/s, both "
+        f"AsyncVectorEnv, 2 workers, {args.async_steps} vector steps in "
+        f"{min(args.rounds, 2)} interleaved rounds (env steps/s, both "
         "workers together). Random actions from a seeded generator; the same scenario config "
         "(project defaults) for both variants, which differ only in `simulation`.",
         "",

@@ -28,6 +28,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--policies", default="rule,idm,random")
+    ap.add_argument("--simulation", default="fast", choices=["fast", "stock"])
     ap.add_argument("--out", default="bench/results/teachers.md")
     args = ap.parse_args()
     rows = []
@@ -35,7 +36,9 @@ def main() -> None:
     for scenario in args.scenarios.split(","):
         for policy in args.policies.split(","):
             t = time.time()
-            s = evaluate(scenario, policy, args.episodes, args.seed)
+            s = evaluate(
+                scenario, policy, args.episodes, args.seed, {"simulation": args.simulation}
+            )
             rows.append(s.as_dict())
             print(
                 f"{scenario}/{policy}: {s.success_rate:.0%} in {time.time() - t:.0f} s", flush=True

@@ -12,6 +12,8 @@ from typing import Any, NoReturn
 import typer
 
 from telldrive.cli_memory import memory_app
+from telldrive.cli_student import publish_cmd
+from telldrive.cli_teacher import teacher_app
 from telldrive.schemas import SCENARIOS
 
 app = typer.Typer(
@@ -27,6 +29,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.add_typer(memory_app, name="memory")
+app.command("publish")(publish_cmd)
+app.add_typer(teacher_app, name="teacher")
 
 SERVICES = ("memory", "teacher", "student", "trainer", "dashboard")
 

@@ -52,10 +52,20 @@ def _check(response: httpx.Response) -> httpx.Response:
     raise MemoryServiceError(str(message), response.status_code)
 
 
+def _top_level(model: Any) -> dict[str, Any]:
+    """JSON of a request without its own unset (None) fields; nested models stay whole.
+
+    ``exclude_none`` would also drop required-but-null fields inside a Scene
+    (``VehicleState.conflict``), which the service then rejects.
+    """
+    data: dict[str, Any] = model.model_dump(mode="json")
+    return {k: v for k, v in data.items() if getattr(model, k) is not None}
+
+
 def _records(records: MemoryCreate | Sequence[MemoryCreate]) -> Any:
     if isinstance(records, MemoryCreate):
-        return records.model_dump(mode="json", exclude_none=True)
-    return [r.model_dump(mode="json", exclude_none=True) for r in records]
+        return _top_level(records)
+    return [_top_level(r) for r in records]
 
 
 def _search(
@@ -72,7 +82,7 @@ def _search(
         k=k,
         min_similarity=min_similarity,
     )
-    return request.model_dump(mode="json", exclude_none=True)
+    return _top_level(request)
 
 
 def _lesson_update(

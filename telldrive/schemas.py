@@ -391,3 +391,102 @@ class LessonPublic(_Model):
     active: bool
     created_at: datetime
     updated_at: datetime
+
+
+# --- Teacher (services/teacher) ----------------------------------------------------------------
+
+MAX_ADVISE_BATCH = 1024  # scenes per POST /advise
+MAX_EPISODE_STEPS = 2000  # steps per POST /reflect
+
+
+class AdviseRequest(_Model):
+    """One scene or a batch: ``{"scene": ...}`` or ``{"scenes": [...]}``."""
+
+    scene: Scene | None = None
+    scenes: list[Scene] | None = Field(default=None, min_length=1, max_length=MAX_ADVISE_BATCH)
+
+    @model_validator(mode="after")
+    def _one_of(self) -> AdviseRequest:
+        if (self.scene is None) == (self.scenes is None):
+            raise ValueError("give exactly one of scene and scenes")
+        return self
+
+    @property
+    def batch(self) -> list[Scene]:
+        return [self.scene] if self.scene is not None else list(self.scenes or [])
+
+
+class AdviseResponse(_Model):
+    advice: list[Advice] = Field(description="one per scene, in order")
+
+
+class ReflectRequest(_Model):
+    """One driving episode for the Reflective Evaluator: s_t, a_t, r_t and infractions per step."""
+
+    scenario: ScenarioName
+    scenes: list[Scene] = Field(min_length=1, max_length=MAX_EPISODE_STEPS)
+    actions: list[ActionName] = Field(min_length=1, max_length=MAX_EPISODE_STEPS)
+    rewards: list[FiniteFloat] = Field(min_length=1, max_length=MAX_EPISODE_STEPS)
+    infractions: list[bool] = Field(
+        min_length=1, max_length=MAX_EPISODE_STEPS, description="crash or rule violation per step"
+    )
+    seed: Int64 | None = None
+    episode: Int64 | None = Field(default=None, ge=0)
+    beta: FiniteFloat | None = Field(default=None, gt=0.0, description="Omega's infraction weight")
+    delta: FiniteFloat | None = Field(default=None, gt=0.0, description="Omega flag threshold")
+
+    @model_validator(mode="after")
+    def _aligned(self) -> ReflectRequest:
+        n = len(self.scenes)
+        lengths = {len(self.actions), len(self.rewards), len(self.infractions)}
+        if lengths != {n}:
+            raise ValueError("scenes, actions, rewards and infractions must have the same length")
+        for i, s in enumerate(self.scenes):
+            if s.scenario != self.scenario:
+                raise ValueError(f"scenes[{i}].scenario is {s.scenario!r}, not {self.scenario!r}")
+        return self
+
+
+class Correction(_Model):
+    step: int = Field(ge=0, description="index into the episode")
+    action: ActionName = Field(description="what should have been done instead")
+    reason: str = Field(default="", max_length=MAX_MEMORY_TEXT)
+
+
+class Reflection(_Model):
+    """What f_LLM(Q_ref) returns: an analysis and {Delta Policy, Delta Prompt, Delta Constraint}."""
+
+    analysis: str = Field(min_length=1, max_length=MAX_MEMORY_TEXT)
+    delta_policy: str | None = Field(default=None, max_length=MAX_MEMORY_TEXT)
+    delta_prompt: str | None = Field(default=None, max_length=MAX_MEMORY_TEXT)
+    delta_constraint: str | None = Field(default=None, max_length=MAX_MEMORY_TEXT)
+    corrections: list[Correction] = Field(default_factory=list)
+
+
+class ReflectResponse(_Model):
+    flagged: bool = Field(description="max_t Omega(s_t, a_t) >= delta")
+    omega: list[float] = Field(description="Omega per step")
+    max_omega: float
+    delta: float
+    segment: list[int] | None = Field(default=None, description="[first, last] flagged step")
+    reflection: Reflection | None = None
+    source: AdviceSource | None = Field(default=None, description="who reflected (rule/llm/...)")
+    detail: str | None = None
+    lessons: list[LessonPublic] = Field(default_factory=list)
+    memory_ids: list[int] = Field(default_factory=list, description="corrected records written")
+    prompt_version: str | None = None
+
+
+class QueueRequest(_Model):
+    """An entry of the ``teacher:requests`` stream."""
+
+    request_id: str = Field(min_length=1, max_length=200)
+    scene: Scene
+
+
+class QueueResult(_Model):
+    """What a worker stores under a request id: the advice, or why there is none."""
+
+    request_id: str
+    advice: Advice | None = None
+    error: str | None = None

@@ -265,7 +265,29 @@ class RuleTeacher:
             pref = self._merge_speed_preference(scene)
         elif e.speed >= top - 0.5:
             pref["speed_up"] = 0.6  # nothing to gain
+        excess = self._cut_in_excess(scene)
+        if excess > 3.0:
+            # Passing much slower traffic close by in the next lane invites a cut-in.
+            pref["speed_up"] = min(pref["speed_up"], 0.2)
+        if excess > 8.0:
+            pref["cruise"] = min(pref["cruise"], 0.3)
+            pref["slow_down"] = max(pref["slow_down"], 0.6)
         return pref
+
+    @staticmethod
+    def _cut_in_excess(scene: Scene) -> float:
+        """How much faster [m/s] the ego is than the nearest slower leader in a next lane."""
+        v = scene.ego.speed
+        return max(
+            (
+                v - (g.speed_ahead or 0.0)
+                for g in scene.gaps
+                if g.relation in ("left", "right")
+                and g.gap_ahead is not None
+                and g.gap_ahead < (25.0 if v - (g.speed_ahead or 0.0) > 8.0 else 40.0)
+            ),
+            default=0.0,
+        )
 
     def _merge_speed_preference(self, scene: Scene) -> dict[ActionName, float]:
         """On the ramp: match the speed of main-road lane 1 and slot in beside a gap."""

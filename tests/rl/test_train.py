@@ -53,7 +53,7 @@ def test_smoke_train_eval_for_every_algo(algo: str, tmp_path: Path) -> None:
         assert train[0]["teacher_coverage"] == 1.0  # the rule teacher answers every state
         assert "kl_to_teacher" in train[-1] and "lagrange_multiplier" in train[-1]
     assert {"success_rate", "mean_return", "mean_speed", "decision_ms"} <= set(evals[-1])
-    policy, loaded_cfg, spec, _, _ = load_checkpoint(tmp_path / "checkpoints" / "last")
+    _, loaded_cfg, spec, _, _ = load_checkpoint(tmp_path / "checkpoints" / "last")
     assert loaded_cfg == cfg and spec.shape == (10, 7)
     result = CliRunner().invoke(
         app,

@@ -154,3 +154,22 @@ def test_far_conflict_is_approached_while_it_can_still_stop() -> None:
         target_speeds=[0.0, 4.5, 9.0],
     )
     assert RuleTeacher().advise_one(scene).action != "slow_down"
+
+
+def test_regression_no_speeding_past_a_slow_leader_in_the_next_lane() -> None:
+    # highway seed 59: passing at 30 m/s a 16.6 m/s vehicle 20 m ahead in the next lane ended in
+    # its cut-in. The teacher must not speed up past it.
+    scene = highway_scene(speed=25.0, target_speed=25.0)
+    left = {
+        "relation": "left",
+        "lane": "0>1:0",
+        "lane_id": 0,
+        "gap_ahead": 20.0,
+        "speed_ahead": 15.0,
+        "gap_behind": None,
+        "speed_behind": None,
+    }
+    data = scene.model_dump()
+    data["gaps"].append(left)
+    advice = RuleTeacher().advise_one(Scene.model_validate(data))
+    assert advice.action == "slow_down"

@@ -54,6 +54,15 @@ class LaneTable:
 
     def __init__(self, lanes: list[AbstractLane]) -> None:
         self.size = len(lanes)
+        self.lanes = lanes
+        # id(lane) -> column, for the lanes of the kinds computed here
+        self.col = {id(lane): i for i, lane in enumerate(lanes) if supported(lane)}
+        # upstream's on_lane(margin=1) bounds, evaluated as there (widths are constant here)
+        self.on_lateral = np.array(
+            [lane.width_at(0) / 2 + 1 if supported(lane) else np.nan for lane in lanes]
+        )
+        self.on_low = np.array([-lane.VEHICLE_LENGTH for lane in lanes], dtype=float)
+        self.on_high = np.array([lane.length + lane.VEHICLE_LENGTH for lane in lanes], dtype=float)
         st = [i for i, lane in enumerate(lanes) if type(lane) in (StraightLane, SineLane)]
         ci = [i for i, lane in enumerate(lanes) if type(lane) is CircularLane]
         self.other = [(i, lane) for i, lane in enumerate(lanes) if not supported(lane)]
@@ -97,6 +106,33 @@ class LaneTable:
             np.asarray(position, dtype=np.float64).reshape(1, 2),
             None if heading is None else np.array([heading], dtype=np.float64),
         )[0]
+
+    def coordinates_many(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``lane.local_coordinates`` of n points (n, 2) on every lane: s and lateral (n, lanes);
+        NaN on lanes of other kinds."""
+        n = points.shape[0]
+        s = np.full((n, self.size), np.nan)
+        r = np.full((n, self.size), np.nan)
+        pts = points[:, None, :]
+        if len(self.st_idx):
+            delta = pts - self.st_start
+            ss = np.vecdot(delta, self.st_dir)
+            rr = np.vecdot(delta, self.st_lat)
+            if len(self.sine):
+                k = self.sine
+                rr[:, k] = rr[:, k] - self.sine_amp * np.sin(
+                    self.sine_puls * ss[:, k] + self.sine_phase
+                )
+            s[:, self.st_idx] = ss
+            r[:, self.st_idx] = rr
+        if len(self.ci_idx):
+            delta = pts - self.ci_center
+            phi = np.arctan2(delta[..., 1], delta[..., 0])
+            phi = self.ci_phase0 + wrap_to_pi(phi - self.ci_phase0)
+            rad = np.sqrt(np.vecdot(delta, delta))
+            s[:, self.ci_idx] = self.ci_dir * (phi - self.ci_phase0) * self.ci_radius
+            r[:, self.ci_idx] = self.ci_dir * (self.ci_radius - rad)
+        return s, r
 
     def distances_many(
         self, positions: np.ndarray, headings: np.ndarray | None, skip_other: bool = False

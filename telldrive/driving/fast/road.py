@@ -78,22 +78,48 @@ def _positions(objects: list[Any]) -> np.ndarray:
 
 
 class _ActView:
-    """The road as the vehicles see it while they decide (positions do not move meanwhile)."""
+    """The road as the vehicles see it while they decide (positions do not move meanwhile).
 
-    def __init__(self, objects: list[Any]) -> None:
+    With the network's lane table: every object's coordinates on every lane in one pass, and
+    per lane the objects on it (upstream's ``on_lane(margin=1)``) sorted stably by s.
+    """
+
+    def __init__(self, objects: list[Any], table: LaneTable | None) -> None:
         self.objects = objects
         self.points = _positions(objects)
         self.index = {id(o): i for i, o in enumerate(objects)}
         self.searchable = np.fromiter(
             (not isinstance(o, Landmark) for o in objects), dtype=bool, count=len(objects)
         )
+        self.table = table if objects else None
         # lane index -> (object indices on the lane, sorted stably by s; their s values)
         self.lanes: dict[LaneIndex, tuple[list[int], list[float]]] = {}
         # id(lane) -> (lane, s, lateral) of every object (the lane is kept alive with its id)
         self._coords: dict[int, tuple[Any, np.ndarray, np.ndarray]] = {}
+        if self.table is not None:
+            t = self.table
+            s_all, r_all = t.coordinates_many(self.points)
+            on = (
+                self.searchable[:, None]
+                & (np.abs(r_all) <= t.on_lateral)
+                & (s_all >= t.on_low)
+                & (s_all < t.on_high)
+            )
+            order = np.argsort(np.where(on, s_all, np.inf), axis=0, kind="stable")
+            self.s_all, self.r_all = s_all, r_all
+            self._s_rows, self._r_rows = s_all.tolist(), r_all.tolist()
+            self._on_count = on.sum(axis=0).tolist()
+            self._order = order.T.tolist()
+            self._sorted = np.take_along_axis(s_all, order, axis=0).T.tolist()
+
+    def _column(self, lane: Any) -> int | None:
+        return None if self.table is None else self.table.col.get(id(lane))
 
     def coords(self, lane: Any) -> tuple[np.ndarray, np.ndarray]:
         """``lane.local_coordinates`` of every object, computed once per lane and round."""
+        col = self._column(lane)
+        if col is not None:
+            return self.s_all[:, col], self.r_all[:, col]
         entry = self._coords.get(id(lane))
         if entry is None:
             s_v, lat_v = geometry.local_coordinates(lane, self.points)
@@ -104,7 +130,13 @@ class _ActView:
     def local(self, lane: Any, obj: Any) -> tuple[Any, Any] | None:
         """``lane.local_coordinates(obj.position)`` from the round's arrays, if available."""
         i = self.index.get(id(obj))
-        if i is None or not geometry.supported(lane):
+        if i is None:
+            return None
+        if self.table is not None:
+            col = self.table.col.get(id(lane))
+            if col is not None:
+                return self._s_rows[i][col], self._r_rows[i][col]
+        if not geometry.supported(lane):
             return None
         s_v, lat_v = self.coords(lane)
         return s_v[i], lat_v[i]
@@ -112,16 +144,21 @@ class _ActView:
     def on_lane(self, lane_index: LaneIndex, lane: Any) -> tuple[list[int], list[float]]:
         entry = self.lanes.get(lane_index)
         if entry is None:
-            s_v, lat_v = self.coords(lane)
-            on = (
-                self.searchable
-                & (np.abs(lat_v) <= lane.width_at(0) / 2 + 1)
-                & (s_v >= -lane.VEHICLE_LENGTH)
-                & (s_v < lane.length + lane.VEHICLE_LENGTH)
-            )
-            idx = np.flatnonzero(on)
-            order = idx[np.argsort(s_v[idx], kind="stable")]
-            entry = (order.tolist(), s_v[order].tolist())
+            col = self._column(lane)
+            if col is not None:
+                k = self._on_count[col]
+                entry = (self._order[col][:k], self._sorted[col][:k])
+            else:
+                s_v, lat_v = self.coords(lane)
+                on = (
+                    self.searchable
+                    & (np.abs(lat_v) <= lane.width_at(0) / 2 + 1)
+                    & (s_v >= -lane.VEHICLE_LENGTH)
+                    & (s_v < lane.length + lane.VEHICLE_LENGTH)
+                )
+                idx = np.flatnonzero(on)
+                order = idx[np.argsort(s_v[idx], kind="stable")]
+                entry = (order.tolist(), s_v[order].tolist())
             self.lanes[lane_index] = entry
         return entry
 
@@ -133,7 +170,9 @@ class FastRoad(Road):
 
     def act(self) -> None:
         fast_vehicles.promote(self.vehicles)
-        self._act_view = _ActView(self.vehicles + self.objects)
+        network = self.network
+        table = network._lane_table()[0] if isinstance(network, FastRoadNetwork) else None
+        self._act_view = _ActView(self.vehicles + self.objects, table)
         try:
             super().act()
         finally:

@@ -1,0 +1,1 @@
+"""Routers of the student service: decisions, model management, health and metrics."""

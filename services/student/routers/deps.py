@@ -1,0 +1,57 @@
+"""Dependencies shared by the routers: the model set, the metrics, the bearer-token check.
+
+All ``async def``: FastAPI runs a plain ``def`` dependency in its thread pool, which cost about
+0.6 ms per /decide here (a thread hop per dependency) for functions that only read app.state.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request, status
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from services.student.metrics import StudentMetrics
+from services.student.serving import ModelSet
+from services.student.settings import Settings
+
+_bearer = HTTPBearer(auto_error=False, description="TELLDRIVE_API_TOKEN, when it is set")
+
+
+async def get_settings(request: Request) -> Settings:
+    settings: Settings = request.app.state.settings
+    return settings
+
+
+async def get_models(request: Request) -> ModelSet:
+    models: ModelSet = request.app.state.models
+    return models
+
+
+async def get_metrics(request: Request) -> StudentMetrics:
+    metrics: StudentMetrics = request.app.state.metrics
+    return metrics
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+ModelsDep = Annotated[ModelSet, Depends(get_models)]
+MetricsDep = Annotated[StudentMetrics, Depends(get_metrics)]
+
+
+async def require_token(
+    settings: SettingsDep,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> None:
+    """401 unless the request carries the configured bearer token (constant-time compare)."""
+    if settings.api_token is None:
+        return
+    presented = credentials.credentials if credentials is not None else None
+    if not settings.token_matches(presented):
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            "missing or wrong bearer token",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+
+
+AUTH = [Depends(require_token)]

@@ -1,0 +1,1 @@
+"""The teacher service: Decision Engine, LLM backends, Reflective Evaluator, queue worker."""

@@ -1,0 +1,100 @@
+"""The teacher service: ``create_app(settings)``; clients and queue workers open in the lifespan.
+
+Backends: ``rule`` (the offline expert) or ``openai`` (any OpenAI-compatible endpoint). With
+``redis_url`` and ``queue_workers > 0`` the service also consumes ``teacher:requests``; the
+``telldrive teacher worker`` command runs the same consumers without HTTP.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+
+from services.teacher import errors
+from services.teacher.backends import OpenAIBackend
+from services.teacher.engine import TeacherEngine
+from services.teacher.metrics import TeacherMetrics
+from services.teacher.routers import advice, ops
+from services.teacher.settings import Settings
+from services.teacher.worker import consumer_name, run_workers
+from telldrive.memory_client import AsyncMemoryClient
+
+DESCRIPTION = """\
+The **LLM Teacher** of TeLL-Drive (Algorithm 1): TTCP risks, memory retrieval and lessons in a
+chain-of-thought prompt, an OpenAI-compatible LLM or the rule-based expert as backend, and the
+Reflective Evaluator. `POST /reflect` requires `Authorization: Bearer <token>` when
+`TELLDRIVE_API_TOKEN` is set.
+"""
+
+
+@asynccontextmanager
+async def open_engine(
+    settings: Settings, metrics: TeacherMetrics, llm_transport: Any = None
+) -> AsyncIterator[TeacherEngine]:
+    """The engine with its clients (memory, LLM), closed on exit."""
+    memory = None
+    if settings.memory_url:
+        token = settings.memory_token or settings.api_token
+        memory = AsyncMemoryClient(
+            settings.memory_url,
+            token.get_secret_value() if token else None,
+            timeout=settings.memory_timeout_s,
+        )
+    llm = OpenAIBackend(settings, llm_transport) if settings.backend == "openai" else None
+    try:
+        yield TeacherEngine(settings, metrics, memory, llm)
+    finally:
+        if llm is not None:
+            await llm.aclose()
+        if memory is not None:
+            await memory.aclose()
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        async with open_engine(settings, app.state.metrics) as engine:
+            app.state.engine = engine
+            stop = asyncio.Event()
+            task = None
+            redis = None
+            if settings.redis_url and settings.queue_workers > 0:
+                import redis.asyncio as aioredis
+
+                redis = aioredis.from_url(settings.redis_url)
+                n = settings.queue_workers
+                app.state.worker_names = [
+                    consumer_name(settings.consumer_prefix, i) for i in range(n)
+                ]
+                task = asyncio.create_task(run_workers(engine, redis, n, stop))
+            try:
+                yield
+            finally:
+                stop.set()
+                if task is not None:
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await task
+                if redis is not None:
+                    await redis.aclose()
+
+    app = FastAPI(
+        title="TeLL-Drive teacher",
+        version="1",
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        max_body_size=settings.max_body_bytes,
+    )
+    app.state.settings = settings
+    app.state.metrics = TeacherMetrics()
+    app.state.worker_names = []
+    errors.install(app)
+    app.include_router(advice.router)
+    app.include_router(ops.router)
+    return app

@@ -1,0 +1,169 @@
+"""The Decision Engine (Algorithm 1): risks, retrieval, prompt, CoT through a backend, decision.
+
+With the ``rule`` backend the expert teacher answers directly (the offline default). With
+``openai`` every scene goes: prompt (TTCP risks from the Scene, the 3 most similar memories as
+few-shots, the active lessons) -> cache -> LLM -> parser -> one repair request -> rule fallback.
+Whatever goes wrong, a scene ends with an Advice over its available actions.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from dataclasses import dataclass
+
+from services.teacher.backends import BackendError, FallbackCause, Message, OpenAIBackend
+from services.teacher.cache import AdviceCache, scene_key
+from services.teacher.metrics import TeacherMetrics
+from services.teacher.parse import Decision, parse_decision
+from services.teacher.prompt import build_messages, load_templates, repair_message
+from services.teacher.settings import Settings
+from telldrive.driving.scene import scene_features
+from telldrive.memory_client import AsyncMemoryClient, MemoryServiceError
+from telldrive.schemas import Advice, LessonPublic, MemoryPublic, ScenarioName, Scene
+from telldrive.teachers.rule import RuleTeacher
+
+log = logging.getLogger("telldrive.teacher")
+
+
+@dataclass
+class _Lessons:
+    at: float
+    items: list[LessonPublic]
+
+
+class TeacherEngine:
+    def __init__(
+        self,
+        settings: Settings,
+        metrics: TeacherMetrics,
+        memory: AsyncMemoryClient | None = None,
+        llm: OpenAIBackend | None = None,
+    ) -> None:
+        self.settings = settings
+        self.metrics = metrics
+        self.memory = memory
+        self.llm = llm
+        self.templates = load_templates(settings.prompt_version)
+        self.rule = RuleTeacher()
+        self.cache = AdviceCache(settings.cache_size)
+        self._lessons: dict[ScenarioName, _Lessons] = {}
+
+    @property
+    def prompt_version(self) -> str:
+        return self.templates.version
+
+    # -- retrieval ---------------------------------------------------------------------
+
+    async def lessons(self, scenario: ScenarioName) -> list[LessonPublic]:
+        """Active lessons of a scenario, cached for ``lessons_ttl_s``."""
+        if self.memory is None:
+            return []
+        cached = self._lessons.get(scenario)
+        now = time.monotonic()
+        if cached is not None and now - cached.at < self.settings.lessons_ttl_s:
+            return cached.items
+        try:
+            items = await self.memory.lessons(scenario=scenario, active=True)
+        except MemoryServiceError as exc:
+            self.metrics.retrieval_errors.inc()
+            log.warning("lessons unavailable: %s", exc)
+            return cached.items if cached is not None else []
+        self._lessons[scenario] = _Lessons(now, items)
+        return items
+
+    def forget_lessons(self, scenario: ScenarioName) -> None:
+        """After a reflection: the next prompt reads the new lessons."""
+        self._lessons.pop(scenario, None)
+        self.cache.clear()
+
+    async def memories(self, scene: Scene) -> list[MemoryPublic]:
+        if self.memory is None or self.settings.k_memories == 0:
+            return []
+        try:
+            # By z, not by scene: MemoryClient drops null fields (Conflict.conflict) of a Scene.
+            z = scene_features(scene).tolist()
+            found = await self.memory.search(scene.scenario, z=z, k=self.settings.k_memories)
+        except MemoryServiceError as exc:
+            self.metrics.retrieval_errors.inc()
+            log.warning("memory search failed: %s", exc)
+            return []
+        return [h.memory for h in found.hits]
+
+    async def messages(self, scene: Scene) -> list[Message]:
+        """The full prompt P_t for a scene."""
+        t0 = time.perf_counter()
+        memories, lessons = await asyncio.gather(self.memories(scene), self.lessons(scene.scenario))
+        messages = build_messages(self.templates, scene, memories, lessons)
+        self.metrics.prompt_seconds.observe(time.perf_counter() - t0)
+        return messages
+
+    # -- advice ------------------------------------------------------------------------
+
+    async def advise(self, scenes: list[Scene]) -> list[Advice]:
+        return list(await asyncio.gather(*(self.advise_one(s) for s in scenes)))
+
+    async def advise_one(self, scene: Scene) -> Advice:
+        t0 = time.perf_counter()
+        if self.llm is None:
+            if self.settings.retrieve_for_rule:
+                await self.messages(scene)
+            advice = self.rule.advise_one(scene)
+        else:
+            advice = await self._advise_llm(scene, self.llm, t0)
+        advice = advice.model_copy(update={"latency_ms": (time.perf_counter() - t0) * 1000.0})
+        self.metrics.advice.labels(source=advice.source).inc()
+        self.metrics.advise_seconds.observe(advice.latency_ms / 1000.0)
+        return advice
+
+    async def _advise_llm(self, scene: Scene, llm: OpenAIBackend, t0: float) -> Advice:
+        messages = await self.messages(scene)
+        key = scene_key(
+            scene,
+            self.prompt_version,
+            self.settings.openai_model,
+            self.settings.cache_quantum,
+            extra=messages[-1]["content"].split("## Lessons and constraints")[-1],
+        )
+        if (hit := self.cache.get(key)) is not None:
+            return hit.model_copy(update={"source": "cache"})
+        try:
+            reply = await llm.chat(messages)
+            decision = parse_decision(reply, scene.available_actions)
+            if not isinstance(decision, Decision):
+                self.metrics.parse_stage.labels(stage="repair").inc()
+                retry = [*messages, {"role": "assistant", "content": reply}]
+                retry.append(repair_message(self.templates, scene, decision.reason))
+                repaired = await llm.chat(retry)
+                second = parse_decision(repaired, scene.available_actions)
+                if not isinstance(second, Decision):
+                    raise BackendError(
+                        "unparseable", f"{decision.reason}; after repair: {second.reason}"
+                    )
+                decision, reply = second, f"{reply}\n\n[repair] {repaired}"
+        except BackendError as exc:
+            return self.fallback(scene, exc.cause, exc.message)
+        self.metrics.parse_stage.labels(stage=decision.stage).inc()
+        advice = Advice(
+            action=decision.action,
+            probabilities=decision.probabilities,
+            reasoning=reply.strip(),
+            source="llm",
+            latency_ms=(time.perf_counter() - t0) * 1000.0,
+            prompt_version=self.prompt_version,
+        )
+        self.cache.put(key, advice)
+        return advice
+
+    def fallback(self, scene: Scene, cause: FallbackCause, message: str) -> Advice:
+        """The rule teacher's advice, marked as a fallback with its cause."""
+        self.metrics.fallbacks.labels(cause=cause).inc()
+        advice = self.rule.advise_one(scene)
+        return advice.model_copy(
+            update={
+                "source": "fallback",
+                "detail": f"{cause}: {message}"[:2000],
+                "prompt_version": self.prompt_version,
+            }
+        )

@@ -1,0 +1,57 @@
+"""Prometheus metrics of one app instance (own registry: several apps can live in one process)."""
+
+from __future__ import annotations
+
+from prometheus_client import CollectorRegistry, Counter, Histogram
+
+LATENCY_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.05, 0.1, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0)
+
+
+class TeacherMetrics:
+    def __init__(self) -> None:
+        self.registry = r = CollectorRegistry()
+        self.advice = Counter(
+            "telldrive_teacher_advice", "advices given, by source", ["source"], registry=r
+        )
+        self.fallbacks = Counter(
+            "telldrive_teacher_fallbacks",
+            "advices that fell back to the rule teacher, by cause",
+            ["cause"],
+            registry=r,
+        )
+        self.parse_stage = Counter(
+            "telldrive_teacher_parse_stage",
+            "LLM replies decoded, by parser stage (json, delimiter, name, repair)",
+            ["stage"],
+            registry=r,
+        )
+        self.advise_seconds = Histogram(
+            "telldrive_teacher_advise_seconds",
+            "time to advise on one scene",
+            buckets=LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.prompt_seconds = Histogram(
+            "telldrive_teacher_prompt_seconds",
+            "prompt building including retrieval",
+            buckets=LATENCY_BUCKETS,
+            registry=r,
+        )
+        self.retrieval_errors = Counter(
+            "telldrive_teacher_retrieval_errors",
+            "memory service lookups that failed (the prompt went without them)",
+            registry=r,
+        )
+        self.reflections = Counter(
+            "telldrive_teacher_reflections",
+            "episodes reviewed, by outcome (flagged, clean)",
+            ["outcome"],
+            registry=r,
+        )
+        self.queue = Counter(
+            "telldrive_teacher_queue_entries",
+            "queue entries handled, by outcome (answered, duplicate, reclaimed, dead_letter, "
+            "invalid)",
+            ["outcome"],
+            registry=r,
+        )

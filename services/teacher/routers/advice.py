@@ -1,0 +1,42 @@
+"""POST /advise, POST /prompt, POST /reflect."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, status
+
+from services.teacher.reflection import ReflectionUnavailable, reflect
+from services.teacher.routers.deps import AUTH, EngineDep
+from telldrive.schemas import (
+    AdviseRequest,
+    AdviseResponse,
+    ReflectRequest,
+    ReflectResponse,
+    Scene,
+)
+
+router = APIRouter(tags=["teacher"])
+
+
+@router.post("/advise", summary="Advice for one scene or a batch (one Advice per scene, in order)")
+async def advise(body: AdviseRequest, engine: EngineDep) -> AdviseResponse:
+    return AdviseResponse(advice=await engine.advise(body.batch))
+
+
+@router.post("/prompt", summary="The chat messages the LLM would get for a scene (no LLM call)")
+async def prompt(scene: Scene, engine: EngineDep) -> dict[str, Any]:
+    return {"prompt_version": engine.prompt_version, "messages": await engine.messages(scene)}
+
+
+@router.post(
+    "/reflect",
+    dependencies=AUTH,
+    responses={401: {"description": "missing or wrong bearer token"}, 503: {}},
+    summary="Review an episode: Omega per step; flagged segments become lessons and memories",
+)
+async def reflect_episode(body: ReflectRequest, engine: EngineDep) -> ReflectResponse:
+    try:
+        return await reflect(engine, body)
+    except ReflectionUnavailable as exc:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc)) from exc

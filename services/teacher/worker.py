@@ -1,0 +1,195 @@
+"""Queue worker: ``teacher:requests`` (Redis Stream, consumer group) -> advice under request id.
+
+Each consumer loops: reclaim entries that a dead consumer left pending (XAUTOCLAIM), read its
+own pending entries once at start (id ``0``), then new ones (``>``). For every entry it stores
+the result with SET NX under the request id and XACKs only after that, so a crash between read
+and ack redelivers the entry, and a redelivered entry whose result exists is just acked
+(idempotent on request id). An entry delivered ``max_deliveries`` times goes to the dead-letter
+stream with an error result, so a client waiting on it gets an answer instead of a timeout.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+import socket
+import time
+from typing import Any
+
+from pydantic import ValidationError
+
+from services.teacher.engine import TeacherEngine
+from telldrive import queues
+from telldrive.schemas import QueueRequest, QueueResult
+
+log = logging.getLogger("telldrive.teacher.worker")
+
+
+def consumer_name(prefix: str, index: int) -> str:
+    return f"{prefix or socket.gethostname() + '-' + str(os.getpid())}-{index}"
+
+
+async def ensure_group(redis: Any) -> None:
+    from redis.exceptions import ResponseError
+
+    try:
+        await redis.xgroup_create(queues.REQUESTS, queues.GROUP, id="0", mkstream=True)
+    except ResponseError as exc:
+        if "BUSYGROUP" not in str(exc):
+            raise
+
+
+class Worker:
+    """One consumer of the group; run several side by side (in one process or many)."""
+
+    def __init__(self, engine: TeacherEngine, redis: Any, name: str) -> None:
+        self.engine = engine
+        self.redis = redis
+        self.name = name
+        self.settings = engine.settings
+        self.metrics = engine.metrics
+        self._pending_done = False
+        self._next_claim = 0.0
+
+    async def run(self, stop: asyncio.Event | None = None) -> None:
+        await ensure_group(self.redis)
+        stop = stop or asyncio.Event()
+        while not stop.is_set():
+            try:
+                await self.step()
+            except asyncio.CancelledError:
+                raise
+            except Exception:  # Redis restarting, say: the entries stay pending; retry
+                log.exception("worker %s: step failed; retrying", self.name)
+                await asyncio.sleep(0.5)
+
+    async def step(self) -> int:
+        """Reclaim, then read and handle one batch; returns the entries handled."""
+        s = self.settings
+        claimed: list[queues.Entry] = []
+        now = time.monotonic()
+        if now >= self._next_claim:  # nothing can be claimable sooner than claim_idle_ms / 2
+            self._next_claim = now + min(max(s.claim_idle_ms / 2000, 0.05), 5.0)
+            raw = await self.redis.xautoclaim(
+                queues.REQUESTS,
+                queues.GROUP,
+                self.name,
+                s.claim_idle_ms,
+                start_id="0-0",
+                count=s.batch_size,
+            )
+            claimed = queues.entries(raw[1])
+            if len(claimed) == s.batch_size:
+                self._next_claim = now  # more may be waiting
+        if claimed:
+            self.metrics.queue.labels(outcome="reclaimed").inc(len(claimed))
+            await self.handle(claimed, redelivered=True)
+        if not self._pending_done:  # a restarted consumer reads its own pending entries first
+            got = await self.redis.xreadgroup(
+                queues.GROUP, self.name, {queues.REQUESTS: "0"}, count=s.batch_size
+            )
+            own = queues.entries(got[0][1]) if got else []
+            if not own:
+                self._pending_done = True
+            else:
+                await self.handle(own, redelivered=True)
+                return len(claimed) + len(own)
+        got = await self.redis.xreadgroup(
+            queues.GROUP, self.name, {queues.REQUESTS: ">"}, count=s.batch_size, block=s.block_ms
+        )
+        fresh = queues.entries(got[0][1]) if got else []
+        if fresh:
+            await self.handle(fresh, redelivered=False)
+        return len(claimed) + len(fresh)
+
+    async def _deliveries(self, entry_ids: list[str]) -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for entry_id in entry_ids:
+            rows = await self.redis.xpending_range(
+                queues.REQUESTS, queues.GROUP, min=entry_id, max=entry_id, count=1
+            )
+            counts[entry_id] = int(rows[0]["times_delivered"]) if rows else 0
+        return counts
+
+    async def handle(self, entries: list[queues.Entry], redelivered: bool) -> None:
+        s = self.settings
+        deliveries = await self._deliveries([e.entry_id for e in entries]) if redelivered else {}
+        requests: list[tuple[queues.Entry, QueueRequest]] = []
+        done: list[str] = []
+        pipe = self.redis.pipeline(transaction=False)
+        for e in entries:
+            try:
+                req = queues.decode_request(e.body)
+            except ValidationError as exc:
+                self.metrics.queue.labels(outcome="invalid").inc()
+                await self._dead_letter(e, f"invalid request: {exc.errors()[:1]}", None)
+                done.append(e.entry_id)
+                continue
+            if deliveries.get(e.entry_id, 0) > s.max_deliveries:
+                self.metrics.queue.labels(outcome="dead_letter").inc()
+                await self._dead_letter(
+                    e, f"delivered {deliveries[e.entry_id]} times", req.request_id
+                )
+                done.append(e.entry_id)
+                continue
+            requests.append((e, req))
+        if redelivered and requests:  # idempotent: a stored result means it was answered
+            exists = await self.redis.mget([queues.result_key(r.request_id) for _, r in requests])
+            for (e, _), value in zip(list(requests), exists, strict=True):
+                if value is not None:
+                    self.metrics.queue.labels(outcome="duplicate").inc()
+                    done.append(e.entry_id)
+            requests = [(e, r) for (e, r), v in zip(requests, exists, strict=True) if v is None]
+        advice = await self.engine.advise([r.scene for _, r in requests])
+        for (e, r), a in zip(requests, advice, strict=True):
+            result = QueueResult(request_id=r.request_id, advice=a)
+            pipe.set(
+                queues.result_key(r.request_id),
+                result.model_dump_json(),
+                nx=True,
+                ex=s.result_ttl_s,
+            )
+            done.append(e.entry_id)
+        stored = await pipe.execute() if requests else []
+        answered = sum(bool(x) for x in stored)
+        self.metrics.queue.labels(outcome="answered").inc(answered)
+        if len(stored) - answered:
+            self.metrics.queue.labels(outcome="duplicate").inc(len(stored) - answered)
+        if done:  # only now: every result above is stored
+            await self.redis.xack(queues.REQUESTS, queues.GROUP, *done)
+
+    async def _dead_letter(self, e: queues.Entry, why: str, request_id: str | None) -> None:
+        body = e.body if isinstance(e.body, str) else e.body.decode(errors="replace")
+        await self.redis.xadd(
+            queues.DEAD_LETTER,
+            {"entry_id": e.entry_id, "reason": why, queues.FIELD: body},
+            maxlen=queues.STREAM_MAXLEN,
+            approximate=True,
+        )
+        if request_id is not None:
+            result = QueueResult(request_id=request_id, error=f"dead-lettered: {why}")
+            await self.redis.set(
+                queues.result_key(request_id),
+                result.model_dump_json(),
+                nx=True,
+                ex=self.settings.result_ttl_s,
+            )
+
+
+async def run_workers(engine: TeacherEngine, redis: Any, n: int, stop: asyncio.Event) -> None:
+    """``n`` consumers side by side until ``stop`` is set."""
+    prefix = engine.settings.consumer_prefix
+    workers = [Worker(engine, redis, consumer_name(prefix, i)) for i in range(n)]
+    tasks = [asyncio.create_task(w.run(stop)) for w in workers]
+    try:
+        await stop.wait()
+        # Let each consumer finish the batch in hand (store, then ack); cancel only stragglers.
+        await asyncio.wait(tasks, timeout=engine.settings.shutdown_grace_s)
+    finally:
+        for t in tasks:
+            t.cancel()
+        for t in tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t

@@ -1,0 +1,54 @@
+"""``telldrive publish CHECKPOINT --scenario S``: put a checkpoint into the model registry.
+
+The checkpoint is validated (it loads, it is for that scenario), copied to the scenario's next
+version and the scenario's CURRENT pointer is replaced atomically; with ``--redis-url`` the
+running students are told at once (else they pick it up on ``POST /models/reload``).
+"""
+
+from __future__ import annotations
+
+import os
+
+import typer
+
+from telldrive.schemas import SCENARIOS
+
+#: Same variables as the student service reads, so both sides agree by default.
+REGISTRY_ENV = "TELLDRIVE_STUDENT_REGISTRY"
+REDIS_ENV = "TELLDRIVE_STUDENT_REDIS_URL"
+
+
+def publish_cmd(
+    checkpoint: str = typer.Argument(..., help="checkpoint directory (model.safetensors + meta)"),
+    scenario: str = typer.Option(..., "--scenario", help="intersection, merge or highway"),
+    registry_dir: str | None = typer.Option(
+        None, "--registry", help=f"registry directory (default: ${REGISTRY_ENV} or ./models)"
+    ),
+    redis_url: str | None = typer.Option(
+        None, "--redis-url", help=f"announce on Redis (default: ${REDIS_ENV}, if set)"
+    ),
+) -> None:
+    """Publish a checkpoint as the scenario's next model version (students hot-reload it)."""
+    from telldrive import registry
+
+    def fail(message: str) -> None:
+        typer.echo(f"error: {message}", err=True)
+        raise typer.Exit(2)
+
+    if scenario not in SCENARIOS:
+        fail(f"--scenario: unknown scenario {scenario!r}; expected one of {', '.join(SCENARIOS)}")
+    root = registry_dir or os.environ.get(REGISTRY_ENV) or "models"
+    url = redis_url or os.environ.get(REDIS_ENV) or None
+    try:
+        pointer = registry.publish(checkpoint, root, scenario, redis_url=url)
+    except registry.AnnounceError as exc:
+        typer.echo(f"warning: {exc}", err=True)
+        pointer = exc.pointer
+    except registry.RegistryError as exc:
+        fail(str(exc))
+        return
+    previous = f" (was v{pointer.previous})" if pointer.previous is not None else ""
+    typer.echo(
+        f"published {scenario} v{pointer.version}{previous} in "
+        f"{registry.version_dir(root, scenario, pointer.version)}"
+    )

@@ -1,0 +1,280 @@
+"""The model registry: versioned checkpoints per scenario and an atomically replaced pointer.
+
+Layout::
+
+    <root>/<scenario>/v1/            a copy of a checkpoint (model.safetensors, meta.json)
+    <root>/<scenario>/v1/golden.json the policy's output on ``golden_observation`` at publish
+    <root>/<scenario>/CURRENT        {"version": 2, "history": [1], ...}: what to serve
+
+A version directory is written under a temporary name and renamed into place, so a reader sees
+a whole checkpoint or none. The pointer is replaced with write-temp + ``os.replace`` under a
+lock file, so concurrent publishers never lose each other's update. ``history`` holds the
+versions served before, most recent last: ``rollback`` pops it. With a Redis URL, each change is
+announced on ``CHANNEL`` as JSON ``{"scenario", "version", "event"}``; the student service
+reloads on it.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import re
+import shutil
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from telldrive.schemas import SCENARIOS
+
+FORMAT = "telldrive-registry/1"
+POINTER = "CURRENT"
+GOLDEN = "golden.json"
+#: The Redis pub/sub channel that announces a changed pointer.
+CHANNEL = "telldrive:models"
+_VERSION = re.compile(r"^v([1-9][0-9]*)$")
+CHECKPOINT_FILES = ("model.safetensors", "meta.json")
+
+Event = Literal["publish", "rollback", "set"]
+
+
+class RegistryError(ValueError):
+    """A registry operation that cannot be done; the message says why."""
+
+
+class AnnounceError(RegistryError):
+    """The pointer changed, but the Redis announcement failed (subscribers reload later)."""
+
+    def __init__(self, message: str, pointer: Pointer) -> None:
+        super().__init__(message)
+        self.pointer = pointer
+
+
+@dataclass(frozen=True)
+class Pointer:
+    scenario: str
+    version: int
+    history: tuple[int, ...]  # versions served before, most recent last
+    updated_at: str
+
+    @property
+    def previous(self) -> int | None:
+        return self.history[-1] if self.history else None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT,
+            "scenario": self.scenario,
+            "version": self.version,
+            "history": list(self.history),
+            "updated_at": self.updated_at,
+        }
+
+
+def _check_scenario(scenario: str) -> None:
+    if scenario not in SCENARIOS:
+        raise RegistryError(
+            f"unknown scenario {scenario!r}; expected one of {', '.join(SCENARIOS)}"
+        )
+
+
+def version_dir(root: Path | str, scenario: str, version: int) -> Path:
+    return Path(root) / scenario / f"v{version}"
+
+
+def versions(root: Path | str, scenario: str) -> list[int]:
+    """Published versions of a scenario, oldest first."""
+    _check_scenario(scenario)
+    base = Path(root) / scenario
+    if not base.is_dir():
+        return []
+    found = [m for p in base.iterdir() if p.is_dir() and (m := _VERSION.match(p.name))]
+    return sorted(int(m.group(1)) for m in found)
+
+
+def current(root: Path | str, scenario: str) -> Pointer | None:
+    """The pointer of a scenario, or None when nothing was published."""
+    _check_scenario(scenario)
+    path = Path(root) / scenario / POINTER
+    try:
+        data = json.loads(path.read_text())
+        return Pointer(
+            scenario=str(data["scenario"]),
+            version=int(data["version"]),
+            history=tuple(int(v) for v in data.get("history", [])),
+            updated_at=str(data.get("updated_at", "")),
+        )
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise RegistryError(f"unreadable pointer {str(path)!r}: {exc}") from None
+
+
+def golden_observation(shape: tuple[int, ...]) -> np.ndarray:
+    """A fixed, plausible observation (presence 1, features in [-1, 1]) to check a model on."""
+    obs = np.random.default_rng(0).uniform(-1.0, 1.0, size=shape).astype(np.float32)
+    if len(shape) == 2:
+        obs[:, 0] = 1.0
+    return obs
+
+
+def read_golden(directory: Path) -> dict[str, Any] | None:
+    """The reference output stored at publish time, or None for a version without one."""
+    try:
+        data = json.loads((Path(directory) / GOLDEN).read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        raise RegistryError(f"unreadable {GOLDEN} in {str(directory)!r}: {exc}") from None
+    if not isinstance(data, dict):
+        raise RegistryError(f"{GOLDEN} in {str(directory)!r} is not an object")
+    return data
+
+
+def _golden(checkpoint: Path, scenario: str) -> dict[str, Any]:
+    """Load the checkpoint (refusing a wrong scenario) and record its output on the golden input."""
+    import torch
+
+    from telldrive.rl.checkpoint import CheckpointError, load_checkpoint
+
+    try:
+        policy, _, spec, _, _ = load_checkpoint(checkpoint, scenario)
+    except CheckpointError as exc:
+        raise RegistryError(str(exc)) from None
+    obs = torch.from_numpy(golden_observation(spec.shape))[None]
+    with torch.inference_mode():
+        out = policy.eval()(obs)
+    logits, value = out.logits[0].double().tolist(), float(out.value[0])
+    if not all(np.isfinite(logits)) or not np.isfinite(value):
+        raise RegistryError(f"checkpoint {str(checkpoint)!r} gives non-finite outputs")
+    return {"shape": list(spec.shape), "logits": logits, "value": value}
+
+
+@contextmanager
+def _locked(root: Path, scenario: str) -> Iterator[Path]:
+    base = root / scenario
+    base.mkdir(parents=True, exist_ok=True)
+    with open(base / ".lock", "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield base
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _write_pointer(base: Path, pointer: Pointer) -> None:
+    tmp = base / f".{POINTER}.{uuid.uuid4().hex}.tmp"
+    tmp.write_text(json.dumps(pointer.as_dict(), indent=2))
+    os.replace(tmp, base / POINTER)
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+def _move(
+    root: Path, scenario: str, version: int, history: list[int], redis_url: str | None, event: Event
+) -> Pointer:
+    pointer = Pointer(scenario, version, tuple(history), _now())
+    _write_pointer(root / scenario, pointer)
+    if redis_url:
+        try:
+            announce(redis_url, scenario, version, event)
+        except Exception as exc:  # redis-py raises its own ConnectionError / TimeoutError types
+            raise AnnounceError(
+                f"{scenario} now points at v{version}, but announcing it on {redis_url} "
+                f"failed: {exc}",
+                pointer,
+            ) from None
+    return pointer
+
+
+def publish(
+    checkpoint: Path | str,
+    root: Path | str,
+    scenario: str,
+    redis_url: str | None = None,
+    validate: bool = True,
+) -> Pointer:
+    """Copy a checkpoint into the next version of ``scenario`` and point CURRENT at it.
+
+    With ``validate`` (the default) the checkpoint is loaded first: a checkpoint for another
+    scenario, or one that does not load, is refused and nothing changes.
+    """
+    _check_scenario(scenario)
+    src, root = Path(checkpoint), Path(root)
+    missing = [f for f in CHECKPOINT_FILES if not (src / f).is_file()]
+    if missing:
+        raise RegistryError(f"no checkpoint at {str(src)!r} ({', '.join(missing)} missing)")
+    golden = _golden(src, scenario) if validate else None
+    base = root / scenario
+    base.mkdir(parents=True, exist_ok=True)
+    staging = base / f".staging-{uuid.uuid4().hex}"
+    staging.mkdir()
+    try:
+        for name in CHECKPOINT_FILES:
+            shutil.copy2(src / name, staging / name)
+        if golden is not None:
+            (staging / GOLDEN).write_text(json.dumps(golden))
+        with _locked(root, scenario):
+            version = max(versions(root, scenario), default=0) + 1
+            os.rename(staging, version_dir(root, scenario, version))
+            old = current(root, scenario)
+            history = [*old.history, old.version] if old is not None else []
+            return _move(root, scenario, version, history, redis_url, "publish")
+    finally:
+        if staging.exists():
+            shutil.rmtree(staging, ignore_errors=True)
+
+
+def set_current(
+    root: Path | str, scenario: str, version: int, redis_url: str | None = None
+) -> Pointer:
+    """Point CURRENT at an existing version (the one served before goes into the history)."""
+    _check_scenario(scenario)
+    root = Path(root)
+    with _locked(root, scenario):
+        if version not in versions(root, scenario):
+            raise RegistryError(f"scenario {scenario!r} has no version {version}")
+        old = current(root, scenario)
+        if old is not None and old.version == version:
+            return old
+        history = [*old.history, old.version] if old is not None else []
+        return _move(root, scenario, version, history, redis_url, "set")
+
+
+def rollback(root: Path | str, scenario: str, redis_url: str | None = None) -> Pointer:
+    """Point CURRENT back at the version served before it."""
+    _check_scenario(scenario)
+    root = Path(root)
+    with _locked(root, scenario):
+        old = current(root, scenario)
+        if old is None:
+            raise RegistryError(f"nothing was published for scenario {scenario!r}")
+        history = list(old.history)
+        present = set(versions(root, scenario))
+        while history and history[-1] not in present:
+            history.pop()  # a version deleted by hand is skipped
+        if not history:
+            raise RegistryError(
+                f"scenario {scenario!r} has no version before v{old.version} to roll back to"
+            )
+        return _move(root, scenario, history.pop(), history, redis_url, "rollback")
+
+
+def announce(redis_url: str, scenario: str, version: int, event: Event = "publish") -> int:
+    """Publish the change on ``CHANNEL``; returns how many subscribers received it."""
+    import redis
+
+    client = redis.Redis.from_url(redis_url, socket_timeout=5, socket_connect_timeout=5)
+    try:
+        message = json.dumps({"scenario": scenario, "version": version, "event": event})
+        return int(client.publish(CHANNEL, message))
+    finally:
+        client.close()

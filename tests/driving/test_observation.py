@@ -1,0 +1,49 @@
+"""scene_to_observation against the env's own Kinematics observation, in live states."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from telldrive.driving import action_index, make_env, scene_from_env
+from telldrive.driving.observation import MERGE_OBSTACLE, scene_to_observation
+from telldrive.teachers import RuleTeacher
+
+
+@pytest.mark.parametrize("scenario", ["intersection", "merge", "highway"])
+def test_scene_observation_matches_the_env_observation(scenario: str) -> None:
+    env = make_env(scenario, seed=3)
+    obs, _ = env.reset()
+    teacher = RuleTeacher()
+    rows = matched = 0
+    for _ in range(6):
+        scene = scene_from_env(env)
+        mine = scene_to_observation(scene)
+        assert mine.shape == obs.shape and mine.dtype == np.float32
+        assert np.allclose(mine[0], obs[0], atol=1e-5)  # the ego row, exactly
+        for row in mine[1:]:
+            if row[0] == 0:
+                assert not row.any()
+                continue
+            rows += 1
+            matched += bool(np.abs(obs[1:] - row).max(axis=1).min() < 1e-4)
+        obs, _, terminated, truncated, _ = env.step(
+            action_index(env, teacher.advise_one(scene).action)
+        )
+        if terminated or truncated:
+            break
+    # Documented differences (observation.py): sort order on curves, the 120 m scene radius.
+    assert rows > 10 and matched >= 0.9 * rows, (matched, rows)
+
+
+def test_the_merge_obstacle_is_where_the_road_puts_it() -> None:
+    env = make_env("merge", seed=0)
+    env.reset()
+    (obstacle,) = env.unwrapped.road.objects
+    assert tuple(obstacle.position) == MERGE_OBSTACLE
+
+
+def test_first_state_of_an_intersection_episode_is_reproduced_exactly() -> None:
+    env = make_env("intersection", seed=1)
+    obs, _ = env.reset()
+    assert np.allclose(scene_to_observation(scene_from_env(env)), obs, atol=1e-5)

@@ -1,0 +1,58 @@
+from __future__ import annotations
+
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from services.student.app import create_app
+from services.student.settings import Settings
+from telldrive import registry
+from tests.services.student.helpers import make_checkpoint
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")  # starlette's notice about httpx; the client works
+    from fastapi.testclient import TestClient
+
+TOKEN = "s3cret-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+@pytest.fixture
+def reg(tmp_path: Path) -> Path:
+    return tmp_path / "registry"
+
+
+@pytest.fixture
+def publish(tmp_path: Path, reg: Path) -> Any:
+    """publish(scenario, seed=..., algo=...) -> the new version number."""
+    counter = iter(range(10_000))
+
+    def do(scenario: str = "intersection", **kw: Any) -> int:
+        ckpt = make_checkpoint(tmp_path / f"ckpt{next(counter)}", scenario, **kw)
+        return registry.publish(ckpt, reg, scenario).version
+
+    return do
+
+
+@pytest.fixture
+def make_client(reg: Path) -> Iterator[Any]:
+    clients: list[TestClient] = []
+
+    def make(**kw: Any) -> TestClient:
+        kw.setdefault("registry", str(reg))
+        client = TestClient(create_app(Settings(**kw)), raise_server_exceptions=False)
+        client.__enter__()
+        clients.append(client)
+        return client
+
+    yield make
+    for c in clients:
+        c.__exit__(None, None, None)
+
+
+def obs(value: float = 0.1) -> list[list[float]]:
+    rows = [[1.0] + [value] * 6 for _ in range(3)]
+    return rows + [[0.0] * 7 for _ in range(7)]

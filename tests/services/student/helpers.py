@@ -1,0 +1,68 @@
+"""Real checkpoints in a few milliseconds: a fresh StudentPolicy saved in the trainer's format."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import time
+from functools import lru_cache
+from pathlib import Path
+
+import torch
+
+from telldrive.rl import TrainConfig
+from telldrive.rl.checkpoint import ObservationSpec, save_checkpoint
+from telldrive.rl.networks import StudentPolicy
+
+
+@lru_cache(maxsize=4)
+def env_action_names(scenario: str) -> tuple[str, ...]:
+    from telldrive.driving import action_names, make_env
+
+    return tuple(action_names(make_env(scenario)))
+
+
+def make_checkpoint(
+    path: Path,
+    scenario: str = "intersection",
+    algo: str = "v-ppo",
+    seed: int = 0,
+    shape: tuple[int, int] = (10, 7),
+    hidden: int = 128,
+) -> Path:
+    torch.manual_seed(seed)
+    names = env_action_names(scenario)
+    policy = StudentPolicy(shape[0] * shape[1], len(names), algo, hidden)  # type: ignore[arg-type]
+    cfg = TrainConfig(scenario=scenario, algo=algo, steps=1, hidden=hidden)  # type: ignore[arg-type]
+    return save_checkpoint(path, policy, cfg, ObservationSpec(shape, names), {"global_step": 0})
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def start_redis(directory: Path) -> tuple[subprocess.Popen[bytes], str]:
+    port = free_port()
+    proc = subprocess.Popen(
+        ["/usr/bin/redis-server", "--port", str(port), "--bind", "127.0.0.1", "--save", "",
+         "--appendonly", "no", "--dir", str(directory)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    import redis
+
+    client = redis.Redis(port=port)
+    deadline = time.monotonic() + 10
+    while True:
+        try:
+            client.ping()
+            break
+        except redis.ConnectionError:
+            if time.monotonic() > deadline:
+                proc.kill()
+                raise
+            time.sleep(0.02)
+    client.close()
+    return proc, f"redis://127.0.0.1:{port}/0"

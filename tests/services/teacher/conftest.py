@@ -1,0 +1,78 @@
+from __future__ import annotations
+
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from services.teacher.app import create_app
+from services.teacher.settings import Settings
+from telldrive.schemas import Scene
+from tests.services.teacher.helpers import AppServer, FakeLLM, RedisServer, load_scene, serve
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    from fastapi.testclient import TestClient
+
+TOKEN = "t3acher-token"
+
+
+@pytest.fixture(scope="session")
+def scene() -> Scene:
+    return load_scene("intersection")
+
+
+@pytest.fixture
+def redis_server(tmp_path: Path) -> Iterator[RedisServer]:
+    server = RedisServer(tmp_path)
+    yield server
+    server.stop()
+
+
+@pytest.fixture
+def fake_llm() -> Iterator[tuple[FakeLLM, AppServer]]:
+    llm = FakeLLM()
+    with serve(llm.app()) as server:
+        yield llm, server
+
+
+@pytest.fixture
+def memory_server(tmp_path: Path) -> Iterator[AppServer]:
+    from services.memory.app import create_app as memory_app
+    from services.memory.settings import Settings as MemorySettings
+
+    settings = MemorySettings(
+        db_path=str(tmp_path / "memory.sqlite3"), capacity=0, synchronous="NORMAL"
+    )
+    with serve(memory_app(settings)) as server:
+        yield server
+
+
+@pytest.fixture
+def make_client() -> Iterator[Any]:
+    clients: list[TestClient] = []
+
+    def make(**kw: Any) -> TestClient:
+        kw.setdefault("retry_base_s", 0.01)
+        client = TestClient(create_app(Settings(**kw)))
+        client.__enter__()
+        clients.append(client)
+        return client
+
+    yield make
+    for c in clients:
+        c.__exit__(None, None, None)
+
+
+@pytest.fixture
+def llm_client(make_client: Any, fake_llm: tuple[FakeLLM, AppServer]) -> Any:
+    """A teacher on the openai backend, talking to the fake LLM over HTTP."""
+    _, server = fake_llm
+    return make_client(
+        backend="openai",
+        openai_base_url=f"{server.url}/v1",
+        openai_api_key="sk-test",
+        timeout_s=1.0,
+    )

@@ -1,0 +1,108 @@
+"""The model registry: versions, an atomic pointer with history, rollback, announcements."""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import pytest
+
+from telldrive import registry
+from tests.services.student.helpers import make_checkpoint, start_redis
+
+
+@pytest.fixture
+def ckpt(tmp_path: Path) -> Path:
+    return make_checkpoint(tmp_path / "ckpt", "merge")
+
+
+def test_publish_copies_into_the_next_version_and_moves_the_pointer(
+    tmp_path: Path, ckpt: Path
+) -> None:
+    root = tmp_path / "reg"
+    assert registry.current(root, "merge") is None and registry.versions(root, "merge") == []
+    first = registry.publish(ckpt, root, "merge")
+    second = registry.publish(ckpt, root, "merge")
+    assert (first.version, second.version, second.previous) == (1, 2, 1)
+    assert registry.versions(root, "merge") == [1, 2]
+    assert registry.current(root, "merge") == second
+    v2 = registry.version_dir(root, "merge", 2)
+    assert (v2 / "model.safetensors").read_bytes() == (ckpt / "model.safetensors").read_bytes()
+    golden = json.loads((v2 / "golden.json").read_text())
+    assert len(golden["logits"]) == 5
+    leftovers = [p.name for p in (root / "merge").iterdir() if p.name.startswith(".staging")]
+    assert leftovers == [] and not list((root / "merge").glob("*.tmp"))
+
+
+def test_rollback_walks_back_through_the_history(tmp_path: Path, ckpt: Path) -> None:
+    root = tmp_path / "reg"
+    for _ in range(3):
+        registry.publish(ckpt, root, "merge")
+    assert registry.rollback(root, "merge").version == 2
+    assert registry.rollback(root, "merge").version == 1
+    with pytest.raises(registry.RegistryError, match="no version before v1"):
+        registry.rollback(root, "merge")
+    assert registry.set_current(root, "merge", 3).history == (1,)
+    with pytest.raises(registry.RegistryError, match="no version 9"):
+        registry.set_current(root, "merge", 9)
+
+
+def test_publish_refuses_a_checkpoint_for_another_scenario_or_none(
+    tmp_path: Path, ckpt: Path
+) -> None:
+    root = tmp_path / "reg"
+    with pytest.raises(registry.RegistryError, match="not 'highway'"):
+        registry.publish(ckpt, root, "highway")
+    with pytest.raises(registry.RegistryError, match="missing"):
+        registry.publish(tmp_path / "nothing", root, "merge")
+    with pytest.raises(registry.RegistryError, match="unknown scenario"):
+        registry.publish(ckpt, root, "roundabout")
+    assert registry.versions(root, "highway") == [] and registry.current(root, "merge") is None
+
+
+def test_concurrent_publishers_get_distinct_versions_and_lose_no_history(
+    tmp_path: Path, ckpt: Path
+) -> None:
+    root = tmp_path / "reg"
+    results: list[int] = []
+    threads = [
+        threading.Thread(
+            target=lambda: results.append(registry.publish(ckpt, root, "merge").version)
+        )
+        for _ in range(6)
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(results) == [1, 2, 3, 4, 5, 6]
+    pointer = registry.current(root, "merge")
+    assert pointer is not None
+    assert sorted([*pointer.history, pointer.version]) == [1, 2, 3, 4, 5, 6]
+
+
+def test_publish_announces_on_redis(tmp_path: Path, ckpt: Path) -> None:
+    import redis
+
+    proc, url = start_redis(tmp_path)
+    try:
+        sub = redis.Redis.from_url(url).pubsub()
+        sub.subscribe(registry.CHANNEL)
+        assert sub.get_message(timeout=2)["type"] == "subscribe"  # type: ignore[index]
+        registry.publish(ckpt, tmp_path / "reg", "merge", redis_url=url)
+        message = sub.get_message(timeout=5)
+        assert message is not None
+        assert json.loads(message["data"]) == {
+            "scenario": "merge",
+            "version": 1,
+            "event": "publish",
+        }
+        sub.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    with pytest.raises(registry.AnnounceError) as err:  # redis gone: the pointer still moved
+        registry.publish(ckpt, tmp_path / "reg", "merge", redis_url=url)
+    assert err.value.pointer.version == 2
+    assert registry.current(tmp_path / "reg", "merge") == err.value.pointer
