@@ -5,7 +5,8 @@ PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test setup system-deps lint typecheck unit bench-teachers clean
+.PHONY: demo test setup system-deps lint typecheck unit clean \
+	bench-teachers bench-env bench-memory bench-teacher bench-train bench-learning
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -42,6 +43,21 @@ demo: setup
 
 bench-teachers: setup
 	$(PY) bench/teachers.py --episodes 100 --seed 0
+
+bench-env: setup
+	$(PY) bench/env_throughput.py --steps 240 --rounds 4 --async-steps 120 --profile --profile-steps 40 --output bench/results/env-throughput.md
+
+bench-memory: setup
+	$(PY) bench/memory_search.py --sizes 1000,10000,100000
+
+bench-teacher: setup
+	$(PY) bench/teacher_throughput.py --seconds 5 --workers 2
+
+bench-train: setup
+	$(PY) bench/train_throughput.py --scenario intersection --steps 3200 --num-envs 2
+
+bench-learning: setup
+	$(PY) bench/learning.py --scenarios intersection,merge --steps 30000 --seeds 0,1,2
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

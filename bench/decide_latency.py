@@ -24,6 +24,7 @@ import asyncio
 import json
 import os
 import platform
+import shutil
 import socket
 import subprocess
 import sys
@@ -172,7 +173,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=3.0, help="per HTTP measurement")
     parser.add_argument("--rounds", type=int, default=2, help="alternating rounds per server")
     parser.add_argument("--forward-n", type=int, default=5000)
-    parser.add_argument("--algo", default="la-ppo", help="network served over HTTP")
+    parser.add_argument("--algos", default="la-ppo,v-ppo", help="networks served over HTTP")
     parser.add_argument("--out", default=str(ROOT / "bench/results/decide-latency.md"))
     args = parser.parse_args()
     try:
@@ -187,12 +188,17 @@ def main() -> None:
     for algo in ("v-ppo", "la-ppo"):
         ckpt = make_checkpoint(tmp / algo, "intersection", algo=algo, seed=0)
         forward[algo] = forward_bench(ckpt, args.forward_n)
-    reg = tmp / "registry"
-    registry.publish(tmp / args.algo, reg, "intersection")
+    kinds = ["floor", *[f"student {a}" for a in args.algos.split(",")]]
+    regs = {}
+    for kind in kinds[1:]:
+        algo = kind.split()[1]
+        ckpt = tmp / algo if (tmp / algo).exists() else make_checkpoint(tmp / algo, algo=algo)
+        regs[kind] = tmp / f"registry-{algo}"
+        registry.publish(ckpt, regs[kind], "intersection")
     obs = [[round(float(v), 4) for v in row] for row in registry.golden_observation((10, 7))]
     body = json.dumps({"scenario": "intersection", "observation": obs}).encode()
 
-    servers = {kind: start(kind, reg) for kind in ("floor", "student")}
+    servers = {k: start(k.split()[0], regs.get(k, tmp)) for k in kinds}
     results: dict[tuple[str, int], list[dict[str, Any]]] = {}
     try:
         for _ in range(args.rounds):
@@ -204,14 +210,7 @@ def main() -> None:
         for proc, _ in servers.values():
             proc.terminate()
             proc.wait(10)
-
-    rows = []
-    for connections in (1, 16):
-        floor, student = (
-            best(results[("floor", connections)]),
-            best(results[("student", connections)]),
-        )
-        rows.append((connections, floor, student))
+        shutil.rmtree(tmp, ignore_errors=True)
 
     load_avg = os.getloadavg()[0]
     lines = [
@@ -221,7 +220,8 @@ def main() -> None:
         f"Date: {datetime.now(UTC):%Y-%m-%d %H:%M} UTC  ",
         f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, Python "
         f"{platform.python_version()}, load average {load_avg:.1f} at the end (shared; noisy)  ",
-        f"Served network: {args.algo}, 10 x 7 observation, 5 actions; one uvicorn worker "
+        "Served networks: la-ppo (ours: two encoders + attention fusion) and v-ppo (one encoder), "
+        "hidden 128, 10 x 7 observation, 5 actions; one uvicorn worker "
         "(uvloop, httptools, access log off); client and servers on the same machine.",
         "",
         "In-process forward pass, one observation [us]:",
@@ -236,22 +236,27 @@ def main() -> None:
         )
     lines += [
         "",
-        "Loopback HTTP, keep-alive, POST /decide (best of "
-        f"{args.rounds} alternating rounds of {args.seconds:g} s):",
+        f"Loopback HTTP, keep-alive, POST /decide (best of {args.rounds} alternating rounds of "
+        f"{args.seconds:g} s per server):",
         "",
-        "| connections | floor p50 / p99 [us] | floor req/s | student p50 / p99 [us] | "
-        "student req/s | student server time p50 / p99 [us] | p50 / floor | req/s floor / "
-        "student |",
-        "|---|---|---|---|---|---|---|---|",
+        "| connections | server | p50 / p99 [us] | req/s | server time p50 / p99 [us] | "
+        "p50 / floor | req/s floor / server |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for connections, floor, student in rows:
-        lines.append(
-            f"| {connections} | {floor['p50_us']:.0f} / {floor['p99_us']:.0f} | "
-            f"{floor['rps']:,.0f} | {student['p50_us']:.0f} / {student['p99_us']:.0f} | "
-            f"{student['rps']:,.0f} | {student['server_p50_us']:.0f} / "
-            f"{student['server_p99_us']:.0f} | {student['p50_us'] / floor['p50_us']:.2f}x | "
-            f"{floor['rps'] / student['rps']:.2f}x |"
-        )
+    for connections in (1, 16):
+        floor = best(results[("floor", connections)])
+        for kind in kinds:
+            r = best(results[(kind, connections)])
+            server = (
+                f"{r['server_p50_us']:.0f} / {r['server_p99_us']:.0f}"
+                if "server_p50_us" in r
+                else "-"
+            )
+            lines.append(
+                f"| {connections} | {kind} | {r['p50_us']:.0f} / {r['p99_us']:.0f} | "
+                f"{r['rps']:,.0f} | {server} | {r['p50_us'] / floor['p50_us']:.2f}x | "
+                f"{floor['rps'] / r['rps']:.2f}x |"
+            )
     table = "\n".join(lines)
     print(table)
     Path(args.out).write_text(table + "\n")

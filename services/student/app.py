@@ -15,6 +15,7 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
 from services.student import errors
+from services.student.fastpath import FastPath
 from services.student.metrics import StudentMetrics
 from services.student.routers import decide, models, ops
 from services.student.schemas import BatchRequest, DecideRequest
@@ -95,6 +96,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.metrics = StudentMetrics()
     app.state.models = ModelSet(settings)
     errors.install(app)
+    if settings.fast_path:
+        app.add_middleware(FastPath)
     for module in (decide, models, ops):
         app.include_router(module.router)
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]

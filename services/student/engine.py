@@ -1,11 +1,11 @@
 """Inference engines for the student policy, tuned for a network of a few 128-wide layers.
 
-For one observation the framework costs more than the arithmetic: eager PyTorch spends about
-50 us (v-ppo) to 160 us (la-ppo) in dispatch, TorchScript about 95 us (la-ppo), numpy with
-preallocated buffers 10-30 us (bench/decide_latency.py measures them side by side). So the
-default engine compiles ``StudentPolicy`` into numpy matrix products that write into buffers
-allocated once per model; batches allocate their own. An engine is not thread-safe: the service
-calls it from its event loop only (a reload builds and checks a *new* engine in a worker thread).
+For one observation the framework costs more than the arithmetic: eager PyTorch spent about
+40 us (v-ppo) to 180 us (la-ppo) here, mostly in dispatch; TorchScript about 95 us (la-ppo);
+numpy products on preallocated buffers 8-30 us (bench/decide_latency.py). So the default engine
+compiles ``StudentPolicy`` into numpy: buffers allocated once per model for single decisions,
+batches allocate their own. An engine is not thread-safe: the service calls it from its event
+loop only (a reload builds and checks a *new* engine in a worker thread).
 """
 
 from __future__ import annotations
@@ -88,16 +88,25 @@ class NumpyEngine:
         self._out = np.zeros((1, self.n_actions + 1), dtype=np.float32)
         if self.fused:
             self._ht = np.zeros((1, hidden), dtype=np.float32)
-            # one observation: both second layers as one block-diagonal product, so that
-            # [h_S | h_T] is a single row, and [h_S; h_T] (the two tokens) a free reshape of it.
-            self.w2_st = np.zeros((2 * hidden, 2 * hidden), dtype=np.float32)
-            self.w2_st[:hidden, :hidden] = self.w2_s
-            self.w2_st[hidden:, hidden:] = self.w2_t
+            # one observation: both second layers write into one row [h_S | h_T], so that
+            # [h_S; h_T] (the two attention tokens) is a free reshape of it.
             self.b2_st = np.concatenate([self.b2_s, self.b2_t])
             self._hst = np.zeros((1, 2 * hidden), dtype=np.float32)
-            self._kv = np.zeros((2, self.w_kv.shape[1]), dtype=np.float32)
-            self._q = np.zeros((1, self.w_q.shape[1]), dtype=np.float32)
-            self.w_q_scaled = (self.w_q / np.float32(math.sqrt(self.d))).astype(np.float32)
+            # Attention over two tokens, reassociated (same maths, half the weights to stream):
+            # score_x,h = (h_S W_Q,h) . (x W_K,h) = (h_S A_h) . x with A_h = W_Q,h W_K,h^T / sqrt(d)
+            # output   = sum_h sum_x alpha_x,h (x W_V,h) W_O,h = sum_h sum_x alpha_x,h x B_h
+            # with B_h = W_V,h W_O,h. A and B are [H, heads * H]: two products per decision.
+            heads, d = self.heads, self.d
+            wq, wk = self.w_q.reshape(hidden, heads, d), self.w_kv[:, : heads * d]
+            wv, wo = self.w_kv[:, heads * d :].reshape(hidden, heads, d), self.w_o
+            wk = wk.reshape(hidden, heads, d)
+            scale = 1.0 / math.sqrt(d)
+            a = [wq[:, h, :] @ wk[:, h, :].T * scale for h in range(heads)]
+            b = [wv[:, h, :] @ wo[h * d : (h + 1) * d, :] for h in range(heads)]
+            self.a_cat = np.concatenate(a, axis=1).astype(np.float32)  # [H, heads * H]
+            self.b_cat = np.concatenate(b, axis=1).astype(np.float32)  # [H, heads * H]
+            self._u = np.zeros((1, heads * hidden), dtype=np.float32)
+            self._y = np.zeros((2, heads * hidden), dtype=np.float32)
             self._h = np.zeros((1, hidden), dtype=np.float32)
 
     @property
@@ -138,21 +147,24 @@ class NumpyEngine:
         return Forward(out[:, : self.n_actions], out[:, self.n_actions])
 
     def _fused_one(self) -> np.ndarray:
-        hid, heads, d = self.hidden, self.heads, self.d
+        hid, heads = self.hidden, self.heads
         h1 = np.matmul(self._x, self.w1, out=self._h1)
         h1 += self.b1
         np.tanh(h1, out=h1)
-        hst = np.matmul(h1, self.w2_st, out=self._hst)  # [h_S | h_T]
+        hst = self._hst  # [h_S | h_T]
+        np.matmul(h1[:, :hid], self.w2_s, out=hst[:, :hid])
+        np.matmul(h1[:, hid:], self.w2_t, out=hst[:, hid:])
         hst += self.b2_st
         np.tanh(hst, out=hst)
         h_s = hst[:, :hid]
-        q = np.matmul(h_s, self.w_q_scaled, out=self._q).reshape(1, heads, d)  # / sqrt(d)
-        kv = np.matmul(hst.reshape(2, hid), self.w_kv, out=self._kv)  # rows: token S, token T
-        scores = (kv[:, : heads * d].reshape(2, heads, d) * q).sum(axis=-1)  # [2, heads]
+        tokens = hst.reshape(2, hid)  # rows: h_S, h_T
+        u = np.matmul(h_s, self.a_cat, out=self._u).reshape(heads, hid)
+        scores = (tokens[:, None, :] * u).sum(axis=-1)  # [2 tokens, heads]
         alpha = np.exp(scores - scores.max(axis=0))
         alpha /= alpha.sum(axis=0)
-        fused = (alpha[:, :, None] * kv[:, heads * d :].reshape(2, heads, d)).sum(axis=0)
-        h = np.matmul(fused.reshape(1, heads * d), self.w_o, out=self._h)
+        y = np.matmul(tokens, self.b_cat, out=self._y).reshape(2, heads, hid)
+        h = self._h
+        np.einsum("xh,xhk->k", alpha, y, out=h[0])
         h += self.b_o
         h += h_s
         return h

@@ -1,19 +1,25 @@
 """Error bodies: ``{"detail": ..., "message": "one line"}``, always serializable; causes counted.
 
 pydantic's errors echo the input (a NaN, say), which JSON cannot encode: the stock 422 handler
-would answer 500 to a NaN. Service errors map here too, so routers stay thin.
+would answer 500 to a NaN. ``reply_for`` is the one mapping from a service exception to a status
+and body; the FastAPI handlers and the ASGI fast path both use it, so routers stay thin.
 """
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
-from fastapi import Request, status
+from fastapi import Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from services.student.decisions import BodyTooLarge, InvalidBody
+from services.student.metrics import StudentMetrics
 from services.student.serving import BadObservation, ModelRefused, NoModel
+
+Reply = tuple[int, bytes, list[tuple[bytes, bytes]]]
 
 
 def _loc(loc: tuple[Any, ...]) -> list[str | int]:
@@ -40,48 +46,58 @@ def cause(errors: list[dict[str, Any]]) -> str:
     return "validation"
 
 
-def _count(request: Request, why: str) -> None:
-    request.app.state.metrics.errors.labels(cause=why).inc()
+def _body(detail: Any, text: str) -> bytes:
+    return json.dumps({"detail": detail, "message": text}).encode()
 
 
-def _body(status_code: int, detail: Any, text: str, **kw: Any) -> JSONResponse:
-    return JSONResponse(status_code=status_code, content={"detail": detail, "message": text}, **kw)
+def reply_for(exc: Exception, metrics: StudentMetrics) -> Reply | None:
+    """(status, JSON body, extra headers) for a service exception; None: not ours (a bug)."""
+    if isinstance(exc, InvalidBody | RequestValidationError):
+        errors = clean_errors(list(exc.errors if isinstance(exc, InvalidBody) else exc.errors()))
+        metrics.errors.labels(cause=cause(errors)).inc()
+        return 422, _body(errors, message(errors)), []
+    if isinstance(exc, BadObservation):
+        metrics.errors.labels(cause=exc.cause).inc()
+        return 422, _body(str(exc), str(exc)), []
+    if isinstance(exc, BodyTooLarge):
+        metrics.errors.labels(cause="body_too_large").inc()
+        return 413, _body(str(exc), str(exc)), []
+    if isinstance(exc, NoModel):
+        metrics.errors.labels(cause="no_model").inc()
+        return 503, _body(str(exc), str(exc)), []
+    if isinstance(exc, ModelRefused):
+        return 409, _body(str(exc), str(exc)), []
+    if isinstance(exc, StarletteHTTPException):
+        if exc.status_code == 413:
+            metrics.errors.labels(cause="body_too_large").inc()
+        elif exc.status_code == 401:
+            metrics.errors.labels(cause="unauthorized").inc()
+        headers = [(k.lower().encode(), v.encode()) for k, v in (exc.headers or {}).items()]
+        return exc.status_code, _body(exc.detail, str(exc.detail)), headers
+    return None
 
 
-async def validation_error_handler(request: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, RequestValidationError)
-    errors = clean_errors(list(exc.errors()))
-    _count(request, cause(errors))
-    return _body(status.HTTP_422_UNPROCESSABLE_CONTENT, errors, message(errors))
-
-
-async def bad_observation_handler(request: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, BadObservation)
-    _count(request, exc.cause)
-    return _body(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc), str(exc))
-
-
-async def no_model_handler(request: Request, exc: Exception) -> JSONResponse:
-    _count(request, "no_model")
-    return _body(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc), str(exc))
-
-
-async def refused_handler(request: Request, exc: Exception) -> JSONResponse:
-    return _body(status.HTTP_409_CONFLICT, str(exc), str(exc))
-
-
-async def http_error_handler(request: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, StarletteHTTPException)
-    if exc.status_code == status.HTTP_413_CONTENT_TOO_LARGE:
-        _count(request, "body_too_large")
-    elif exc.status_code == status.HTTP_401_UNAUTHORIZED:
-        _count(request, "unauthorized")
-    return _body(exc.status_code, exc.detail, str(exc.detail), headers=exc.headers)
+async def handler(request: Request, exc: Exception) -> Response:
+    reply = reply_for(exc, request.app.state.metrics)
+    if reply is None:  # not reached: only the types above are registered
+        raise exc
+    status, body, headers = reply
+    return Response(
+        body,
+        status_code=status,
+        media_type="application/json",
+        headers={k.decode(): v.decode() for k, v in headers},
+    )
 
 
 def install(app: Any) -> None:
-    app.add_exception_handler(StarletteHTTPException, http_error_handler)
-    app.add_exception_handler(RequestValidationError, validation_error_handler)
-    app.add_exception_handler(BadObservation, bad_observation_handler)
-    app.add_exception_handler(NoModel, no_model_handler)
-    app.add_exception_handler(ModelRefused, refused_handler)
+    for kind in (
+        StarletteHTTPException,
+        RequestValidationError,
+        InvalidBody,
+        BadObservation,
+        BodyTooLarge,
+        NoModel,
+        ModelRefused,
+    ):
+        app.add_exception_handler(kind, handler)

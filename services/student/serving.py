@@ -9,6 +9,7 @@ dict assignment.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Sequence
@@ -259,7 +260,12 @@ class ModelSet:
         check_finite(buf)
         out = model.engine.one()
         probs = softmax(out.logits[0])
-        return Decision(self._choose(probs, deterministic), probs, float(out.value[0]))
+        value = float(out.value[0])
+        if not (math.isfinite(value) and np.isfinite(probs).all()):
+            raise BadObservation(
+                "the model gives non-finite outputs for this observation", "non_finite"
+            )
+        return Decision(self._choose(probs, deterministic), probs, value)
 
     def decide_batch(
         self,
@@ -277,6 +283,10 @@ class ModelSet:
         check_finite(arr)
         out = model.engine.batch(arr)
         probs = softmax(out.logits)
+        if not (np.isfinite(out.value).all() and np.isfinite(probs).all()):
+            raise BadObservation(
+                "the model gives non-finite outputs for an observation", "non_finite"
+            )
         return [
             Decision(self._choose(p, deterministic), p, float(v))
             for p, v in zip(probs, out.value, strict=True)

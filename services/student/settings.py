@@ -42,6 +42,11 @@ class Settings(ServiceSettings):
     obs_shape: tuple[int, int] = Field(
         default=(10, 7), description="observation shape every served model must take"
     )
+    fast_path: bool = Field(
+        default=True,
+        description="answer POST /decide[/batch] in an ASGI fast path before FastAPI's routing "
+        "(same code and errors; about 100 us less per request)",
+    )
     max_batch: int = Field(default=1024, ge=1, description="observations per /decide/batch")
     max_body_bytes: int = Field(
         default=1024 * 1024, ge=1024, description="requests with larger bodies get 413 [bytes]"

@@ -4,14 +4,12 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Path, Request, status
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi import Depends, Path, Request
 
 from services.memory.metrics import MemoryMetrics
 from services.memory.settings import Settings
 from services.memory.store import MemoryStore
-
-_bearer = HTTPBearer(auto_error=False, description="TELLDRIVE_API_TOKEN, when it is set")
+from telldrive.service_auth import AUTH, require_token
 
 
 def get_settings(request: Request) -> Settings:
@@ -36,20 +34,4 @@ StoreDep = Annotated[MemoryStore, Depends(get_store)]
 MetricsDep = Annotated[MemoryMetrics, Depends(get_metrics)]
 
 
-def require_token(
-    settings: SettingsDep,
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-) -> None:
-    """401 unless the request carries the configured bearer token (constant-time compare)."""
-    if settings.api_token is None:
-        return
-    presented = credentials.credentials if credentials is not None else None
-    if not settings.token_matches(presented):
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED,
-            "missing or wrong bearer token",
-            headers={"WWW-Authenticate": "Bearer"},
-        )
-
-
-AUTH = [Depends(require_token)]
+__all__ = ["AUTH", "require_token"]

@@ -1,37 +1,23 @@
-"""POST /decide and /decide/batch: parse, pick the scenario's model once, run it, reply.
+"""POST /decide and /decide/batch as FastAPI routes: read the body, hand it to decisions.py.
 
-The body is parsed by pydantic straight from the raw bytes (``model_validate_json``, in Rust)
-rather than through FastAPI's json.loads + validate, and the reply is serialized without a
-second validation: the framework's share of a decision is most of it (bench/decide_latency.py).
-The OpenAPI document still describes both bodies (``openapi_extra`` in the app). The two
-handlers read ``app.state`` themselves instead of declaring dependencies: FastAPI's dependency
-solver alone cost more than the forward pass.
+With ``fast_path`` on (the default) the ASGI fast path (fastpath.py) answers these two paths
+before FastAPI's routing, with the same functions; these routes then document the API and serve
+it when the fast path is off. The handlers read ``app.state`` themselves instead of declaring
+dependencies: FastAPI's dependency solver alone cost more than the forward pass.
 """
 
 from __future__ import annotations
 
 import time
-from typing import Any, TypeVar
 
-from fastapi import APIRouter, HTTPException, Request, Response
-from fastapi.exceptions import RequestValidationError
-from pydantic import BaseModel, ValidationError
+from fastapi import APIRouter, Request, Response
+from pydantic import BaseModel
 
-from services.student.metrics import StudentMetrics
-from services.student.schemas import (
-    BatchRequest,
-    BatchResponse,
-    DecideRequest,
-    DecideResponse,
-    DecisionPublic,
-)
-from services.student.serving import BadObservation, Decision, LoadedModel, ModelSet
-from services.student.settings import Settings
-from telldrive.driving.observation import scene_to_observation
+from services.student.decisions import BodyTooLarge, batch_json, decide_json
+from services.student.schemas import BatchRequest, BatchResponse, DecideRequest, DecideResponse
 
 router = APIRouter(tags=["decide"])
 
-M = TypeVar("M", bound=BaseModel)
 ERRORS = {
     422: {"description": "bad body: wrong shape, NaN or inf, unknown scenario, ..."},
     413: {"description": "body over the size limit"},
@@ -40,6 +26,7 @@ ERRORS = {
 
 
 def body_schema(model: type[BaseModel]) -> dict[str, object]:
+    """The request body for OpenAPI (the handlers parse the bytes themselves)."""
     return {
         "requestBody": {
             "required": True,
@@ -51,37 +38,18 @@ def body_schema(model: type[BaseModel]) -> dict[str, object]:
 
 
 async def read_body(request: Request, limit: int) -> bytes:
-    """The body, or 413 past ``limit`` bytes (checked here: the framework's limit middleware
-    cost 30 us per request, as much as the forward pass)."""
+    """The body, or BodyTooLarge past ``limit`` bytes (the framework's limit middleware cost
+    30 us per request here, as much as the forward pass)."""
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:
-        raise HTTPException(413, f"body of {declared} bytes is over the limit of {limit} bytes")
+        raise BodyTooLarge(f"body of {declared} bytes is over the limit of {limit} bytes")
     chunks, size = [], 0
     async for chunk in request.stream():
         size += len(chunk)
         if size > limit:
-            raise HTTPException(413, f"body is over the limit of {limit} bytes")
+            raise BodyTooLarge(f"body is over the limit of {limit} bytes")
         chunks.append(chunk)
     return b"".join(chunks)
-
-
-async def parse(request: Request, model: type[M]) -> M:
-    raw = await read_body(request, request.app.state.settings.max_body_bytes)
-    try:
-        return model.model_validate_json(raw)
-    except ValidationError as exc:
-        errors = exc.errors(include_url=False, include_input=False, include_context=False)
-        raise RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in errors]) from None
-
-
-def _public(model: LoadedModel, d: Decision) -> dict[str, Any]:
-    names = model.action_names
-    return {
-        "action": d.action,
-        "action_name": names[d.action],
-        "probabilities": dict(zip(names, d.probabilities.tolist(), strict=True)),
-        "value": d.value,
-    }
 
 
 @router.post(
@@ -95,28 +63,10 @@ async def decide(request: Request) -> Response:
     """Give the observation (training layout) or a Scene; the reply names the action taken."""
     t0 = time.perf_counter()
     state = request.app.state
-    models: ModelSet = state.models
-    metrics: StudentMetrics = state.metrics
-    body = await parse(request, DecideRequest)
-    model = models.get(body.scenario)  # this request stays on this model, reload or not
-    if body.observation is not None:
-        obs: object = body.observation
-    else:
-        assert body.scene is not None  # the request validator guarantees one of them
-        obs = scene_to_observation(body.scene)
-    decision = models.decide_one(model, obs, body.deterministic)  # type: ignore[arg-type]
-    elapsed = time.perf_counter() - t0
-    reply = DecideResponse.model_construct(
-        scenario=body.scenario,
-        model_version=model.version,
-        deterministic=body.deterministic,
-        server_time_ms=elapsed * 1e3,
-        **_public(model, decision),
+    raw = await read_body(request, state.settings.max_body_bytes)
+    return Response(
+        decide_json(state.models, state.metrics, raw, t0), media_type="application/json"
     )
-    count, latency = metrics.decision("decide", body.scenario, model.version_label)
-    count.inc()
-    latency.observe(elapsed)
-    return Response(reply.model_dump_json(), media_type="application/json")
 
 
 @router.post(
@@ -127,28 +77,9 @@ async def decide(request: Request) -> Response:
     summary="Many decisions at once (one scenario)",
 )
 async def decide_batch(request: Request) -> Response:
+    """Observations of one scenario, answered in order, by one model version."""
     t0 = time.perf_counter()
     state = request.app.state
-    models: ModelSet = state.models
-    metrics: StudentMetrics = state.metrics
-    settings: Settings = state.settings
-    body = await parse(request, BatchRequest)
-    if len(body.observations) > settings.max_batch:
-        raise BadObservation(
-            f"observations: at most {settings.max_batch} per batch, got {len(body.observations)}",
-            "validation",
-        )
-    model = models.get(body.scenario)
-    decisions = models.decide_batch(model, body.observations, body.deterministic)
-    elapsed = time.perf_counter() - t0
-    reply = BatchResponse.model_construct(
-        scenario=body.scenario,
-        model_version=model.version,
-        deterministic=body.deterministic,
-        decisions=[DecisionPublic.model_construct(**_public(model, d)) for d in decisions],
-        server_time_ms=elapsed * 1e3,
-    )
-    count, latency = metrics.decision("batch", body.scenario, model.version_label)
-    count.inc(len(decisions))
-    latency.observe(elapsed)
-    return Response(reply.model_dump_json(), media_type="application/json")
+    raw = await read_body(request, state.settings.max_body_bytes)
+    reply = batch_json(state.models, state.metrics, state.settings.max_batch, raw, t0)
+    return Response(reply, media_type="application/json")

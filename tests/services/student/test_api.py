@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from services.student.schemas import BatchResponse, DecideResponse
 from services.student.serving import ModelSet
 from services.student.settings import Settings
 from telldrive import registry
@@ -25,6 +26,7 @@ def test_decide_answers_with_the_policy_of_the_current_version(
     r = client.post("/decide", json={"scenario": "intersection", "observation": obs()})
     assert r.status_code == 200, r.text
     body = r.json()
+    DecideResponse.model_validate(body)  # the documented response schema
     assert body["model_version"] == 1 and body["scenario"] == "intersection"
     assert body["action_name"] in body["probabilities"]
     assert abs(sum(body["probabilities"].values()) - 1) < 1e-6
@@ -52,6 +54,7 @@ def test_batch_gives_one_decision_per_observation_in_order(make_client: Any, pub
         json={"scenario": "merge", "observations": [obs(v) for v in (-0.5, 0.0, 0.7)]},
     )
     assert r.status_code == 200, r.text
+    BatchResponse.model_validate(r.json())
     decisions = r.json()["decisions"]
     assert [d["action"] for d in decisions] == [s["action"] for s in singles]
     for d, s in zip(decisions, singles, strict=True):
@@ -237,3 +240,28 @@ def test_openapi_documents_the_decide_body_with_an_example(make_client: Any) -> 
     schema = spec["components"]["schemas"][body["schema"]["$ref"].rsplit("/", 1)[1]]
     example = schema["examples"][0]
     assert len(example["observation"]) == 10 and len(example["observation"][0]) == 7
+
+
+def test_fast_path_and_fastapi_routes_answer_alike(make_client: Any, publish: Any) -> None:
+    publish("intersection")
+    fast, routed = (
+        make_client(max_body_bytes=4096),
+        make_client(fast_path=False, max_body_bytes=4096),
+    )
+    bodies: list[Any] = [
+        {"scenario": "intersection", "observation": obs()},
+        {"scenario": "intersection", "observation": obs()[:2]},
+        {"scenario": "merge", "observation": obs()},
+        {"scenario": "intersection", "observations": [obs()]},
+        {"scenario": "atlantis"},
+        b'{"scenario": "intersection", "observation": [[Infinity]]}',
+        b"[" + b"0," * 3000 + b"0]",
+    ]
+    for path in ("/decide", "/decide/batch"):
+        for body in bodies:
+            kw = {"content": body} if isinstance(body, bytes) else {"json": body}
+            a, b = fast.post(path, **kw), routed.post(path, **kw)
+            assert a.status_code == b.status_code, (path, body, a.text, b.text)
+            ja, jb = a.json(), b.json()
+            ja.pop("server_time_ms", None), jb.pop("server_time_ms", None)
+            assert ja == jb, (path, body)
