@@ -79,6 +79,7 @@ def forward_bench(policy_dir: Path, n: int) -> dict[str, tuple[float, float]]:
     policy = load_checkpoint(policy_dir)[0]
     obs = registry.golden_observation((10, 7))
     out: dict[str, tuple[float, float]] = {}
+    out["torchscript"] = torchscript_bench(policy, obs, n)
     for engine in (NumpyEngine(policy, (10, 7)), TorchEngine(policy, (10, 7))):
         engine.input[0] = obs
         for _ in range(300):
@@ -90,6 +91,38 @@ def forward_bench(policy_dir: Path, n: int) -> dict[str, tuple[float, float]]:
             samples.append(time.perf_counter_ns() - t)
         out[engine.name] = pct(samples)
     return out
+
+
+def torchscript_bench(policy: Any, obs: np.ndarray, n: int) -> tuple[float, float]:
+    """The policy traced and frozen by TorchScript (the service does not use it: slower)."""
+    import warnings
+
+    import torch
+
+    class Heads(torch.nn.Module):
+        def __init__(self, policy: Any) -> None:
+            super().__init__()
+            self.policy = policy
+
+        def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            o = self.policy(x)
+            return o.logits, o.value
+
+    for p in policy.parameters():
+        p.requires_grad_(False)
+    x = torch.from_numpy(obs)[None]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # torch.jit is deprecated in favour of torch.export
+        traced = torch.jit.freeze(torch.jit.trace(Heads(policy).eval(), x, check_trace=False))
+    samples = []
+    with torch.inference_mode():
+        for _ in range(300):
+            traced(x)
+        for _ in range(n):
+            t = time.perf_counter_ns()
+            traced(x)
+            samples.append(time.perf_counter_ns() - t)
+    return pct(samples)
 
 
 def free_port() -> int:
@@ -216,7 +249,7 @@ def main() -> None:
     lines = [
         "# Student service: decision latency",
         "",
-        f"Command: `python bench/decide_latency.py {' '.join(sys.argv[1:])}`".rstrip() + "  ",
+        f"Command: `{' '.join(['python bench/decide_latency.py', *sys.argv[1:]])}`  ",
         f"Date: {datetime.now(UTC):%Y-%m-%d %H:%M} UTC  ",
         f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, Python "
         f"{platform.python_version()}, load average {load_avg:.1f} at the end (shared; noisy)  ",
@@ -226,13 +259,15 @@ def main() -> None:
         "",
         "In-process forward pass, one observation [us]:",
         "",
-        "| network | numpy p50 / p99 (served) | torch eager p50 / p99 | torch / numpy (p50) |",
-        "|---|---|---|---|",
+        "| network | numpy p50 / p99 (served) | torch eager p50 / p99 | TorchScript p50 / p99 | "
+        "torch / numpy (p50) |",
+        "|---|---|---|---|---|",
     ]
     for algo, f in forward.items():
-        n, t = f["numpy"], f["torch"]
+        n, t, j = f["numpy"], f["torch"], f["torchscript"]
         lines.append(
-            f"| {algo} | {n[0]:.1f} / {n[1]:.1f} | {t[0]:.1f} / {t[1]:.1f} | {t[0] / n[0]:.1f}x |"
+            f"| {algo} | {n[0]:.1f} / {n[1]:.1f} | {t[0]:.1f} / {t[1]:.1f} | "
+            f"{j[0]:.1f} / {j[1]:.1f} | {t[0] / n[0]:.1f}x |"
         )
     lines += [
         "",

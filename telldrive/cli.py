@@ -221,6 +221,10 @@ def train_cmd(
     eval_episodes: int = typer.Option(5),
     guide_prob: float = typer.Option(0.0, help="la-ppo: act on the teacher's advice at first"),
     progress: bool = typer.Option(True, help="progress bar on stderr"),
+    registry: str | None = typer.Option(
+        None, "--registry", help="publish every new best checkpoint to this model registry"
+    ),
+    redis_url: str | None = typer.Option(None, "--redis-url", help="announce publications"),
 ) -> None:
     """Train a student with PPO; la-ppo is guided by the teacher for the first 10% of steps."""
     from pydantic import ValidationError
@@ -270,6 +274,8 @@ def train_cmd(
                 else err["msg"]
             )
         trainer = Trainer(cfg, Path(out), progress=progress)
+    trainer.registry = Path(registry) if registry else None
+    trainer.redis_url = redis_url
     state = trainer.train()
     typer.echo(
         f"{trainer.cfg.algo} on {trainer.cfg.scenario}: {state.global_step} steps, "
@@ -282,6 +288,9 @@ def serve_cmd(
     name: str = typer.Argument(..., help=f"service: {', '.join(SERVICES)}"),
     host: str | None = typer.Option(None, help="bind address (default: the service's settings)"),
     port: int | None = typer.Option(None, help="TCP port (default: the service's settings)"),
+    access_log: bool = typer.Option(
+        False, help="log every request (costly on the student's hot path)"
+    ),
 ) -> None:
     """Start a service (uvicorn); settings come from the environment (TELLDRIVE_<NAME>_*)."""
     if name not in SERVICES:
@@ -301,7 +310,7 @@ def serve_cmd(
     settings = getattr(application.state, "settings", None)
     bind = host or str(getattr(settings, "host", "127.0.0.1"))
     tcp = port or int(getattr(settings, "port", 8000))
-    uvicorn.run(application, host=bind, port=tcp, log_level="info")
+    uvicorn.run(application, host=bind, port=tcp, log_level="info", access_log=access_log)
 
 
 def main() -> None:

@@ -106,3 +106,19 @@ def test_publish_announces_on_redis(tmp_path: Path, ckpt: Path) -> None:
         registry.publish(ckpt, tmp_path / "reg", "merge", redis_url=url)
     assert err.value.pointer.version == 2
     assert registry.current(tmp_path / "reg", "merge") == err.value.pointer
+
+
+def test_publish_command_prints_the_version_or_one_error_line(tmp_path: Path, ckpt: Path) -> None:
+    from typer.testing import CliRunner
+
+    from telldrive.cli import app
+
+    runner = CliRunner()
+    reg = str(tmp_path / "reg")
+    ok = runner.invoke(app, ["publish", str(ckpt), "--scenario", "merge", "--registry", reg])
+    assert ok.exit_code == 0 and "published merge v1" in ok.output
+    again = runner.invoke(app, ["publish", str(ckpt), "--scenario", "merge", "--registry", reg])
+    assert "published merge v2 (was v1)" in again.output
+    bad = runner.invoke(app, ["publish", str(ckpt), "--scenario", "highway", "--registry", reg])
+    assert bad.exit_code == 2 and "not 'highway'" in bad.output
+    assert "Traceback" not in bad.output

@@ -1,7 +1,7 @@
 """Inference engines for the student policy, tuned for a network of a few 128-wide layers.
 
 For one observation the framework costs more than the arithmetic: eager PyTorch spent about
-40 us (v-ppo) to 180 us (la-ppo) here, mostly in dispatch; TorchScript about 95 us (la-ppo);
+40 us (v-ppo) to 185 us (la-ppo) here, mostly in dispatch; TorchScript 31 / 86 us;
 numpy products on preallocated buffers 8-30 us (bench/decide_latency.py). So the default engine
 compiles ``StudentPolicy`` into numpy: buffers allocated once per model for single decisions,
 batches allocate their own. An engine is not thread-safe: the service calls it from its event

@@ -238,11 +238,8 @@ class ModelSet:
         if model is None:
             if scenario not in self.settings.scenarios:
                 raise NoModel(f"this student does not serve scenario {scenario!r}")
-            why = (
-                f" (last reload refused: {self.errors[scenario]})"
-                if scenario in self.errors
-                else ""
-            )
+            refused = self.errors.get(scenario)
+            why = f" (last reload refused: {refused})" if refused else ""
             raise NoModel(
                 f"no model for scenario {scenario!r} yet: publish one with "
                 f"`telldrive publish CHECKPOINT --scenario {scenario}`{why}"

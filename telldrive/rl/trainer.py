@@ -102,6 +102,9 @@ class Trainer:
     teacher: Teacher | None = None
     progress: bool = True
     state: TrainState = field(default_factory=TrainState)
+    #: Model registry to publish every new best checkpoint to (and Redis to announce it on).
+    registry: Path | None = None
+    redis_url: str | None = None
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -451,7 +454,12 @@ class Trainer:
         self._log({"type": "eval", "step": st.global_step, **summary})
         if summary["success_rate"] > st.best_success:
             st.best_success = summary["success_rate"]
-            self.save("best")
+            best = self.save("best")
+            if self.registry is not None:
+                from telldrive.registry import publish
+
+                pointer = publish(best, self.registry, cfg.scenario, self.redis_url)
+                self._log({"type": "publish", "step": st.global_step, "version": pointer.version})
 
 
 def policy_chooser(policy: StudentPolicy, deterministic: bool = True) -> Callable[[Any, Any], int]:

@@ -156,4 +156,15 @@ def test_sigterm_leaves_a_loadable_checkpoint_and_an_intact_log(tmp_path: Path) 
     proc.wait(timeout=60)
     load_checkpoint(tmp_path / "checkpoints" / "last")
     rs = records(tmp_path)  # every line parses
-    assert rs and all(r["type"] in ("train", "eval") for r in rs)
+    assert rs and all(r["type"] in ("train", "eval", "publish") for r in rs)
+
+
+def test_new_best_checkpoint_is_published_to_the_registry(tmp_path: Path) -> None:
+    from telldrive.registry import current
+
+    cfg = TrainConfig(scenario="intersection", algo="v-ppo", **{**TINY, "steps": 30})
+    trainer = Trainer(cfg, tmp_path / "run", progress=False, registry=tmp_path / "registry")
+    trainer.train()
+    pointer = current(tmp_path / "registry", "intersection")
+    assert pointer is not None and pointer.version == 1
+    assert any(r["type"] == "publish" for r in records(tmp_path / "run"))

@@ -8,14 +8,12 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, status
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi import Depends, Request
 
 from services.student.metrics import StudentMetrics
 from services.student.serving import ModelSet
 from services.student.settings import Settings
-
-_bearer = HTTPBearer(auto_error=False, description="TELLDRIVE_API_TOKEN, when it is set")
+from telldrive.service_auth import AUTH, require_token
 
 
 async def get_settings(request: Request) -> Settings:
@@ -38,20 +36,4 @@ ModelsDep = Annotated[ModelSet, Depends(get_models)]
 MetricsDep = Annotated[StudentMetrics, Depends(get_metrics)]
 
 
-async def require_token(
-    settings: SettingsDep,
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-) -> None:
-    """401 unless the request carries the configured bearer token (constant-time compare)."""
-    if settings.api_token is None:
-        return
-    presented = credentials.credentials if credentials is not None else None
-    if not settings.token_matches(presented):
-        raise HTTPException(
-            status.HTTP_401_UNAUTHORIZED,
-            "missing or wrong bearer token",
-            headers={"WWW-Authenticate": "Bearer"},
-        )
-
-
-AUTH = [Depends(require_token)]
+__all__ = ["AUTH", "require_token"]

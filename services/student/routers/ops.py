@@ -14,6 +14,7 @@ router = APIRouter(tags=["ops"])
 @router.get("/healthz", responses={503: {"description": "no model loaded yet"}})
 async def healthz(models: ModelsDep) -> JSONResponse:
     served = {s: m.version for s, m in models.models.items()}
+    refused = dict(models.errors)  # a copy: a reload thread may change it meanwhile
     if not served:
         return JSONResponse(
             status_code=503,
@@ -21,10 +22,10 @@ async def healthz(models: ModelsDep) -> JSONResponse:
                 "status": "unavailable",
                 "message": "no model loaded yet: publish one with `telldrive publish`",
                 "models": {},
-                "errors": models.errors,
+                "errors": refused,
             },
         )
-    return JSONResponse({"status": "ready", "models": served, "errors": models.errors})
+    return JSONResponse({"status": "ready", "models": served, "errors": refused})
 
 
 @router.get("/metrics")
