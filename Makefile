@@ -18,10 +18,18 @@ $(STAMP): pyproject.toml | $(PY)
 	$(PIP) install -q -e '.[dev]'
 	touch $(STAMP)
 
+# Debian packages the tests use: redis-server (queues, pub/sub), docker-compose (validates the
+# compose file; no engine needed), chromium + chromium-driver (the dashboard's browser test).
+DEBIAN_DEPS := redis-server:redis-server docker-compose:docker-compose chromium:chromium \
+	chromedriver:chromium-driver
+
 system-deps:
-	@command -v redis-server >/dev/null 2>&1 || { \
-	  echo "installing redis-server (Debian package)"; \
-	  (apt-get update -qq && apt-get install -y -qq redis-server) >/dev/null; }
+	@missing=""; for pair in $(DEBIAN_DEPS); do \
+	  command -v $${pair%%:*} >/dev/null 2>&1 || missing="$$missing $${pair##*:}"; done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages:$$missing"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing) >/dev/null; \
+	fi
 
 setup: system-deps $(STAMP)
 
@@ -37,9 +45,11 @@ unit: setup
 
 test: lint typecheck unit
 
-# The main job at this stage: evaluate the rule-based expert teacher on every scenario.
+# The rule-based expert teacher on every scenario, then the whole system (scripts/demo.py):
+# `telldrive up`, a short training run through the trainer service, one /decide, shutdown.
 demo: setup
 	$(VENV)/bin/telldrive eval --policy rule --scenario all --episodes 20 --seed 0
+	$(PY) scripts/demo.py
 
 bench-teachers: setup
 	$(PY) bench/teachers.py --episodes 100 --seed 0

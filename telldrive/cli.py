@@ -14,6 +14,7 @@ import typer
 from telldrive.cli_memory import memory_app
 from telldrive.cli_student import publish_cmd
 from telldrive.cli_teacher import teacher_app
+from telldrive.cli_up import up_cmd
 from telldrive.schemas import SCENARIOS
 
 app = typer.Typer(
@@ -30,6 +31,7 @@ app = typer.Typer(
 )
 app.add_typer(memory_app, name="memory")
 app.command("publish")(publish_cmd)
+app.command("up")(up_cmd)
 app.add_typer(teacher_app, name="teacher")
 
 SERVICES = ("memory", "teacher", "student", "trainer", "dashboard")

@@ -1,0 +1,25 @@
+# One image for every TeLL-Drive service; docker-compose.yml picks the service by its command
+# (`telldrive serve NAME --host 0.0.0.0 --port P`, the same command `telldrive up` runs).
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1
+
+# torch first, pinned, from the CPU index: a bare `torch` would pull a multi-GB CUDA build.
+RUN pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+
+WORKDIR /src
+COPY pyproject.toml README.md ./
+COPY telldrive ./telldrive
+COPY services ./services
+RUN pip install . && rm -rf /src
+
+RUN useradd --create-home --uid 1000 telldrive \
+    && mkdir -p /data/models /data/runs && chown -R telldrive:telldrive /data
+USER telldrive
+WORKDIR /data
+VOLUME ["/data"]
+
+CMD ["telldrive", "--help"]

@@ -1,0 +1,1 @@
+"""The dashboard: one web page over every service's /metrics and the training curves."""

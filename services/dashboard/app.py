@@ -1,0 +1,112 @@
+"""The dashboard: ``create_app(settings)``; the HTTP client and the scrape loop live in lifespan.
+
+GET / is the page (Chart.js, served from ./static); it polls GET /api/overview (health and the
+metrics of every service, with a short history) and GET /api/training (training curves).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+import httpx
+from fastapi import FastAPI, Request, Response
+from fastapi.responses import FileResponse
+from fastapi.staticfiles import StaticFiles
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+from services.dashboard.metrics import DashboardMetrics
+from services.dashboard.scraper import Scraper
+from services.dashboard.settings import Settings
+from services.dashboard.training import LocalRuns, TrainerRuns
+
+log = logging.getLogger("telldrive.dashboard")
+
+STATIC = Path(__file__).resolve().parent / "static"
+
+
+def create_app(
+    settings: Settings | None = None, transport: httpx.AsyncBaseTransport | None = None
+) -> FastAPI:
+    """The app; ``transport`` replaces the network for the upstream services (tests)."""
+    settings = settings or Settings()
+    metrics = DashboardMetrics()
+    local = (
+        LocalRuns(settings.runs_dir, settings.max_runs, settings.max_points)
+        if settings.runs_dir
+        else None
+    )
+
+    trainer_url = settings.service_urls().get("trainer")
+    trainer = (
+        TrainerRuns(trainer_url, settings.max_runs, settings.max_points) if trainer_url else None
+    )
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        timeout = httpx.Timeout(settings.timeout_s, connect=min(settings.timeout_s, 0.5))
+        async with httpx.AsyncClient(timeout=timeout, transport=transport) as client:
+            scraper = Scraper(settings, client, metrics)
+            app.state.client = client
+            app.state.scraper = scraper
+            loop = asyncio.create_task(scraper.run_forever())
+            try:
+                yield
+            finally:
+                loop.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await loop
+
+    app = FastAPI(title="TeLL-Drive dashboard", version="1", lifespan=lifespan)
+    app.state.settings = settings
+    app.state.metrics = metrics
+
+    @app.get("/", include_in_schema=False)
+    def index() -> FileResponse:
+        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
+
+    @app.get("/api/overview", summary="Health and metrics of every service, with history")
+    def overview(request: Request) -> dict[str, Any]:
+        scraper: Scraper = request.app.state.scraper
+        return scraper.overview()
+
+    @app.get("/api/training", summary="Training curves (trainer service and local runs)")
+    async def training(request: Request) -> dict[str, Any]:
+        runs: list[dict[str, Any]] = []
+        sources: dict[str, str] = {}
+        if trainer is not None:
+            try:
+                runs += await trainer.runs(request.app.state.client)
+                sources["trainer"] = "ok"
+            except (httpx.HTTPError, ValueError) as exc:
+                sources["trainer"] = f"unavailable: {type(exc).__name__}"
+                metrics.training_errors.labels(source="trainer").inc()
+        if local is not None:
+            try:
+                runs += await asyncio.to_thread(local.runs)
+                sources["local"] = "ok"
+            except OSError as exc:
+                sources["local"] = f"unreadable: {exc}"
+                metrics.training_errors.labels(source="local").inc()
+        return {"runs": runs, "sources": sources}
+
+    @app.get("/healthz", summary="Liveness and the status of every service")
+    def healthz(request: Request) -> dict[str, Any]:
+        scraper: Scraper = request.app.state.scraper
+        return {
+            "status": "ok",
+            "scraped_at": scraper.scraped_at,
+            "services": {s.name: s.status for s in scraper.latest.values()},
+        }
+
+    @app.get("/metrics", summary="Prometheus text format")
+    def metrics_text() -> Response:
+        return Response(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
+
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    return app

@@ -1,0 +1,99 @@
+"""Request and response bodies of the trainer service."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from telldrive.schemas import ScenarioName
+
+RunStatus = Literal["queued", "running", "finished", "failed", "stopped"]
+STATUSES: tuple[RunStatus, ...] = ("queued", "running", "finished", "failed", "stopped")
+DONE: frozenset[str] = frozenset({"finished", "failed", "stopped"})
+Algo = Literal["la-ppo", "a-ppo", "v-ppo"]
+
+
+class RunRequest(BaseModel):
+    """A training run: the arguments of ``telldrive train``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    scenario: ScenarioName
+    algo: Algo = "la-ppo"
+    teacher: Literal["rule"] = Field(default="rule", description="teacher backend for la-ppo")
+    steps: int = Field(default=100_000, ge=1, description="total env steps")
+    seed: int = Field(default=0, ge=0)
+    env_config: dict[str, Any] = Field(default_factory=dict, description="env overrides")
+    num_envs: int = Field(default=2, ge=1, le=64)
+    rollout_steps: int | None = Field(default=None, ge=2, description="default 1600")
+    batch_size: int | None = Field(default=None, ge=1, description="default 128")
+    epochs: int | None = Field(default=None, ge=1, description="default 10")
+    eval_every: int | None = Field(default=None, ge=1, description="default 500")
+    eval_episodes: int | None = Field(default=None, ge=1, description="default 5")
+    guide_prob: float | None = Field(default=None, ge=0.0, le=1.0, description="default 0")
+
+    @field_validator("env_config")
+    @classmethod
+    def _json_only(cls, value: dict[str, Any]) -> dict[str, Any]:
+        import json
+
+        try:
+            json.dumps(value, allow_nan=False)
+        except ValueError as exc:
+            raise ValueError(f"not JSON-serializable: {exc}") from None
+        return value
+
+    @model_validator(mode="after")
+    def _known_env_keys(self) -> RunRequest:
+        from telldrive.driving import ConfigError, check_config
+
+        try:
+            check_config(self.scenario, self.env_config)
+        except ConfigError as exc:
+            raise ValueError(f"env_config: {exc}") from None
+        return self
+
+    def cli_args(self) -> list[str]:
+        """The ``telldrive train`` options of this request (no --out, --env-config, ...)."""
+        args = [
+            f"--scenario={self.scenario}",
+            f"--algo={self.algo}",
+            f"--teacher={self.teacher}",
+            f"--steps={self.steps}",
+            f"--seed={self.seed}",
+            f"--num-envs={self.num_envs}",
+        ]
+        for name in ("rollout_steps", "batch_size", "epochs", "eval_every", "eval_episodes"):
+            value = getattr(self, name)
+            if value is not None:
+                args.append(f"--{name.replace('_', '-')}={value}")
+        if self.guide_prob is not None:
+            args.append(f"--guide-prob={self.guide_prob}")
+        return args
+
+
+class Progress(BaseModel):
+    steps_done: int = 0
+    steps: int
+    fraction: float = 0.0
+    iterations: int = 0
+    best_success: float | None = None
+    published_version: str | None = None
+    latest_eval: dict[str, Any] | None = None
+    latest_train: dict[str, Any] | None = None
+
+
+class RunView(BaseModel):
+    id: str
+    status: RunStatus
+    request: RunRequest
+    out: str
+    created_at: float
+    started_at: float | None = None
+    finished_at: float | None = None
+    pid: int | None = None
+    returncode: int | None = None
+    stop_requested: bool = False
+    error: str | None = None
+    progress: Progress | None = None

@@ -1,0 +1,49 @@
+"""Trainer service settings: ``TELLDRIVE_TRAINER_*``; the token also from TELLDRIVE_API_TOKEN."""
+
+from __future__ import annotations
+
+import sys
+
+from pydantic import Field, SecretStr
+from pydantic_settings import SettingsConfigDict
+
+from telldrive.settings import ServiceSettings, token_field
+
+PREFIX = "TELLDRIVE_TRAINER_"
+
+
+def _default_worker() -> list[str]:
+    return [sys.executable, "-m", "telldrive.cli", "train"]
+
+
+class Settings(ServiceSettings):
+    model_config = SettingsConfigDict(
+        env_prefix=PREFIX, extra="ignore", frozen=True, populate_by_name=True
+    )
+
+    port: int = Field(default=8004, ge=1, le=65535, description="TCP port")
+    api_token: SecretStr | None = token_field(PREFIX)
+    runs_dir: str = Field(
+        default="runs/service", description="one directory per run, and the state file runs.json"
+    )
+    registry: str | None = Field(
+        default=None, description="model registry new best checkpoints go to; unset: none"
+    )
+    redis_url: str | None = Field(
+        default=None, description="Redis to announce publications on; unset: none"
+    )
+    max_parallel: int = Field(default=1, ge=1, description="runs at once; the others queue")
+    max_steps: int = Field(default=10_000_000, ge=1, description="largest steps a run may ask")
+    stop_grace_s: float = Field(
+        default=30.0, gt=0.0, description="after SIGTERM, wait this long before SIGKILL [s]"
+    )
+    stop_runs_on_shutdown: bool = Field(
+        default=True,
+        description="on shutdown SIGTERM running workers (status stopped); false: leave them "
+        "running and adopt them on the next start",
+    )
+    poll_s: float = Field(default=0.5, gt=0.0, description="how often workers are checked [s]")
+    worker_command: list[str] = Field(
+        default_factory=_default_worker,
+        description="the command a run's arguments are appended to (JSON list)",
+    )

@@ -1,0 +1,276 @@
+"""``telldrive up``: the whole system on one machine (a local redis-server, SQLite files, the
+services as local processes), all state under one data directory.
+
+The command table here (``SERVICES``, ``DEFAULT_PORTS``, ``serve_args``) is the one source of
+truth for how each service is started; docker-compose.yml runs the same commands (tested).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import IO
+
+import typer
+
+#: Start order; shutdown goes the other way.
+SERVICES: tuple[str, ...] = ("memory", "teacher", "student", "trainer")
+DEFAULT_PORTS: dict[str, int] = {"memory": 8001, "teacher": 8002, "student": 8003, "trainer": 8004}
+REDIS_PORT = 6379
+BASE_PORT = DEFAULT_PORTS["memory"]
+HOST = "127.0.0.1"
+#: Queue consumers the teacher runs inside its process.
+TEACHER_QUEUE_WORKERS = 2
+#: Seconds each service may take to stop before it is killed (the trainer stops its workers).
+STOP_TIMEOUT_S = {"trainer": 45.0}
+DEFAULT_STOP_TIMEOUT_S = 15.0
+
+
+def serve_args(name: str, host: str, port: int) -> list[str]:
+    """Arguments of ``telldrive`` that start service ``name``: the same here and in compose."""
+    return ["serve", name, "--host", host, "--port", str(port)]
+
+
+def ports(base_port: int = BASE_PORT) -> dict[str, int]:
+    """Each service's port when memory's is ``base_port`` (the defaults keep their spacing)."""
+    return {name: base_port + p - BASE_PORT for name, p in DEFAULT_PORTS.items()}
+
+
+def service_env(
+    name: str, data: Path, port_of: dict[str, int], redis_url: str, token: str | None
+) -> dict[str, str]:
+    """Environment variables ``telldrive up`` gives service ``name`` (over the caller's own)."""
+    if name == "memory":
+        return {"TELLDRIVE_MEMORY_DB_PATH": str(data / "memory.sqlite3")}
+    if name == "teacher":
+        env = {
+            "TELLDRIVE_TEACHER_MEMORY_URL": f"http://{HOST}:{port_of['memory']}",
+            "TELLDRIVE_TEACHER_REDIS_URL": redis_url,
+            "TELLDRIVE_TEACHER_QUEUE_WORKERS": str(TEACHER_QUEUE_WORKERS),
+        }
+        if token:
+            env["TELLDRIVE_TEACHER_MEMORY_TOKEN"] = token
+        return env
+    if name == "student":
+        return {
+            "TELLDRIVE_STUDENT_REGISTRY": str(data / "models"),
+            "TELLDRIVE_STUDENT_REDIS_URL": redis_url,
+        }
+    if name == "trainer":
+        return {
+            "TELLDRIVE_TRAINER_RUNS_DIR": str(data / "runs"),
+            "TELLDRIVE_TRAINER_REGISTRY": str(data / "models"),
+            "TELLDRIVE_TRAINER_REDIS_URL": redis_url,
+        }
+    raise ValueError(f"unknown service {name!r}")
+
+
+class _Stop(Exception):
+    """SIGTERM (or SIGHUP) arrived."""
+
+
+@dataclass
+class _Child:
+    name: str
+    proc: subprocess.Popen[bytes]
+    log: Path
+    url: str | None = None
+    handles: list[IO[bytes]] = field(default_factory=list)
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((HOST, port))
+        except OSError:
+            return False
+    return True
+
+
+def _tail(path: Path, lines: int = 5) -> str:
+    try:
+        text = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return "\n".join("    " + line for line in text[-lines:])
+
+
+def _start(name: str, cmd: list[str], env: dict[str, str], log: Path) -> _Child:
+    handle = log.open("ab")
+    proc = subprocess.Popen(
+        cmd,
+        stdin=subprocess.DEVNULL,
+        stdout=handle,
+        stderr=subprocess.STDOUT,
+        env=env,
+        start_new_session=True,  # Ctrl-C reaches `up` alone; it stops the children in order
+    )
+    return _Child(name, proc, log, handles=[handle])
+
+
+def _wait_redis(child: _Child, port: int, deadline: float) -> None:
+    import redis
+
+    client = redis.Redis(host=HOST, port=port)
+    try:
+        while True:
+            try:
+                client.ping()
+                return
+            except redis.ConnectionError:
+                if child.proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(
+                        f"redis-server did not start (log: {child.log}):\n{_tail(child.log)}"
+                    ) from None
+                time.sleep(0.05)
+    finally:
+        client.close()
+
+
+def _wait_healthy(children: list[_Child], deadline: float) -> None:
+    import httpx
+
+    pending = [c for c in children if c.url is not None]
+    while pending:
+        for child in list(pending):
+            if child.proc.poll() is not None:
+                raise RuntimeError(
+                    f"{child.name} exited with {child.proc.returncode} "
+                    f"(log: {child.log}):\n{_tail(child.log)}"
+                )
+            try:
+                r = httpx.get(f"{child.url}/healthz", timeout=1.0)
+            except httpx.HTTPError:
+                continue
+            # the student answers 503 until a model is published: up and answering is ready
+            if r.status_code < 500 or child.name == "student":
+                pending.remove(child)
+        if pending and time.monotonic() > deadline:
+            names = ", ".join(c.name for c in pending)
+            raise RuntimeError(f"not healthy in time: {names} (logs under {pending[0].log.parent})")
+        if pending:
+            time.sleep(0.1)
+
+
+def _stop_all(children: list[_Child]) -> None:
+    """SIGTERM the services (trainer first), wait, kill the overdue; then redis."""
+    services = [c for c in reversed(children) if c.name != "redis"]
+    redis_children = [c for c in children if c.name == "redis"]
+    for group in (services, redis_children):
+        for child in group:
+            if child.proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    child.proc.terminate()
+        for child in group:
+            timeout = STOP_TIMEOUT_S.get(child.name, DEFAULT_STOP_TIMEOUT_S)
+            try:
+                child.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                typer.echo(f"{child.name} did not stop in {timeout:.0f} s: killed", err=True)
+                child.proc.kill()
+                child.proc.wait()
+            for h in child.handles:
+                h.close()
+
+
+def up_cmd(
+    data_dir: str = typer.Option(
+        "telldrive-data", "--data-dir", help="SQLite file, model registry, runs, redis, logs"
+    ),
+    base_port: int = typer.Option(
+        BASE_PORT, "--base-port", help="memory's port; teacher, student, trainer follow it"
+    ),
+    redis_port: int = typer.Option(REDIS_PORT, "--redis-port", help="local redis-server port"),
+    timeout: float = typer.Option(120.0, help="seconds to wait for every service to be healthy"),
+) -> None:
+    """Start redis-server, memory, teacher, student and trainer on this machine; Ctrl-C stops all.
+
+    Ports: memory 8001, teacher 8002, student 8003, trainer 8004, redis 6379 (bound to
+    127.0.0.1). TELLDRIVE_API_TOKEN and the other TELLDRIVE_* variables pass through.
+    """
+
+    def fail(message: str) -> None:
+        typer.echo(f"error: {message}", err=True)
+        raise typer.Exit(2)
+
+    redis_bin = shutil.which("redis-server")
+    if redis_bin is None:
+        fail("redis-server not found on PATH; install it: apt-get install redis-server")
+    assert redis_bin is not None
+    port_of = ports(base_port)
+    wanted = {"redis": redis_port, **port_of}
+    if not all(0 < p < 65536 for p in wanted.values()):
+        fail(f"ports out of range: {wanted}")
+    for name, port in wanted.items():
+        if not _port_free(port):
+            fail(f"port {port} ({name}) is in use; pick others with --base-port / --redis-port")
+    data = Path(data_dir).resolve()
+    for sub in ("redis", "logs", "models", "runs"):
+        (data / sub).mkdir(parents=True, exist_ok=True)
+    logs = data / "logs"
+    redis_url = f"redis://{HOST}:{redis_port}/0"
+    token = os.environ.get("TELLDRIVE_API_TOKEN") or None
+
+    def on_signal(_signum: int, _frame: FrameType | None) -> None:
+        raise _Stop
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGHUP)}
+    children: list[_Child] = []
+    code = 0
+    try:
+        redis_cmd = [
+            redis_bin, "--port", str(redis_port), "--bind", HOST, "--dir", str(data / "redis"),
+            "--appendonly", "yes", "--save", "", "--daemonize", "no",
+        ]  # fmt: skip
+        children.append(_start("redis", redis_cmd, dict(os.environ), logs / "redis.log"))
+        deadline = time.monotonic() + timeout
+        _wait_redis(children[0], redis_port, deadline)
+        for name in SERVICES:
+            env = {**os.environ, **service_env(name, data, port_of, redis_url, token)}
+            cmd = [sys.executable, "-m", "telldrive.cli", *serve_args(name, HOST, port_of[name])]
+            child = _start(name, cmd, env, logs / f"{name}.log")
+            child.url = f"http://{HOST}:{port_of[name]}"
+            children.append(child)
+        _wait_healthy(children, deadline)
+        typer.echo(f"telldrive up: data in {data}")
+        typer.echo(f"  {'redis':8} {redis_url}")
+        for child in children[1:]:
+            typer.echo(f"  {child.name:8} {child.url}")
+        typer.echo("ready; Ctrl-C stops everything", err=False)
+        sys.stdout.flush()
+        while True:
+            for child in children:
+                if child.proc.poll() is not None:
+                    raise RuntimeError(
+                        f"{child.name} exited with {child.proc.returncode} "
+                        f"(log: {child.log}):\n{_tail(child.log)}"
+                    )
+            time.sleep(0.5)
+    except (KeyboardInterrupt, _Stop):
+        typer.echo("stopping ...", err=True)
+    except RuntimeError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        code = 1
+    finally:
+        for s in previous:
+            signal.signal(s, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            _stop_all(children)
+        finally:
+            for s, h in previous.items():
+                signal.signal(s, h)
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+    typer.echo("stopped", err=True)
+    if code:
+        raise typer.Exit(code)

@@ -1,0 +1,296 @@
+"""The dashboard app against fake upstream services (httpx.MockTransport, real metric texts)."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+from prometheus_client import generate_latest
+
+from services.dashboard.app import create_app
+from services.dashboard.promtext import Histogram, Samples
+from services.dashboard.settings import Settings
+from services.dashboard.training import LocalRuns, curves
+from services.memory.metrics import MemoryMetrics
+from services.student.metrics import StudentMetrics
+from services.teacher.metrics import TeacherMetrics
+
+Handler = Callable[[httpx.Request], httpx.Response]
+
+
+def _stack(trainer: Handler | None = None) -> tuple[Handler, dict[str, Any]]:
+    """memory up, teacher up, student degraded (503 healthz), trainer as given (default: down)."""
+    mem, tea, stu = MemoryMetrics(), TeacherMetrics(), StudentMetrics()
+    mem.set_counts({"intersection": 7, "merge": 2})
+    tea.fallbacks.labels(cause="timeout").inc(3)
+    tea.fallbacks.labels(cause="parse").inc()
+    tea.advice.labels(source="rule").inc(4)
+    for _ in range(4):
+        tea.advise_seconds.observe(0.02)
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        host, path = request.url.host, request.url.path
+        if host == "trainer":
+            if trainer is None:
+                raise httpx.ConnectError("refused", request=request)
+            return trainer(request)
+        if host == "student":
+            # traffic arrives between scrapes
+            req, lat = stu.decision("decide", "intersection", "1")
+            for _ in range(10):
+                req.inc()
+                lat.observe(0.0002)
+            stu.version.labels(scenario="intersection").set(1)
+        if path == "/healthz":
+            return httpx.Response(503 if host == "student" else 200, json={"status": "x"})
+        if path == "/metrics":
+            services: dict[str, Any] = {"memory": mem, "teacher": tea, "student": stu}
+            reg = services[host].registry
+            return httpx.Response(200, content=generate_latest(reg))
+        return httpx.Response(404)
+
+    return handler, {"memory": mem, "teacher": tea, "student": stu}
+
+
+def _settings(**kw: Any) -> Settings:
+    base = dict(
+        memory_url="http://memory",
+        teacher_url="http://teacher",
+        student_url="http://student",
+        trainer_url="http://trainer",
+        scrape_interval_s=0.02,
+    )
+    return Settings(**{**base, **kw})
+
+
+def _wait(client: TestClient, points: int = 3) -> dict[str, Any]:
+    deadline = time.monotonic() + 10
+    while True:
+        body = client.get("/api/overview").json()
+        if len(body["history"]) >= points:
+            return body
+        assert time.monotonic() < deadline, body
+        time.sleep(0.02)
+
+
+def test_histogram_quantiles_follow_promql() -> None:
+    h = Histogram(((0.1, 5.0), (0.2, 10.0), (math.inf, 10.0)), 10.0, 1.2)
+    assert h.quantile(0.5) == pytest.approx(0.1)
+    assert h.quantile(0.75) == pytest.approx(0.15)
+    assert h.mean() == pytest.approx(0.12)
+    assert Histogram().quantile(0.5) is None
+    beyond = Histogram(((0.1, 0.0), (math.inf, 4.0)), 4.0, 9.0)
+    assert beyond.quantile(0.9) == pytest.approx(0.1)
+    earlier = Histogram(((0.1, 5.0), (0.2, 5.0), (math.inf, 5.0)), 5.0, 0.4)
+    assert h.minus(earlier).buckets == ((0.1, 0.0), (0.2, 5.0), (math.inf, 5.0))
+    assert earlier.minus(h) is earlier  # counts went down: a restart, all of it is new
+
+
+def test_samples_read_real_service_metrics() -> None:
+    stu = StudentMetrics()
+    for scenario, version in (("intersection", "1"), ("merge", "2")):
+        req, lat = stu.decision("decide", scenario, version)
+        req.inc(3)
+        lat.observe(0.0004)
+    s = Samples.parse(generate_latest(stu.registry).decode())
+    assert s.by("telldrive_student_decisions_total", "scenario") == {
+        "intersection": 3.0,
+        "merge": 3.0,
+    }
+    h = s.histogram("telldrive_student_decide_seconds")
+    assert h.count == 2 and 0.00025 < (h.quantile(0.5) or 0) <= 0.0005
+    assert s.histogram("telldrive_student_decide_seconds", scenario="merge").count == 1
+
+
+def test_overview_shows_health_metrics_and_history() -> None:
+    handler, _ = _stack()
+    app = create_app(_settings(), transport=httpx.MockTransport(handler))
+    with TestClient(app) as client:
+        body = _wait(client)
+        health = {s["name"]: s for s in body["services"]}
+        assert [s["name"] for s in body["services"]] == ["memory", "teacher", "student", "trainer"]
+        assert health["memory"]["status"] == "up" and health["memory"]["http_status"] == 200
+        assert health["student"]["status"] == "degraded"
+        assert (
+            health["trainer"]["status"] == "down" and health["trainer"]["error"] == "ConnectError"
+        )
+        assert body["memory"]["records"] == {"intersection": 7.0, "merge": 2.0}
+        assert body["memory"]["records_total"] == 9
+        assert body["teacher"]["fallbacks"] == {"timeout": 3.0, "parse": 1.0}
+        assert body["teacher"]["latency"]["count"] == 4
+        assert body["student"]["versions"] == {"intersection": 1.0}
+        last = body["history"][-1]
+        assert last["student_rps"] > 0 and 0.1 < last["student_p50_ms"] <= 0.25
+        assert last["teacher_rps"] == 0 and last["teacher_p50_ms"] is None  # nothing new
+        assert last["memory_records"] == {"intersection": 7.0, "merge": 2.0}
+        assert last["memory_up"] == 1 and last["trainer_up"] == 0
+        assert client.get("/healthz").json()["services"]["student"] == "degraded"
+        text = client.get("/metrics").text
+        assert 'telldrive_dashboard_scrapes_total{outcome="down",service="trainer"}' in text
+
+
+def test_empty_url_leaves_a_service_out() -> None:
+    handler, _ = _stack()
+    app = create_app(
+        _settings(trainer_url="", teacher_url=""), transport=httpx.MockTransport(handler)
+    )
+    with TestClient(app) as client:
+        body = _wait(client, 1)
+        assert [s["name"] for s in body["services"]] == ["memory", "student"]
+        assert "teacher" not in body
+        assert client.get("/api/training").json() == {"runs": [], "sources": {}}
+
+
+def _log(path: Path, lines: list[Any]) -> None:
+    path.mkdir(parents=True, exist_ok=True)
+    with (path / "log.jsonl").open("w") as f:
+        for line in lines:
+            f.write((line if isinstance(line, str) else json.dumps(line)) + "\n")
+
+
+def test_local_runs_are_read_and_odd_lines_skipped(tmp_path: Path) -> None:
+    _log(
+        tmp_path / "intersection" / "la-ppo" / "seed0",
+        [
+            {"type": "train", "step": 100, "ep_return": 1.5, "ep_success": 0.2,
+             "kl_to_teacher": 0.3, "teacher_coverage": 0.9, "lagrange_multiplier": 1.0},
+            '{"type": "train", "step": 200, "ep_return": NaN}',  # non-finite: skipped
+            "not json",
+            {"type": "train", "step": 300, "ep_return": 2.5, "ep_success": True},
+            {"type": "eval", "step": 300, "success_rate": 0.6, "mean_return": 3.0},
+            {"type": "other", "step": 1, "ep_return": 9},
+            [1, 2],
+        ],
+    )  # fmt: skip
+    _log(tmp_path / "empty", [{"type": "train", "step": "x"}])
+    handler, _ = _stack()
+    settings = _settings(runs_dir=str(tmp_path))
+    with TestClient(create_app(settings, transport=httpx.MockTransport(handler))) as client:
+        body = client.get("/api/training").json()
+    assert body["sources"] == {"trainer": "unavailable: ConnectError", "local": "ok"}
+    (run,) = body["runs"]
+    assert run["id"] == "intersection/la-ppo/seed0" and run["source"] == "local"
+    assert run["train"]["ep_return"] == [[100, 1.5], [300, 2.5]]
+    assert run["train"]["ep_success"] == [[100, 0.2]]  # a bool is no number
+    assert run["train"]["kl_to_teacher"] == [[100, 0.3]]
+    assert run["eval"] == {"success_rate": [[300, 0.6]], "mean_return": [[300, 3.0]]}
+
+
+def test_local_runs_cache_until_the_file_changes(tmp_path: Path) -> None:
+    _log(tmp_path, [{"type": "train", "step": 1, "ep_return": 1.0}])
+    runs = LocalRuns(tmp_path, max_runs=5, max_points=10)
+    assert runs.runs()[0]["train"]["ep_return"] == [[1, 1.0]]
+    assert runs.runs()[0]["id"] == tmp_path.name
+    with (tmp_path / "log.jsonl").open("a") as f:
+        f.write(json.dumps({"type": "train", "step": 2, "ep_return": 2.0}) + "\n")
+    assert runs.runs()[0]["train"]["ep_return"] == [[1, 1.0], [2, 2.0]]
+    assert LocalRuns(tmp_path / "missing", 5, 10).runs() == []
+
+
+def test_curves_are_thinned_keeping_the_last_point() -> None:
+    recs = [{"type": "train", "step": i, "ep_return": float(i)} for i in range(1000)]
+    pts = curves(recs, max_points=100)["train"]["ep_return"]
+    assert len(pts) <= 101 and pts[0] == [0, 0.0] and pts[-1] == [999, 999.0]
+
+
+@pytest.mark.parametrize(
+    ("listing", "doc", "expect"),
+    [
+        (
+            {"runs": [{"id": "r1"}]},
+            {"records": [{"type": "train", "step": 5, "ep_return": 1.0}]},
+            1,
+        ),
+        (["r1"], [{"type": "eval", "step": 5, "success_rate": 0.5}], 1),
+        ([{"run_id": "r1"}], {"train": [{"step": 5, "teacher_coverage": 0.4}]}, 1),
+        ({"runs": "nope"}, {}, 0),
+        ([{"id": "r1"}], {"unexpected": True}, 0),
+        ([{"id": "r1"}], None, 0),  # /runs/r1 answers 404
+    ],
+)
+def test_trainer_runs_are_read_defensively(listing: Any, doc: Any, expect: int) -> None:
+    def trainer(request: httpx.Request) -> httpx.Response:
+        if request.url.path == "/runs":
+            return httpx.Response(200, json=listing)
+        if request.url.path == "/runs/r1" and doc is not None:
+            return httpx.Response(200, json=doc)
+        return httpx.Response(404)
+
+    handler, _ = _stack(trainer)
+    with TestClient(create_app(_settings(), transport=httpx.MockTransport(handler))) as client:
+        body = client.get("/api/training").json()
+    assert body["sources"] == {"trainer": "ok"}
+    assert len(body["runs"]) == expect
+    if expect:
+        assert body["runs"][0]["id"] == "r1" and body["runs"][0]["source"] == "trainer"
+
+
+def test_trainer_answering_garbage_shows_nothing() -> None:
+    handler, _ = _stack(lambda request: httpx.Response(200, content=b"<html>"))
+    with TestClient(create_app(_settings(), transport=httpx.MockTransport(handler))) as client:
+        body = client.get("/api/training").json()
+    assert body["runs"] == [] and body["sources"]["trainer"].startswith("unavailable")
+
+
+def test_page_and_chart_library_are_served_locally() -> None:
+    handler, _ = _stack()
+    with TestClient(create_app(_settings(), transport=httpx.MockTransport(handler))) as client:
+        page = client.get("/")
+        assert page.status_code == 200 and "text/html" in page.headers["content-type"]
+        assert '<script src="/static/chart.umd.min.js">' in page.text
+        assert "http" not in page.text.replace("http-equiv", "")  # nothing from a CDN
+        lib = client.get("/static/chart.umd.min.js")
+        assert lib.status_code == 200 and "Chart.js v4" in lib.text[:200]
+        assert client.get("/static/dashboard.js").status_code == 200
+
+
+def test_settings_come_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("TELLDRIVE_DASHBOARD_STUDENT_URL", "http://s:9/")
+    monkeypatch.setenv("TELLDRIVE_DASHBOARD_RUNS_DIR", "/tmp/runs")
+    s = Settings()
+    assert s.port == 8005 and s.runs_dir == "/tmp/runs"
+    assert s.service_urls()["student"] == "http://s:9"
+    assert s.service_urls()["memory"] == "http://127.0.0.1:8001"
+
+
+def _trainer_view(docs: list[dict[str, Any]]) -> Handler:
+    """The trainer service's shape: GET /runs lists RunViews, GET /runs/{id} gives one."""
+
+    def trainer(request: httpx.Request) -> httpx.Response:
+        if request.url.path == "/runs":
+            return httpx.Response(200, json=docs)
+        for doc in docs:
+            if request.url.path == f"/runs/{doc['id']}":
+                return httpx.Response(200, json=doc)
+        return httpx.Response(404)
+
+    return trainer
+
+
+def test_trainer_run_views_read_their_out_folder(tmp_path: Path) -> None:
+    _log(tmp_path / "r1", [{"type": "train", "step": s, "kl_to_teacher": 1 / s} for s in (1, 2)])
+    docs = [{"id": "r1", "status": "running", "out": str(tmp_path / "r1"), "progress": None}]
+    handler, _ = _stack(_trainer_view(docs))
+    with TestClient(create_app(_settings(), transport=httpx.MockTransport(handler))) as client:
+        (run,) = client.get("/api/training").json()["runs"]
+    assert run["id"] == "r1" and run["train"]["kl_to_teacher"] == [[1, 1.0], [2, 0.5]]
+
+
+def test_trainer_progress_is_collected_poll_after_poll() -> None:
+    doc: dict[str, Any] = {"id": "r2", "out": "/nonexistent/r2", "progress": {"steps": 10}}
+    handler, _ = _stack(_trainer_view([doc]))
+    with TestClient(create_app(_settings(), transport=httpx.MockTransport(handler))) as client:
+        assert client.get("/api/training").json()["runs"] == []
+        for step in (100, 200, 200):
+            doc["progress"]["latest_train"] = {"type": "train", "step": step, "ep_return": step}
+            doc["progress"]["latest_eval"] = {"type": "eval", "step": step, "success_rate": 0.5}
+            (run,) = client.get("/api/training").json()["runs"]
+    assert run["train"]["ep_return"] == [[100, 100.0], [200, 200.0]]
+    assert run["eval"]["success_rate"] == [[100, 0.5], [200, 0.5]]

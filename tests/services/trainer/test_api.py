@@ -1,0 +1,221 @@
+"""The trainer service with a fake worker (tests/services/trainer/fake_worker.py)."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+import warnings
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from services.trainer.app import create_app
+from services.trainer.runs import STATE_FILE
+from services.trainer.settings import Settings
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    from fastapi.testclient import TestClient
+
+FAKE = str(Path(__file__).with_name("fake_worker.py"))
+TOKEN = "trainer-token"
+
+
+def settings(tmp_path: Path, **kw: Any) -> Settings:
+    base: dict[str, Any] = {
+        "runs_dir": str(tmp_path / "runs"),
+        "worker_command": [sys.executable, FAKE],
+        "poll_s": 0.02,
+        "stop_grace_s": 5.0,
+    }
+    return Settings(**{**base, **kw})
+
+
+@pytest.fixture
+def client(tmp_path: Path) -> Iterator[TestClient]:
+    with TestClient(create_app(settings(tmp_path))) as c:
+        yield c
+
+
+def wait_for(check: Callable[[], Any], timeout: float = 10.0) -> Any:
+    deadline = time.monotonic() + timeout
+    while True:
+        value = check()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError("timed out")
+        time.sleep(0.02)
+
+
+def status_of(client: TestClient, run_id: str, wanted: str) -> dict[str, Any]:
+    def check() -> dict[str, Any] | None:
+        body: dict[str, Any] = client.get(f"/runs/{run_id}").json()
+        return body if body["status"] == wanted else None
+
+    result: dict[str, Any] = wait_for(check)
+    return result
+
+
+@pytest.mark.parametrize(
+    ("body", "where"),
+    [
+        ({"scenario": "roundabout"}, "scenario"),
+        ({"scenario": "intersection", "steps": 0}, "steps"),
+        ({"scenario": "intersection", "algo": "dqn"}, "algo"),
+        ({"scenario": "intersection", "teacher": "gpt"}, "teacher"),
+        ({"scenario": "intersection", "env_config": {"no_such_key": 1}}, "no_such_key"),
+        ({"scenario": "intersection", "bogus": 1}, "bogus"),
+        ({"scenario": "intersection", "rollout_steps": 1}, "rollout_steps"),
+    ],
+)
+def test_bad_requests_get_422_with_a_message(
+    client: TestClient, body: dict[str, Any], where: str
+) -> None:
+    r = client.post("/runs", json=body)
+    assert r.status_code == 422, r.text
+    assert where in r.json()["message"]
+    assert client.get("/runs").json() == []
+
+
+def test_a_run_finishes_with_progress_and_the_next_one_queues(client: TestClient) -> None:
+    slow = client.post("/runs", json={"scenario": "intersection", "steps": 1000, "seed": 2})
+    assert slow.status_code == 201
+    first = slow.json()
+    assert first["status"] == "running"
+    queued = client.post("/runs", json={"scenario": "merge", "steps": 40, "algo": "v-ppo"}).json()
+    assert queued["status"] == "queued" and queued["progress"] is None
+    stopped = client.post(f"/runs/{first['id']}/stop")
+    assert stopped.status_code == 202 and stopped.json()["stop_requested"]
+    status_of(client, first["id"], "stopped")
+    done = status_of(client, queued["id"], "finished")
+    assert done["returncode"] == 0
+    p = done["progress"]
+    assert p["steps_done"] == 40 and p["fraction"] == 1.0 and p["iterations"] == 4
+    assert p["latest_train"]["step"] == 40 and p["latest_eval"]["success_rate"] == 0.5
+    argv = json.loads((Path(done["out"]) / "argv.json").read_text())
+    assert "--scenario=merge" in argv and "--algo=v-ppo" in argv and "--no-progress" in argv
+    assert f"--out={done['out']}" in argv
+    assert [r["id"] for r in client.get("/runs").json()] == [first["id"], queued["id"]]
+
+
+def test_stop_and_lookup_errors(client: TestClient) -> None:
+    assert client.get("/runs/nope").status_code == 404
+    assert client.post("/runs/nope/stop").status_code == 404
+    run = client.post("/runs", json={"scenario": "intersection", "steps": 10}).json()
+    status_of(client, run["id"], "finished")
+    r = client.post(f"/runs/{run['id']}/stop")
+    assert r.status_code == 409 and "already finished" in r.json()["message"]
+
+
+def test_a_failing_worker_is_reported(client: TestClient) -> None:
+    run = client.post("/runs", json={"scenario": "intersection", "steps": 10, "seed": 1}).json()
+    failed = status_of(client, run["id"], "failed")
+    assert failed["returncode"] == 3 and "something broke" in failed["error"]
+
+
+def test_options_reach_the_worker(tmp_path: Path) -> None:
+    s = settings(tmp_path, registry=str(tmp_path / "models"), redis_url="redis://x:1/0")
+    with TestClient(create_app(s)) as c:
+        body = {
+            "scenario": "intersection",
+            "steps": 10,
+            "env_config": {"duration": 5},
+            "rollout_steps": 20,
+            "batch_size": 8,
+            "epochs": 1,
+            "eval_every": 20,
+            "eval_episodes": 1,
+            "num_envs": 1,
+        }
+        run = c.post("/runs", json=body).json()
+        done = status_of(c, run["id"], "finished")
+    out = Path(done["out"])
+    argv = json.loads((out / "argv.json").read_text())
+    for arg in (
+        "--rollout-steps=20",
+        "--batch-size=8",
+        "--epochs=1",
+        "--eval-every=20",
+        "--eval-episodes=1",
+        "--num-envs=1",
+        f"--registry={tmp_path / 'models'}",
+        "--redis-url=redis://x:1/0",
+        f"--env-config={out / 'env_config.json'}",
+    ):
+        assert arg in argv
+    assert json.loads((out / "env_config.json").read_text()) == {"duration": 5}
+
+
+def test_mutating_endpoints_need_the_token(tmp_path: Path) -> None:
+    with TestClient(create_app(settings(tmp_path, api_token=TOKEN))) as c:
+        body = {"scenario": "intersection", "steps": 10}
+        assert c.post("/runs", json=body).status_code == 401
+        ok = c.post("/runs", json=body, headers={"Authorization": f"Bearer {TOKEN}"})
+        assert ok.status_code == 201
+        assert c.post(f"/runs/{ok.json()['id']}/stop").status_code == 401
+        assert c.get("/runs").status_code == 200 and c.get("/healthz").status_code == 200
+
+
+def test_metrics(client: TestClient) -> None:
+    run = client.post("/runs", json={"scenario": "intersection", "steps": 20}).json()
+    status_of(client, run["id"], "finished")
+    text = client.get("/metrics").text
+    assert 'telldrive_trainer_runs{status="finished"} 1.0' in text
+    labels = f'algo="la-ppo",run="{run["id"]}",scenario="intersection"'
+    assert f"telldrive_trainer_eval_success_rate{{{labels}}} 0.5" in text
+    assert f"telldrive_trainer_eval_mean_return{{{labels}}} 1.5" in text
+    assert f"telldrive_trainer_train_steps{{{labels}}} 20.0" in text
+    assert client.get("/healthz").json() == {"status": "ok", "runs": {"finished": 1}}
+
+
+def test_state_survives_a_restart(tmp_path: Path) -> None:
+    with TestClient(create_app(settings(tmp_path))) as c:
+        done = c.post("/runs", json={"scenario": "intersection", "steps": 10}).json()
+        status_of(c, done["id"], "finished")
+        slow = c.post("/runs", json={"scenario": "intersection", "steps": 10**6, "seed": 2})
+        queued = c.post("/runs", json={"scenario": "highway", "steps": 10}).json()
+        assert slow.json()["status"] == "running" and queued["status"] == "queued"
+        # leave the state file as a killed service would: the worker gone, nothing updated
+        state = json.loads((tmp_path / "runs" / STATE_FILE).read_text())
+    # the shutdown stopped the slow run; pretend the service died instead, mid-run
+    for r in state["runs"]:
+        if r["id"] == slow.json()["id"]:
+            r.update(status="running", stop_requested=False, finished_at=None, error=None)
+        if r["id"] == queued["id"]:
+            r.update(status="queued")
+    (tmp_path / "runs" / STATE_FILE).write_text(json.dumps(state))
+    with TestClient(create_app(settings(tmp_path))) as c:
+        assert c.get(f"/runs/{done['id']}").json()["status"] == "finished"
+        lost = c.get(f"/runs/{slow.json()['id']}").json()
+        assert lost["status"] == "failed" and "while the service was down" in lost["error"]
+        status_of(c, queued["id"], "finished")  # the queue goes on after the restart
+
+
+def test_a_worker_left_running_is_adopted(tmp_path: Path) -> None:
+    s = settings(tmp_path, stop_runs_on_shutdown=False)
+    with TestClient(create_app(s)) as c:
+        run = c.post("/runs", json={"scenario": "intersection", "steps": 10**6, "seed": 2}).json()
+        assert run["status"] == "running"
+    with TestClient(create_app(s)) as c:
+        adopted = c.get(f"/runs/{run['id']}").json()
+        assert adopted["status"] == "running"
+        wait_for(lambda: c.get(f"/runs/{run['id']}").json()["progress"]["steps_done"] > 0)
+        assert c.post(f"/runs/{run['id']}/stop").status_code == 202
+        status_of(c, run["id"], "stopped")
+
+
+def test_shutdown_stops_running_workers(tmp_path: Path) -> None:
+    with TestClient(create_app(settings(tmp_path))) as c:
+        run = c.post("/runs", json={"scenario": "intersection", "steps": 10**6, "seed": 2}).json()
+        pid = run["pid"]
+        wait_for(lambda: c.get(f"/runs/{run['id']}").json()["progress"]["steps_done"] > 0)
+    with TestClient(create_app(settings(tmp_path))) as c:
+        after = c.get(f"/runs/{run['id']}").json()
+    assert after["status"] == "stopped" and after["returncode"] == 0
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)

@@ -1,0 +1,76 @@
+"""docker-compose.yml is valid (``docker-compose config``) and runs each service with the same
+command ``telldrive up`` runs (telldrive/cli_up.py is the one source of truth)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from telldrive.cli_up import DEFAULT_PORTS, SERVICES, serve_args
+
+ROOT = Path(__file__).resolve().parents[2]
+COMPOSE = shutil.which("docker-compose") or (
+    "/usr/bin/docker-compose" if Path("/usr/bin/docker-compose").exists() else None
+)
+
+pytestmark = pytest.mark.skipif(
+    COMPOSE is None,
+    reason="docker-compose is not installed (Debian: apt-get install docker-compose)",
+)
+
+
+@pytest.fixture(scope="module")
+def config() -> dict[str, Any]:
+    assert COMPOSE is not None
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("COMPOSE_", "DOCKER_"))}
+    r = subprocess.run(
+        [COMPOSE, "-f", str(ROOT / "docker-compose.yml"), "config"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0, r.stderr
+    data: dict[str, Any] = yaml.safe_load(r.stdout)
+    return data
+
+
+def test_every_service_runs_the_command_telldrive_up_runs(config: dict[str, Any]) -> None:
+    services = config["services"]
+    assert set(SERVICES) | {"redis"} <= set(services)
+    for name in SERVICES:
+        expected = ["telldrive", *serve_args(name, "0.0.0.0", DEFAULT_PORTS[name])]
+        assert services[name]["command"] == expected, name
+
+
+def test_healthchecks_and_dependencies(config: dict[str, Any]) -> None:
+    services = config["services"]
+    for name in (*SERVICES, "redis"):
+        test = services[name]["healthcheck"]["test"]
+        assert test[0] == "CMD"
+        if name != "redis":
+            assert f"'127.0.0.1', {DEFAULT_PORTS[name]}" in " ".join(test), name
+    for name in SERVICES:
+        for dep, spec in services[name].get("depends_on", {}).items():
+            assert dep in services and spec["condition"] == "service_healthy", (name, dep)
+    assert services["teacher"]["depends_on"].keys() >= {"redis", "memory"}
+
+
+def test_teacher_scales_and_state_lives_in_volumes(config: dict[str, Any]) -> None:
+    teacher = config["services"]["teacher"]
+    assert "container_name" not in teacher and "ports" not in teacher
+    env = teacher["environment"]
+    assert env["TELLDRIVE_TEACHER_REDIS_URL"] == "redis://redis:6379/0"
+    assert int(env["TELLDRIVE_TEACHER_QUEUE_WORKERS"]) >= 1
+    services = config["services"]
+    assert services["memory"]["environment"]["TELLDRIVE_MEMORY_DB_PATH"].startswith("/data/")
+    assert set(config["volumes"]) >= {"redis-data", "memory-data", "models", "runs"}
+    for name in SERVICES:
+        assert "TELLDRIVE_API_TOKEN" in services[name]["environment"], name

@@ -1,0 +1,255 @@
+"""The dashboard in a real browser: headless Debian chromium (selenium + chromedriver) against
+real memory, teacher (its LLM unreachable) and student processes and a local training run.
+
+- the page loads with no console error;
+- the health table shows the running services up (and the absent trainer down);
+- every chart has data points: training curves from log.jsonl, live charts from /metrics.
+
+Set TELLDRIVE_DASHBOARD_SCREENSHOT=docs/dashboard.png to keep the screenshot (docs/dashboard.md).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from telldrive import registry
+from tests.services.student.helpers import free_port, make_checkpoint
+from tests.services.teacher.helpers import load_scene
+
+ROOT = Path(__file__).resolve().parents[2]
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMEDRIVER = Path("/usr/bin/chromedriver")
+OBS = [[1.0, 0.1, 0.2, 0.0, 0.0, 1.0, 0.0]] * 3 + [[0.0] * 7] * 7
+CHARTS = [
+    "chart-return",
+    "chart-success",
+    "chart-kl",
+    "chart-coverage",
+    "chart-decide-rate",
+    "chart-decide-latency",
+    "chart-teacher-latency",
+    "chart-fallbacks",
+    "chart-memory",
+]
+
+webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed")
+if not CHROMIUM.exists() or not CHROMEDRIVER.exists():
+    pytest.skip(
+        "needs Debian's chromium and chromium-driver (/usr/bin/chromium, /usr/bin/chromedriver)",
+        allow_module_level=True,
+    )
+
+
+def _serve(name: str, env: dict[str, str], log: Path) -> tuple[subprocess.Popen[bytes], str]:
+    port = free_port()
+    with log.open("wb") as out:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "telldrive.cli", "serve", name, "--port", str(port)],
+            cwd=ROOT,
+            env={**os.environ, "PYTHONPATH": str(ROOT), **env},
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            httpx.get(url + "/healthz", timeout=1)
+            return proc, url
+        except httpx.HTTPError:
+            if time.monotonic() > deadline or proc.poll() is not None:
+                proc.kill()
+                raise RuntimeError(f"{name} did not start:\n{log.read_text()}") from None
+            time.sleep(0.05)
+
+
+def _training_run(root: Path) -> None:
+    run = root / "intersection" / "la-ppo" / "seed0"
+    run.mkdir(parents=True)
+    with (run / "log.jsonl").open("w") as f:
+        for i in range(1, 21):
+            step = 1600 * i
+            f.write(
+                json.dumps(
+                    {"type": "train", "step": step, "ep_return": 1.5 + 0.2 * i,
+                     "ep_success": min(0.3 + 0.03 * i, 1.0), "kl_to_teacher": 0.8 / i,
+                     "teacher_coverage": max(1.0 - 0.05 * i, 0.0),
+                     "lagrange_multiplier": 1.0 + 0.01 * i}
+                ) + "\n"
+            )  # fmt: skip
+            if i % 5 == 0:
+                f.write(
+                    json.dumps(
+                        {"type": "eval", "step": step, "success_rate": 0.2 + 0.035 * i,
+                         "mean_return": 2.0 + 0.25 * i, "mean_speed": 8.5}
+                    ) + "\n"
+                )  # fmt: skip
+
+
+@pytest.fixture
+def stack(tmp_path: Path) -> Iterator[dict[str, Any]]:
+    procs: list[subprocess.Popen[bytes]] = []
+    stop = threading.Event()
+    threads: list[threading.Thread] = []
+    try:
+        reg = tmp_path / "registry"
+        ckpt = make_checkpoint(tmp_path / "ckpt", "intersection", seed=1)
+        registry.publish(ckpt, reg, "intersection")
+        memory, memory_url = _serve(
+            "memory", {"TELLDRIVE_MEMORY_DB_PATH": str(tmp_path / "m.sqlite3")}, tmp_path / "m.log"
+        )
+        procs.append(memory)
+        # an LLM backend nobody answers: every advice falls back to the rule teacher, by cause
+        teacher_env = {
+            "TELLDRIVE_TEACHER_BACKEND": "openai",
+            "TELLDRIVE_TEACHER_OPENAI_BASE_URL": f"http://127.0.0.1:{free_port()}/v1",
+            "TELLDRIVE_TEACHER_OPENAI_API_KEY": "unused",
+            "TELLDRIVE_TEACHER_MAX_RETRIES": "0",
+            "TELLDRIVE_TEACHER_TIMEOUT_S": "1",
+        }
+        teacher, teacher_url = _serve("teacher", teacher_env, tmp_path / "t.log")
+        procs.append(teacher)
+        student, student_url = _serve(
+            "student", {"TELLDRIVE_STUDENT_REGISTRY": str(reg)}, tmp_path / "s.log"
+        )
+        procs.append(student)
+        _training_run(tmp_path / "runs")
+        dashboard, dashboard_url = _serve(
+            "dashboard",
+            {
+                "TELLDRIVE_DASHBOARD_MEMORY_URL": memory_url,
+                "TELLDRIVE_DASHBOARD_TEACHER_URL": teacher_url,
+                "TELLDRIVE_DASHBOARD_STUDENT_URL": student_url,
+                "TELLDRIVE_DASHBOARD_TRAINER_URL": f"http://127.0.0.1:{free_port()}",  # absent
+                "TELLDRIVE_DASHBOARD_RUNS_DIR": str(tmp_path / "runs"),
+                "TELLDRIVE_DASHBOARD_SCRAPE_INTERVAL_S": "0.5",
+                "TELLDRIVE_DASHBOARD_POLL_MS": "500",
+            },
+            tmp_path / "d.log",
+        )
+        procs.append(dashboard)
+
+        z = [0.01 * i for i in range(29)]
+        for action in ("slow_down", "cruise"):
+            body = {"scenario": "intersection", "z": z, "scene_text": "t", "action": action}
+            assert httpx.post(memory_url + "/memories", json=body).status_code == 201
+            z = z[::-1]
+        scene = load_scene("intersection").model_dump(mode="json")
+
+        def load(call: Callable[[httpx.Client], httpx.Response], url: str) -> None:
+            with httpx.Client(base_url=url, timeout=10) as http:
+                while not stop.is_set():
+                    assert call(http).status_code == 200
+                    time.sleep(0.01)
+
+        for call, url in (
+            (lambda h: h.post("/decide", json={"scenario": "intersection", "observation": OBS}),
+             student_url),
+            (lambda h: h.post("/advise", json={"scene": scene}), teacher_url),
+            (lambda h: h.post("/memories/search", json={"scenario": "intersection", "z": z}),
+             memory_url),
+        ):  # fmt: skip
+            threads.append(threading.Thread(target=load, args=(call, url), daemon=True))
+            threads[-1].start()
+        yield {"url": dashboard_url, "tmp": tmp_path}
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(10)
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def _browser(profile: Path) -> Any:
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = str(CHROMIUM)
+    for flag in (
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--no-first-run",
+        "--disable-dev-shm-usage",
+        f"--user-data-dir={profile}",
+        "--window-size=1400,1500",
+    ):
+        options.add_argument(flag)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    return webdriver.Chrome(options=options, service=Service(str(CHROMEDRIVER)))
+
+
+POINTS_JS = """
+const out = {};
+for (const chart of Object.values(Chart.instances)) {
+  out[chart.canvas.id] = chart.data.datasets.map(
+    (d) => d.data.filter((p) => p !== null && (typeof p !== "object" || p.y !== null)).length);
+}
+return out;
+"""
+
+
+STATUS_JS = """
+const out = {};
+for (const row of document.querySelectorAll("#health tbody tr")) {
+  out[row.dataset.service] = row.querySelector(".status").textContent;
+}
+return out;
+"""
+
+
+def test_dashboard_shows_live_data_without_console_errors(stack: dict[str, Any]) -> None:
+    driver = _browser(stack["tmp"] / "chromium-profile")
+    try:
+        driver.get(stack["url"] + "/")
+        deadline = time.monotonic() + 30
+        while True:
+            points = driver.execute_script(POINTS_JS)
+            status = driver.execute_script(STATUS_JS)  # one script: the table is redrawn
+            ready = (
+                sorted(points) == sorted(CHARTS)
+                and all(any(n > 0 for n in sets) for sets in points.values())
+                and all(n >= 3 for n in points["chart-decide-latency"])
+            )
+            if ready and status.get("student") == "up":
+                break
+            assert time.monotonic() < deadline, (points, status)
+            time.sleep(0.25)
+        assert status == {"memory": "up", "teacher": "up", "student": "up", "trainer": "down"}
+        assert all(n >= 3 for n in points["chart-memory"])  # one line per scenario
+        assert len(points["chart-return"]) == 2  # the train curve and the eval curve
+        note = driver.find_element("css selector", "#training-note").text
+        assert "training runs: 1" in note and "local: ok" in note
+        target = os.environ.get("TELLDRIVE_DASHBOARD_SCREENSHOT")
+        if target:
+            time.sleep(8)  # a longer stretch of the live charts for the committed picture
+        shot = stack["tmp"] / "dashboard.png"
+        driver.save_screenshot(str(shot))
+        assert shot.stat().st_size > 10_000
+        if target:
+            shutil.copyfile(shot, ROOT / target)
+        logs = driver.get_log("browser")
+    finally:
+        driver.quit()
+    errors = [e for e in logs if e["level"] in ("SEVERE", "ERROR")]
+    assert errors == [], errors

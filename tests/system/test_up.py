@@ -1,0 +1,238 @@
+"""``telldrive up`` as a real process: redis-server and the four services come up, a tiny
+training run goes through the trainer service, the student serves the checkpoint it published,
+SIGTERM stops every child, and a second ``up`` finds the data the first one left."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from telldrive.cli_up import SERVICES, ports
+from telldrive.rl import load_checkpoint
+
+ROOT = Path(__file__).resolve().parents[2]
+TOKEN = "up-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+OBS = [[1.0, 0.1, 0.2, 0.0, 0.0, 1.0, 0.0]] * 3 + [[0.0] * 7] * 7
+TINY_RUN = {
+    "scenario": "intersection",
+    "algo": "la-ppo",
+    "steps": 60,
+    "rollout_steps": 30,
+    "batch_size": 16,
+    "epochs": 1,
+    "eval_every": 30,
+    "eval_episodes": 1,
+    "num_envs": 1,
+}
+
+needs_redis = pytest.mark.skipif(
+    shutil.which("redis-server") is None, reason="redis-server is not installed"
+)
+
+
+def _free(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_ports() -> tuple[int, int]:
+    """A memory base port with the next three free too, and a redis port."""
+    for _ in range(200):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            base = int(s.getsockname()[1])
+        if base + 4 < 65536 and all(_free(p) for p in range(base, base + 5)):
+            return base, base + 4
+    raise RuntimeError("no free ports")
+
+
+def children_of(pid: int) -> list[int]:
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+            out.append(int(entry.name))
+    return out
+
+
+def wait_for(check: Callable[[], Any], timeout: float, what: str) -> Any:
+    deadline = time.monotonic() + timeout
+    while True:
+        value = check()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.2)
+
+
+class Up:
+    def __init__(self, data: Path, log: Path) -> None:
+        self.base, self.redis_port = free_ports()
+        self.urls = {n: f"http://127.0.0.1:{p}" for n, p in ports(self.base).items()}
+        self.log = log
+        env = {**os.environ, "TELLDRIVE_API_TOKEN": TOKEN, "PYTHONPATH": str(ROOT)}
+        with log.open("wb") as f:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "telldrive.cli", "up", "--data-dir", str(data),
+                 "--base-port", str(self.base), "--redis-port", str(self.redis_port)],
+                cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT,
+            )  # fmt: skip
+
+    def ready(self) -> bool:
+        if self.proc.poll() is not None:
+            raise AssertionError(f"telldrive up exited:\n{self.log.read_text()}")
+        return "ready" in self.log.read_text()
+
+    def stop(self) -> list[int]:
+        """SIGTERM; returns the children that were running."""
+        kids = children_of(self.proc.pid)
+        self.proc.send_signal(signal.SIGTERM)
+        assert self.proc.wait(60) == 0, self.log.read_text()
+        return kids
+
+
+@needs_redis
+def test_up_trains_publishes_serves_and_stops(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    up = Up(data, tmp_path / "up1.log")
+    try:
+        wait_for(up.ready, 90, "telldrive up to be ready")
+        for name in SERVICES:
+            assert up.urls[name] in up.log.read_text()
+        trainer = up.urls["trainer"]
+        assert httpx.post(f"{trainer}/runs", json=TINY_RUN).status_code == 401
+        r = httpx.post(f"{trainer}/runs", json=TINY_RUN, headers=AUTH)
+        assert r.status_code == 201, r.text
+        run_id = r.json()["id"]
+
+        def done() -> dict[str, Any] | None:
+            body: dict[str, Any] = httpx.get(f"{trainer}/runs/{run_id}").json()
+            return body if body["status"] not in ("queued", "running") else None
+
+        run = wait_for(done, 120, "the training run")
+        assert run["status"] == "finished", run
+        assert run["progress"]["steps_done"] == 60 and run["progress"]["latest_eval"]
+        version = run["progress"]["published_version"]
+        assert version is not None
+
+        def served() -> dict[str, Any] | None:
+            r = httpx.post(
+                f"{up.urls['student']}/decide",
+                json={"scenario": "intersection", "observation": OBS},
+            )
+            return r.json() if r.status_code == 200 else None
+
+        decision = wait_for(served, 20, "the student to serve the published model")
+        assert str(decision["model_version"]) == version
+        assert "telldrive_trainer_train_steps" in httpx.get(f"{trainer}/metrics").text
+
+        long_run = httpx.post(f"{trainer}/runs", json={**TINY_RUN, "steps": 10**5}, headers=AUTH)
+        long_id = long_run.json()["id"]
+        wait_for(
+            lambda: httpx.get(f"{trainer}/runs/{long_id}").json()["progress"]["steps_done"] > 0,
+            60,
+            "the long run's first iteration",
+        )
+        assert httpx.post(f"{trainer}/runs/{long_id}/stop", headers=AUTH).status_code == 202
+
+        def stopped_run() -> dict[str, Any] | None:
+            body: dict[str, Any] = httpx.get(f"{trainer}/runs/{long_id}").json()
+            return body if body["status"] == "stopped" else None
+
+        stopped = wait_for(stopped_run, 60, "the stopped run")
+        _policy, cfg, *_ = load_checkpoint(Path(stopped["out"]) / "checkpoints" / "last")
+        assert cfg.scenario == "intersection" and cfg.steps == 10**5
+        latest = stopped["progress"]["published_version"] or version  # each run publishes its best
+        kids = up.stop()
+        assert len(kids) == 1 + len(SERVICES)  # redis-server and the services
+        for pid in kids:
+            assert not Path(f"/proc/{pid}").exists(), f"child {pid} still there"
+    finally:
+        if up.proc.poll() is None:
+            up.proc.kill()
+            up.proc.wait()
+    assert (data / "memory.sqlite3").exists() and (data / "runs" / "runs.json").exists()
+
+    again = Up(data, tmp_path / "up2.log")  # the second `up` finds what the first one left
+    try:
+        wait_for(again.ready, 90, "the second telldrive up")
+        runs = httpx.get(f"{again.urls['trainer']}/runs").json()
+        assert [r["id"] for r in runs] == [run_id, long_id]
+        assert [r["status"] for r in runs] == ["finished", "stopped"]
+        health = httpx.get(f"{again.urls['student']}/healthz")
+        assert health.status_code == 200 and health.json()["models"]["intersection"] == int(latest)
+        again.stop()
+    finally:
+        if again.proc.poll() is None:
+            again.proc.kill()
+            again.proc.wait()
+
+
+def test_up_without_redis_says_how_to_install_it(tmp_path: Path) -> None:
+    bindir = tmp_path / "bin"
+    bindir.mkdir()
+    env = {**os.environ, "PATH": str(bindir)}
+    r = subprocess.run(
+        [sys.executable, "-m", "telldrive.cli", "up", "--data-dir", str(tmp_path / "d")],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 2
+    assert "apt-get install redis-server" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_up_refuses_a_port_in_use(tmp_path: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        busy = int(s.getsockname()[1])
+        r = subprocess.run(
+            [sys.executable, "-m", "telldrive.cli", "up", "--data-dir", str(tmp_path / "d"),
+             "--base-port", str(busy)],
+            cwd=ROOT, capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    assert r.returncode == 2 and f"port {busy} (memory) is in use" in r.stderr
+
+
+@needs_redis
+def test_a_dying_service_stops_everything(tmp_path: Path) -> None:
+    up = Up(tmp_path / "data", tmp_path / "up.log")
+    try:
+        wait_for(up.ready, 90, "telldrive up to be ready")
+        kids = children_of(up.proc.pid)
+        memory_port = ports(up.base)["memory"]
+        (victim,) = [
+            pid
+            for pid in kids
+            if f"--port\0{memory_port}\0" in Path(f"/proc/{pid}/cmdline").read_text()
+        ]
+        os.kill(victim, signal.SIGKILL)
+        assert up.proc.wait(60) == 1
+        assert "memory exited with -9" in up.log.read_text()
+        for pid in kids:
+            assert not Path(f"/proc/{pid}").exists(), f"child {pid} still there"
+    finally:
+        if up.proc.poll() is None:
+            up.proc.kill()
+            up.proc.wait()
