@@ -34,8 +34,8 @@ system-deps:
 setup: system-deps $(STAMP)
 
 lint: setup
-	$(VENV)/bin/ruff check telldrive services tests bench
-	$(VENV)/bin/ruff format --check telldrive services tests bench
+	$(VENV)/bin/ruff check telldrive services tests bench scripts
+	$(VENV)/bin/ruff format --check telldrive services tests bench scripts
 
 typecheck: setup
 	$(VENV)/bin/mypy

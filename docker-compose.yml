@@ -108,7 +108,26 @@ services:
       <<: *healthcheck
       test: ["CMD", "python", "-c", "import http.client as h; c = h.HTTPConnection('127.0.0.1', 8004, timeout=2); c.request('GET', '/healthz'); raise SystemExit(c.getresponse().status >= 500)"]
 
-  # dashboard: to be added (reads the services' /metrics).
+  dashboard:
+    <<: *telldrive
+    command: ["telldrive", "serve", "dashboard", "--host", "0.0.0.0", "--port", "8005"]
+    environment:
+      - TELLDRIVE_DASHBOARD_MEMORY_URL=http://memory:8001
+      # teacher is scaled: the name resolves to one replica per scrape
+      - TELLDRIVE_DASHBOARD_TEACHER_URL=http://teacher:8002
+      - TELLDRIVE_DASHBOARD_STUDENT_URL=http://student:8003
+      - TELLDRIVE_DASHBOARD_TRAINER_URL=http://trainer:8004
+      - TELLDRIVE_DASHBOARD_RUNS_DIR=/data/runs
+    volumes:
+      - runs:/data/runs:ro
+    ports:
+      - "127.0.0.1:8005:8005"
+    depends_on:
+      trainer:
+        condition: service_healthy
+    healthcheck:
+      <<: *healthcheck
+      test: ["CMD", "python", "-c", "import http.client as h; c = h.HTTPConnection('127.0.0.1', 8005, timeout=2); c.request('GET', '/healthz'); raise SystemExit(c.getresponse().status >= 500)"]
 
 volumes:
   redis-data:

@@ -33,15 +33,15 @@ def _free(port: int) -> bool:
 
 
 def pick_ports() -> tuple[int, int]:
-    """The documented ports (8001-8004, redis 6379) when free, else five free ones in a row."""
-    if all(_free(p) for p in (8001, 8002, 8003, 8004, 6379)):
+    """The documented ports (8001-8005, redis 6379) when free, else six free ones in a row."""
+    if all(_free(p) for p in (8001, 8002, 8003, 8004, 8005, 6379)):
         return 8001, 6379
     for _ in range(200):
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             base = int(s.getsockname()[1])
-        if base + 4 < 65536 and all(_free(p) for p in range(base, base + 5)):
-            return base, base + 4
+        if base + 5 < 65536 and all(_free(p) for p in range(base, base + 6)):
+            return base, base + 5  # five services, then redis
     raise SystemExit("error: no free ports")
 
 

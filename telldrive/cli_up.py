@@ -23,8 +23,14 @@ from typing import IO
 import typer
 
 #: Start order; shutdown goes the other way.
-SERVICES: tuple[str, ...] = ("memory", "teacher", "student", "trainer")
-DEFAULT_PORTS: dict[str, int] = {"memory": 8001, "teacher": 8002, "student": 8003, "trainer": 8004}
+SERVICES: tuple[str, ...] = ("memory", "teacher", "student", "trainer", "dashboard")
+DEFAULT_PORTS: dict[str, int] = {
+    "memory": 8001,
+    "teacher": 8002,
+    "student": 8003,
+    "trainer": 8004,
+    "dashboard": 8005,
+}
 REDIS_PORT = 6379
 BASE_PORT = DEFAULT_PORTS["memory"]
 HOST = "127.0.0.1"
@@ -71,6 +77,14 @@ def service_env(
             "TELLDRIVE_TRAINER_REGISTRY": str(data / "models"),
             "TELLDRIVE_TRAINER_REDIS_URL": redis_url,
         }
+    if name == "dashboard":
+        return {
+            **{
+                f"TELLDRIVE_DASHBOARD_{other.upper()}_URL": f"http://{HOST}:{port_of[other]}"
+                for other in ("memory", "teacher", "student", "trainer")
+            },
+            "TELLDRIVE_DASHBOARD_RUNS_DIR": str(data / "runs"),
+        }
     raise ValueError(f"unknown service {name!r}")
 
 
@@ -105,6 +119,17 @@ def _tail(path: Path, lines: int = 5) -> str:
     return "\n".join("    " + line for line in text[-lines:])
 
 
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when ``up`` dies, even by SIGKILL (Linux; elsewhere a no-op)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def _start(name: str, cmd: list[str], env: dict[str, str], log: Path) -> _Child:
     handle = log.open("ab")
     proc = subprocess.Popen(
@@ -114,6 +139,7 @@ def _start(name: str, cmd: list[str], env: dict[str, str], log: Path) -> _Child:
         stderr=subprocess.STDOUT,
         env=env,
         start_new_session=True,  # Ctrl-C reaches `up` alone; it stops the children in order
+        preexec_fn=_die_with_parent if sys.platform == "linux" else None,
     )
     return _Child(name, proc, log, handles=[handle])
 

@@ -4,6 +4,7 @@ SIGTERM stops every child, and a second ``up`` finds the data the first one left
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -52,13 +53,13 @@ def _free(port: int) -> bool:
 
 
 def free_ports() -> tuple[int, int]:
-    """A memory base port with the next three free too, and a redis port."""
+    """A memory base port with the next four free too (the other services), and redis."""
     for _ in range(200):
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             base = int(s.getsockname()[1])
-        if base + 4 < 65536 and all(_free(p) for p in range(base, base + 5)):
-            return base, base + 4
+        if base + 5 < 65536 and all(_free(p) for p in range(base, base + 6)):
+            return base, base + 5  # five services, then redis
     raise RuntimeError("no free ports")
 
 
@@ -104,6 +105,20 @@ class Up:
         if self.proc.poll() is not None:
             raise AssertionError(f"telldrive up exited:\n{self.log.read_text()}")
         return "ready" in self.log.read_text()
+
+    def close(self) -> None:
+        """After a failure: SIGTERM (up stops its children), then SIGKILL for all that remain."""
+        if self.proc.poll() is not None:
+            return
+        kids = children_of(self.proc.pid)
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(60)
+        except subprocess.TimeoutExpired:
+            for pid in [self.proc.pid, *kids]:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+            self.proc.wait()
 
     def stop(self) -> list[int]:
         """SIGTERM; returns the children that were running."""
@@ -170,9 +185,7 @@ def test_up_trains_publishes_serves_and_stops(tmp_path: Path) -> None:
         for pid in kids:
             assert not Path(f"/proc/{pid}").exists(), f"child {pid} still there"
     finally:
-        if up.proc.poll() is None:
-            up.proc.kill()
-            up.proc.wait()
+        up.close()
     assert (data / "memory.sqlite3").exists() and (data / "runs" / "runs.json").exists()
 
     again = Up(data, tmp_path / "up2.log")  # the second `up` finds what the first one left
@@ -183,11 +196,10 @@ def test_up_trains_publishes_serves_and_stops(tmp_path: Path) -> None:
         assert [r["status"] for r in runs] == ["finished", "stopped"]
         health = httpx.get(f"{again.urls['student']}/healthz")
         assert health.status_code == 200 and health.json()["models"]["intersection"] == int(latest)
-        again.stop()
+        for pid in again.stop():
+            assert not Path(f"/proc/{pid}").exists(), f"child {pid} still there"
     finally:
-        if again.proc.poll() is None:
-            again.proc.kill()
-            again.proc.wait()
+        again.close()
 
 
 def test_up_without_redis_says_how_to_install_it(tmp_path: Path) -> None:
@@ -233,6 +245,25 @@ def test_a_dying_service_stops_everything(tmp_path: Path) -> None:
         for pid in kids:
             assert not Path(f"/proc/{pid}").exists(), f"child {pid} still there"
     finally:
-        if up.proc.poll() is None:
-            up.proc.kill()
-            up.proc.wait()
+        up.close()
+
+
+def _gone(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] == "Z"  # a zombie of an init that does not reap
+
+
+@needs_redis
+def test_children_die_with_a_killed_up(tmp_path: Path) -> None:
+    up = Up(tmp_path / "data", tmp_path / "up.log")
+    try:
+        wait_for(up.ready, 90, "telldrive up to be ready")
+        kids = children_of(up.proc.pid)
+        up.proc.kill()
+        up.proc.wait()
+        wait_for(lambda: all(_gone(pid) for pid in kids), 30, "the orphans to exit")
+    finally:
+        up.close()

@@ -30,8 +30,9 @@ if seed == 1:
     print("error: something broke", file=sys.stderr)
     sys.exit(3)
 step = iteration = 0
+give_up = time.monotonic() + 60  # never outlive a failed test by long
 with (out / "log.jsonl").open("a") as log:
-    while step < steps and not stopping:
+    while step < steps and not stopping and time.monotonic() < give_up:
         time.sleep(0.2 if seed == 2 else 0.01)
         step = min(steps, step + 10)
         iteration += 1
