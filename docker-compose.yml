@@ -112,6 +112,7 @@ services:
     <<: *telldrive
     command: ["telldrive", "serve", "dashboard", "--host", "0.0.0.0", "--port", "8005"]
     environment:
+      - TELLDRIVE_API_TOKEN
       - TELLDRIVE_DASHBOARD_MEMORY_URL=http://memory:8001
       # teacher is scaled: the name resolves to one replica per scrape
       - TELLDRIVE_DASHBOARD_TEACHER_URL=http://teacher:8002

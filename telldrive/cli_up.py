@@ -214,14 +214,16 @@ def up_cmd(
         "telldrive-data", "--data-dir", help="SQLite file, model registry, runs, redis, logs"
     ),
     base_port: int = typer.Option(
-        BASE_PORT, "--base-port", help="memory's port; teacher, student, trainer follow it"
+        BASE_PORT,
+        "--base-port",
+        help="memory's port; teacher, student, trainer, dashboard follow it",
     ),
     redis_port: int = typer.Option(REDIS_PORT, "--redis-port", help="local redis-server port"),
     timeout: float = typer.Option(120.0, help="seconds to wait for every service to be healthy"),
 ) -> None:
-    """Start redis-server, memory, teacher, student and trainer on this machine; Ctrl-C stops all.
+    """Start redis-server, memory, teacher, student, trainer, dashboard here; Ctrl-C stops all.
 
-    Ports: memory 8001, teacher 8002, student 8003, trainer 8004, redis 6379 (bound to
+    Ports: memory 8001, teacher 8002, student 8003, trainer 8004, dashboard 8005, redis 6379 (on
     127.0.0.1). TELLDRIVE_API_TOKEN and the other TELLDRIVE_* variables pass through.
     """
 
