@@ -88,6 +88,7 @@ def main() -> int:
         run_request = {
             "scenario": "intersection",
             "algo": "la-ppo",
+            "teacher": "remote",  # the teacher service answers over its Redis Streams queue
             "steps": args.steps,
             "rollout_steps": 60,
             "batch_size": 32,

@@ -209,7 +209,9 @@ def scene_cmd(
 def train_cmd(
     scenario: str = typer.Option(..., help="intersection, merge or highway"),
     algo: str = typer.Option("la-ppo", help="la-ppo (teacher-guided, ours), a-ppo, v-ppo"),
-    teacher: str = typer.Option("rule", help="teacher backend for la-ppo: rule"),
+    teacher: str = typer.Option(
+        "rule", help="la-ppo teacher: rule (in-process) or remote (the teacher service's queue)"
+    ),
     steps: int = typer.Option(100_000, help="total env steps"),
     seed: int = typer.Option(0),
     num_envs: int = typer.Option(2, "--num-envs", help="parallel envs"),
@@ -226,7 +228,9 @@ def train_cmd(
     registry: str | None = typer.Option(
         None, "--registry", help="publish every new best checkpoint to this model registry"
     ),
-    redis_url: str | None = typer.Option(None, "--redis-url", help="announce publications"),
+    redis_url: str | None = typer.Option(
+        None, "--redis-url", help="Redis: announce publications; the remote teacher's queue"
+    ),
 ) -> None:
     """Train a student with PPO; la-ppo is guided by the teacher for the first 10% of steps."""
     from pydantic import ValidationError
@@ -244,8 +248,10 @@ def train_cmd(
         (name,) = _scenarios(scenario)[:1]
         if algo not in ALGOS:
             fail(f"--algo: unknown algo {algo!r}; expected one of {', '.join(ALGOS)}")
-        if algo == "la-ppo" and teacher != "rule":
-            fail(f"--teacher: unknown teacher {teacher!r}; expected rule")
+        if algo == "la-ppo" and teacher not in ("rule", "remote"):
+            fail(f"--teacher: unknown teacher {teacher!r}; expected rule, remote")
+        if algo == "la-ppo" and teacher == "remote" and not redis_url:
+            fail("--teacher remote needs --redis-url (the teacher service's queue)")
         if steps < 1:
             fail(f"--steps must be >= 1, got {steps}")
         overrides = _env_config(env_config)
@@ -255,6 +261,7 @@ def train_cmd(
                 scenario=name,  # type: ignore[arg-type]
                 algo=algo,
                 teacher=teacher,
+                teacher_redis_url=redis_url if teacher == "remote" else None,
                 steps=steps,
                 seed=seed,
                 num_envs=num_envs,

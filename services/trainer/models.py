@@ -21,7 +21,11 @@ class RunRequest(BaseModel):
 
     scenario: ScenarioName
     algo: Algo = "la-ppo"
-    teacher: Literal["rule"] = Field(default="rule", description="teacher backend for la-ppo")
+    teacher: Literal["rule", "remote"] = Field(
+        default="rule",
+        description="la-ppo teacher: rule (in-process) or remote (the teacher service's queue, "
+        "on the trainer's redis_url)",
+    )
     steps: int = Field(default=100_000, ge=1, description="total env steps")
     seed: int = Field(default=0, ge=0)
     env_config: dict[str, Any] = Field(default_factory=dict, description="env overrides")

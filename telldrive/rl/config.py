@@ -10,7 +10,8 @@ from telldrive.schemas import ScenarioName
 
 Algo = Literal["la-ppo", "a-ppo", "v-ppo"]
 ALGOS: tuple[Algo, ...] = ("la-ppo", "a-ppo", "v-ppo")
-TEACHERS = ("rule", "none")
+#: rule: the in-process expert; remote: the teacher service over its Redis Streams queue.
+TEACHERS = ("rule", "remote")
 
 
 class TrainConfig(BaseModel):
@@ -18,7 +19,10 @@ class TrainConfig(BaseModel):
 
     scenario: ScenarioName = Field(description="intersection, merge or highway")
     algo: Algo = Field(default="la-ppo", description="la-ppo (ours), a-ppo, v-ppo")
-    teacher: str = Field(default="rule", description="teacher backend for la-ppo")
+    teacher: str = Field(default="rule", description="teacher for la-ppo: rule or remote")
+    teacher_redis_url: str | None = Field(
+        default=None, description="remote teacher: Redis of the teacher service's queue"
+    )
     steps: int = Field(default=100_000, ge=1, description="total env steps (paper: >= 1e5)")
     seed: int = Field(default=0, description="seeds torch, numpy, envs")
     num_envs: int = Field(default=2, ge=1, le=64, description="parallel envs (AsyncVectorEnv)")
@@ -61,8 +65,12 @@ class TrainConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> TrainConfig:
-        if self.algo == "la-ppo" and self.teacher not in ("rule",):
-            raise ValueError(f"teacher: unknown teacher {self.teacher!r}; expected rule")
+        if self.algo == "la-ppo" and self.teacher not in TEACHERS:
+            raise ValueError(
+                f"teacher: unknown teacher {self.teacher!r}; expected {', '.join(TEACHERS)}"
+            )
+        if self.algo == "la-ppo" and self.teacher == "remote" and not self.teacher_redis_url:
+            raise ValueError("teacher_redis_url: the remote teacher needs the queue's Redis URL")
         if self.rollout_steps < self.num_envs:
             raise ValueError("rollout_steps must be >= num_envs")
         return self

@@ -129,7 +129,7 @@ class Trainer:
         self.teacher_data = TeacherBuffer(self.cfg.teacher_buffer, self.obs_dim, len(self.names))
         self.state.multiplier = self.cfg.lagrange_init
         if self.cfg.algo == "la-ppo" and self.teacher is None:
-            self.teacher = RuleTeacher()
+            self.teacher = make_teacher(self.cfg)
         self._stop = False
         self._tb: Any = None
 
@@ -460,6 +460,15 @@ class Trainer:
 
                 pointer = publish(best, self.registry, cfg.scenario, self.redis_url)
                 self._log({"type": "publish", "step": st.global_step, "version": pointer.version})
+
+
+def make_teacher(cfg: TrainConfig) -> Teacher:
+    if cfg.teacher == "remote":
+        from telldrive.teachers.remote import RemoteTeacher
+
+        # Answer within the trainer's own deadline; what misses it is masked out.
+        return RemoteTeacher(cfg.teacher_redis_url, deadline_s=max(cfg.advice_deadline_s - 1, 0.5))
+    return RuleTeacher()
 
 
 def policy_chooser(policy: StudentPolicy, deterministic: bool = True) -> Callable[[Any, Any], int]:

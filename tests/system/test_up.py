@@ -29,6 +29,7 @@ OBS = [[1.0, 0.1, 0.2, 0.0, 0.0, 1.0, 0.0]] * 3 + [[0.0] * 7] * 7
 TINY_RUN = {
     "scenario": "intersection",
     "algo": "la-ppo",
+    "teacher": "remote",  # advice from the teacher service, over its Redis Streams queue
     "steps": 60,
     "rollout_steps": 30,
     "batch_size": 16,
@@ -149,6 +150,14 @@ def test_up_trains_publishes_serves_and_stops(tmp_path: Path) -> None:
         run = wait_for(done, 120, "the training run")
         assert run["status"] == "finished", run
         assert run["progress"]["steps_done"] == 60 and run["progress"]["latest_eval"]
+        # The teacher service's queue workers answered the run's advice requests.
+        metrics = httpx.get(f"{up.urls['teacher']}/metrics").text
+        answered = [
+            float(line.rsplit(" ", 1)[1])
+            for line in metrics.splitlines()
+            if line.startswith("telldrive_teacher_advice_total") and 'source="rule"' in line
+        ]
+        assert answered and answered[0] > 0, metrics
         version = run["progress"]["published_version"]
         assert version is not None
 
