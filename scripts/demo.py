@@ -11,7 +11,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -20,29 +19,15 @@ from typing import Any
 
 import httpx
 
-from telldrive.cli_up import ports
-
-
-def _free(port: int) -> bool:
-    with socket.socket() as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
+from telldrive.cli_up import free_port_block, ports
 
 
 def pick_ports() -> tuple[int, int]:
-    """The documented ports (8001-8005, redis 6379) when free, else six free ones in a row."""
-    if all(_free(p) for p in (8001, 8002, 8003, 8004, 8005, 6379)):
-        return 8001, 6379
-    for _ in range(200):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            base = int(s.getsockname()[1])
-        if base + 5 < 65536 and all(_free(p) for p in range(base, base + 6)):
-            return base, base + 5  # five services, then redis
-    raise SystemExit("error: no free ports")
+    """The documented ports when free, else a free block."""
+    try:
+        return free_port_block(prefer_defaults=True)
+    except RuntimeError:
+        raise SystemExit("error: no free ports") from None
 
 
 def observation() -> list[Any]:

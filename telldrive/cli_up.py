@@ -111,6 +111,23 @@ def _port_free(port: int) -> bool:
     return True
 
 
+def free_port_block(prefer_defaults: bool = False) -> tuple[int, int]:
+    """A base port with the services' ports free after it, and a free redis port after those.
+
+    With ``prefer_defaults``, the documented ports when they are all free.
+    """
+    n = len(SERVICES)
+    if prefer_defaults and all(_port_free(p) for p in (*ports().values(), REDIS_PORT)):
+        return BASE_PORT, REDIS_PORT
+    for _ in range(200):
+        with socket.socket() as s:
+            s.bind((HOST, 0))
+            base = int(s.getsockname()[1])
+        if base + n < 65536 and all(_port_free(p) for p in range(base, base + n + 1)):
+            return base, base + n  # the services, then redis
+    raise RuntimeError("no block of free ports")
+
+
 def _tail(path: Path, lines: int = 5) -> str:
     try:
         text = path.read_text(errors="replace").strip().splitlines()

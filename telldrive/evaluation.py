@@ -59,20 +59,21 @@ def critical_delta_ttcp(scene: Scene) -> float | None:
     return None if best is None else best[1]
 
 
-Chooser = Callable[[Any, Scene], int]
+#: (env, scene, observation) -> action index.
+Chooser = Callable[[Any, Scene, Any], int]
 
 
 def make_chooser(policy: str, seed: int) -> tuple[Chooser, dict[str, Any]]:
-    """A function (env, scene) -> action index, and the env config the policy needs."""
+    """A Chooser for ``policy``, and the env config the policy needs."""
     if policy == "rule":
         teacher = RuleTeacher()
-        return (lambda env, scene: action_index(env, teacher.advise_one(scene).action)), {}
+        return (lambda env, scene, obs: action_index(env, teacher.advise_one(scene).action)), {}
     if policy == "random":
         rnd = RandomPolicy(seed)
-        return (lambda env, scene: action_index(env, rnd.choose(scene))), {}
+        return (lambda env, scene, obs: action_index(env, rnd.choose(scene))), {}
     if policy == "idm":
         # highway-env's IDM/MOBIL drives the ego vehicle; the action is ignored.
-        return (lambda env, scene: action_index(env, "cruise")), {"ego_policy": "idm"}
+        return (lambda env, scene, obs: action_index(env, "cruise")), {"ego_policy": "idm"}
     raise ValueError(f"unknown policy {policy!r}; expected one of {', '.join(POLICIES)}")
 
 
@@ -87,7 +88,7 @@ def run_episodes(
     env = make_env(scenario, env_config)
     try:
         for k in range(episodes):
-            env.reset(seed=seed + k)
+            obs, _ = env.reset(seed=seed + k)
             done, ret, decide_s, steps = False, 0.0, 0.0, 0
             speeds: list[float] = []
             deltas: list[float] = []
@@ -95,12 +96,12 @@ def run_episodes(
             while not done:
                 scene = scene_from_env(env)
                 t0 = time.perf_counter()
-                action = chooser(env, scene)
+                action = chooser(env, scene, obs)
                 decide_s += time.perf_counter() - t0
                 d = critical_delta_ttcp(scene)
                 if d is not None and math.isfinite(d):
                     deltas.append(d)
-                _, reward, terminated, truncated, info = env.step(action)
+                obs, reward, terminated, truncated, info = env.step(action)
                 ret += float(reward)
                 speeds.append(float(info["speed"]))
                 steps += 1

@@ -88,7 +88,9 @@ class Progress(BaseModel):
     latest_train: dict[str, Any] | None = None
 
 
-class RunView(BaseModel):
+class RunBase(BaseModel):
+    """What a run is; the stored record and the public view both extend it."""
+
     id: str
     status: RunStatus
     request: RunRequest
@@ -100,4 +102,7 @@ class RunView(BaseModel):
     returncode: int | None = None
     stop_requested: bool = False
     error: str | None = None
+
+
+class RunView(RunBase):
     progress: Progress | None = None

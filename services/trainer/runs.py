@@ -21,7 +21,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
-from services.trainer.models import DONE, Progress, RunRequest, RunStatus, RunView
+from services.trainer.models import DONE, Progress, RunBase, RunRequest, RunView
 from services.trainer.settings import Settings
 
 log = logging.getLogger("telldrive.trainer")
@@ -38,19 +38,8 @@ class Conflict(RuntimeError):
     pass
 
 
-class RunRecord(BaseModel):
-    id: str
-    status: RunStatus
-    request: RunRequest
-    out: str
-    created_at: float
-    started_at: float | None = None
-    finished_at: float | None = None
-    pid: int | None = None
-    returncode: int | None = None
-    stop_requested: bool = False
+class RunRecord(RunBase):
     stop_requested_at: float | None = None
-    error: str | None = None
 
 
 class StateFile(BaseModel):

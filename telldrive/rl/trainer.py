@@ -471,9 +471,10 @@ def make_teacher(cfg: TrainConfig) -> Teacher:
     return RuleTeacher()
 
 
-def policy_chooser(policy: StudentPolicy, deterministic: bool = True) -> Callable[[Any, Any], int]:
-    def choose(env: Any, scene: Any) -> int:
-        obs = env.unwrapped.observation_type.observe()
+def policy_chooser(
+    policy: StudentPolicy, deterministic: bool = True
+) -> Callable[[Any, Any, Any], int]:
+    def choose(env: Any, scene: Any, obs: Any) -> int:
         with torch.no_grad():
             logits = policy(torch.as_tensor(obs, dtype=torch.float32)[None]).logits[0]
         if deterministic:

@@ -19,7 +19,7 @@ from typing import Any
 import httpx
 import pytest
 
-from telldrive.cli_up import SERVICES, ports
+from telldrive.cli_up import SERVICES, free_port_block, ports
 from telldrive.rl import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -42,26 +42,6 @@ TINY_RUN = {
 needs_redis = pytest.mark.skipif(
     shutil.which("redis-server") is None, reason="redis-server is not installed"
 )
-
-
-def _free(port: int) -> bool:
-    with socket.socket() as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
-def free_ports() -> tuple[int, int]:
-    """A memory base port with the next four free too (the other services), and redis."""
-    for _ in range(200):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            base = int(s.getsockname()[1])
-        if base + 5 < 65536 and all(_free(p) for p in range(base, base + 6)):
-            return base, base + 5  # five services, then redis
-    raise RuntimeError("no free ports")
 
 
 def children_of(pid: int) -> list[int]:
@@ -91,7 +71,7 @@ def wait_for(check: Callable[[], Any], timeout: float, what: str) -> Any:
 
 class Up:
     def __init__(self, data: Path, log: Path) -> None:
-        self.base, self.redis_port = free_ports()
+        self.base, self.redis_port = free_port_block()
         self.urls = {n: f"http://127.0.0.1:{p}" for n, p in ports(self.base).items()}
         self.log = log
         env = {**os.environ, "TELLDRIVE_API_TOKEN": TOKEN, "PYTHONPATH": str(ROOT)}
