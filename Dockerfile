@@ -14,7 +14,9 @@ WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY telldrive ./telldrive
 COPY services ./services
-RUN pip install . && rm -rf /src
+# The ray extra: the compose file's `ray` profile runs this image as Ray head and workers, and
+# the trainer's runs drive them with `--backend ray` (docs/scaling.md).
+RUN pip install ".[ray]" && rm -rf /src
 
 RUN useradd --create-home --uid 1000 telldrive \
     && mkdir -p /data/models /data/runs && chown -R telldrive:telldrive /data

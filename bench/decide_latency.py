@@ -1,18 +1,26 @@
 """Student service benchmark: forward pass, server time, loopback HTTP against the framework floor.
 
-- in-process forward p50/p99 of one observation, per engine (numpy: the service default, torch
-  eager under inference_mode with one thread), for v-ppo and la-ppo networks (random weights cost
-  the same as trained ones);
+- in-process forward p50/p99 of one observation, per engine (numpy: the service default, the
+  call it serves, ``values()``; torch eager under inference_mode with one thread; TorchScript),
+  for v-ppo and la-ppo networks (random weights cost the same as trained ones);
 - server time (the handler's own ``server_time_ms``: parse, model, reply) p50/p99;
-- loopback HTTP p50/p99 and requests/s at 1 and 16 keep-alive connections, against a real
-  uvicorn process (one worker, uvloop + httptools, access log off), and in the same run the
-  same measurement against a trivial FastAPI endpoint that returns a constant (the framework
-  floor), rounds alternating between the two; the best round of each is reported.
+- loopback HTTP p50/p99 and requests/s at 1 and 16 keep-alive connections, against real
+  uvicorn processes (one worker, uvloop + httptools, access log off), and in the same run the
+  same measurement against two trivial FastAPI endpoints that return a constant (the reply of
+  a real decision, as bytes), both sent the same /decide body:
+    floor        ``async def floor() -> Response``: the body is not read (the framework's
+                 routing and reply, nothing else);
+    floor+parse  ``async def floor(body: DecideBody) -> Response``, DecideBody a pydantic model
+                 of the same fields: what FastAPI does for a normal endpoint with a JSON body
+                 (read, json.loads, validate);
+  rounds interleave every server (in a rotating order) for each connection count; the table
+  gives the median over rounds of each number and of the per-round ratio to each floor.
 
 The load generator is a minimal asyncio HTTP/1.1 client (pre-built request bytes, one
-connection per task) so that the client, which shares the machine, costs as little as possible.
+connection per task, replies parsed after the clock stops) so that the client, which shares
+the machine, costs as little as possible and the same for every server.
 
-    .venv/bin/python bench/decide_latency.py --seconds 3 --rounds 2
+    .venv/bin/python bench/decide_latency.py --seconds 2 --rounds 5
 
 Prints a table and writes bench/results/decide-latency.md (command, date, machine, table).
 """
@@ -40,7 +48,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from services.student.decisions import decide_json  # noqa: E402
 from services.student.engine import NumpyEngine, TorchEngine  # noqa: E402
+from services.student.metrics import StudentMetrics  # noqa: E402
+from services.student.serving import ModelSet  # noqa: E402
+from services.student.settings import Settings  # noqa: E402
 from telldrive import registry  # noqa: E402
 from tests.services.student.helpers import make_checkpoint  # noqa: E402
 
@@ -48,13 +60,25 @@ SERVER = textwrap.dedent(
     """
     import sys, uvicorn
     from fastapi import FastAPI, Response
+    from pydantic import BaseModel
     kind, port = sys.argv[1], int(sys.argv[2])
-    if kind == "floor":
+    if kind.startswith("floor"):
         app = FastAPI()
+        reply = sys.argv[3].encode()  # a real /decide reply, as a constant
 
-        @app.post("/decide")
-        async def floor() -> Response:
-            return Response(b'{"action": 1}', media_type="application/json")
+        class DecideBody(BaseModel):
+            scenario: str
+            observation: list[list[float]]
+            deterministic: bool = True
+
+        if kind == "floor":
+            @app.post("/decide")
+            async def floor() -> Response:
+                return Response(reply, media_type="application/json")
+        else:
+            @app.post("/decide")
+            async def floor_parse(body: DecideBody) -> Response:
+                return Response(reply, media_type="application/json")
     else:
         from services.student.app import create_app
         from services.student.settings import Settings
@@ -82,12 +106,13 @@ def forward_bench(policy_dir: Path, n: int) -> dict[str, tuple[float, float]]:
     out["torchscript"] = torchscript_bench(policy, obs, n)
     for engine in (NumpyEngine(policy, (10, 7)), TorchEngine(policy, (10, 7))):
         engine.input[0] = obs
+        call = engine.values  # what the service calls per decision
         for _ in range(300):
-            engine.one()
+            call()
         samples = []
         for _ in range(n):
             t = time.perf_counter_ns()
-            engine.one()
+            call()
             samples.append(time.perf_counter_ns() - t)
         out[engine.name] = pct(samples)
     return out
@@ -131,10 +156,10 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def start(kind: str, reg: Path) -> tuple[subprocess.Popen[bytes], int]:
+def start(kind: str, arg: str) -> tuple[subprocess.Popen[bytes], int]:
     port = free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-c", SERVER, kind, str(port), str(reg)],
+        [sys.executable, "-c", SERVER, kind, str(port), arg],
         cwd=ROOT,
         env={**os.environ, "PYTHONPATH": str(ROOT)},
     )
@@ -151,7 +176,7 @@ def start(kind: str, reg: Path) -> tuple[subprocess.Popen[bytes], int]:
 
 
 async def _connection(
-    port: int, request: bytes, until: float, lat: list[int], server_ms: list[float]
+    port: int, request: bytes, until: float, lat: list[int], bodies: list[bytes]
 ) -> None:
     reader, writer = await asyncio.open_connection("127.0.0.1", port)
     try:
@@ -167,8 +192,7 @@ async def _connection(
             lat.append(time.perf_counter_ns() - t)
             if not head.startswith(b"HTTP/1.1 200"):
                 raise RuntimeError(head.decode() + body.decode())
-            if b"server_time_ms" in body:
-                server_ms.append(json.loads(body)["server_time_ms"])
+            bodies.append(body)  # parsed after the clock stops
     finally:
         writer.close()
 
@@ -178,18 +202,18 @@ async def load(port: int, body: bytes, connections: int, seconds: float) -> dict
         b"POST /decide HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
         b"Content-Length: " + str(len(body)).encode() + b"\r\n\r\n" + body
     )
-    warm: list[int] = []
-    await _connection(port, request, time.perf_counter() + 0.5, warm, [])
+    await _connection(port, request, time.perf_counter() + 0.3, [], [])  # warm-up
     lat: list[int] = []
-    server_ms: list[float] = []
+    bodies: list[bytes] = []
     t0 = time.perf_counter()
     until = t0 + seconds
     await asyncio.gather(
-        *[_connection(port, request, until, lat, server_ms) for _ in range(connections)]
+        *[_connection(port, request, until, lat, bodies) for _ in range(connections)]
     )
     elapsed = time.perf_counter() - t0
     p50, p99 = pct(lat)
     out: dict[str, Any] = {"p50_us": p50, "p99_us": p99, "rps": len(lat) / elapsed}
+    server_ms = [json.loads(b)["server_time_ms"] for b in bodies]
     if server_ms:
         s = np.asarray(server_ms) * 1000.0
         out["server_p50_us"] = float(np.percentile(s, 50))
@@ -197,14 +221,14 @@ async def load(port: int, body: bytes, connections: int, seconds: float) -> dict
     return out
 
 
-def best(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    return min(runs, key=lambda r: r["p50_us"] / r["rps"])
+def median(values: list[float]) -> float:
+    return float(np.median(values))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=3.0, help="per HTTP measurement")
-    parser.add_argument("--rounds", type=int, default=2, help="alternating rounds per server")
+    parser.add_argument("--seconds", type=float, default=2.0, help="per HTTP measurement")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds per server")
     parser.add_argument("--forward-n", type=int, default=5000)
     parser.add_argument("--algos", default="la-ppo,v-ppo", help="networks served over HTTP")
     parser.add_argument("--out", default=str(ROOT / "bench/results/decide-latency.md"))
@@ -221,43 +245,57 @@ def main() -> None:
     for algo in ("v-ppo", "la-ppo"):
         ckpt = make_checkpoint(tmp / algo, "intersection", algo=algo, seed=0)
         forward[algo] = forward_bench(ckpt, args.forward_n)
-    kinds = ["floor", *[f"student {a}" for a in args.algos.split(",")]]
-    regs = {}
-    for kind in kinds[1:]:
+    floors = ["floor", "floor+parse"]
+    students = [f"student {a}" for a in args.algos.split(",")]
+    kinds = floors + students
+    args_of: dict[str, str] = {}
+    for kind in students:
         algo = kind.split()[1]
         ckpt = tmp / algo if (tmp / algo).exists() else make_checkpoint(tmp / algo, algo=algo)
-        regs[kind] = tmp / f"registry-{algo}"
-        registry.publish(ckpt, regs[kind], "intersection")
+        args_of[kind] = str(tmp / f"registry-{algo}")
+        registry.publish(ckpt, Path(args_of[kind]), "intersection")
     obs = [[round(float(v), 4) for v in row] for row in registry.golden_observation((10, 7))]
     body = json.dumps({"scenario": "intersection", "observation": obs}).encode()
+    # the floors answer with a real reply of the first student, as a constant
+    models = ModelSet(Settings(registry=args_of[students[0]], scenarios=["intersection"]))
+    models.sync()
+    reply = decide_json(models, StudentMetrics(), body, time.perf_counter()).decode()
+    for kind in floors:
+        args_of[kind] = reply
 
-    servers = {k: start(k.split()[0], regs.get(k, tmp)) for k in kinds}
+    servers = {k: start(k.split()[0], args_of[k]) for k in kinds}
     results: dict[tuple[str, int], list[dict[str, Any]]] = {}
+    loads = [os.getloadavg()[0]]
     try:
-        for _ in range(args.rounds):
+        for round_ in range(args.rounds):
             for connections in (1, 16):
-                for kind, (_, port) in servers.items():
+                order = kinds[round_ % len(kinds) :] + kinds[: round_ % len(kinds)]
+                for kind in order:
+                    port = servers[kind][1]
                     r = asyncio.run(load(port, body, connections, args.seconds))
+                    if not kind.startswith("student"):
+                        r.pop("server_p50_us", None), r.pop("server_p99_us", None)
                     results.setdefault((kind, connections), []).append(r)
+            loads.append(os.getloadavg()[0])
     finally:
         for proc, _ in servers.values():
             proc.terminate()
             proc.wait(10)
         shutil.rmtree(tmp, ignore_errors=True)
 
-    load_avg = os.getloadavg()[0]
     lines = [
         "# Student service: decision latency",
         "",
         f"Command: `{' '.join(['python bench/decide_latency.py', *sys.argv[1:]])}`  ",
         f"Date: {datetime.now(UTC):%Y-%m-%d %H:%M} UTC  ",
         f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, Python "
-        f"{platform.python_version()}, load average {load_avg:.1f} at the end (shared; noisy)  ",
+        f"{platform.python_version()}, load average (1 min) {min(loads):.1f}-{max(loads):.1f} "
+        "during the run (shared with other jobs; noisy)  ",
         "Served networks: la-ppo (ours: two encoders + attention fusion) and v-ppo (one encoder), "
-        "hidden 128, 10 x 7 observation, 5 actions; one uvicorn worker "
+        "hidden 128, 10 x 7 observation, 5 actions; one uvicorn worker per server "
         "(uvloop, httptools, access log off); client and servers on the same machine.",
         "",
-        "In-process forward pass, one observation [us]:",
+        "In-process forward pass, one observation [us] (tight loop, warm caches):",
         "",
         "| network | numpy p50 / p99 (served) | torch eager p50 / p99 | TorchScript p50 / p99 | "
         "torch / numpy (p50) |",
@@ -271,26 +309,35 @@ def main() -> None:
         )
     lines += [
         "",
-        f"Loopback HTTP, keep-alive, POST /decide (best of {args.rounds} alternating rounds of "
-        f"{args.seconds:g} s per server):",
+        f"Loopback HTTP, keep-alive, POST /decide ({len(body)}-byte body, {len(reply)}-byte reply; "
+        f"medians of {args.rounds} interleaved rounds of {args.seconds:g} s per server; the ratios "
+        "are medians of the per-round ratios):",
         "",
         "| connections | server | p50 / p99 [us] | req/s | server time p50 / p99 [us] | "
-        "p50 / floor | req/s floor / server |",
-        "|---|---|---|---|---|---|---|",
+        "p50 / floor | p50 / floor+parse | req/s floor / server |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for connections in (1, 16):
-        floor = best(results[("floor", connections)])
+        floor = results[("floor", connections)]
+        parse_floor = results[("floor+parse", connections)]
         for kind in kinds:
-            r = best(results[(kind, connections)])
+            runs = results[(kind, connections)]
             server = (
-                f"{r['server_p50_us']:.0f} / {r['server_p99_us']:.0f}"
-                if "server_p50_us" in r
+                f"{median([r['server_p50_us'] for r in runs]):.0f} / "
+                f"{median([r['server_p99_us'] for r in runs]):.0f}"
+                if "server_p50_us" in runs[0]
                 else "-"
             )
+            ratio = median([r["p50_us"] / f["p50_us"] for r, f in zip(runs, floor, strict=True)])
+            ratio_parse = median(
+                [r["p50_us"] / f["p50_us"] for r, f in zip(runs, parse_floor, strict=True)]
+            )
+            rps_ratio = median([f["rps"] / r["rps"] for r, f in zip(runs, floor, strict=True)])
             lines.append(
-                f"| {connections} | {kind} | {r['p50_us']:.0f} / {r['p99_us']:.0f} | "
-                f"{r['rps']:,.0f} | {server} | {r['p50_us'] / floor['p50_us']:.2f}x | "
-                f"{floor['rps'] / r['rps']:.2f}x |"
+                f"| {connections} | {kind} | {median([r['p50_us'] for r in runs]):.0f} / "
+                f"{median([r['p99_us'] for r in runs]):.0f} | "
+                f"{median([r['rps'] for r in runs]):,.0f} | {server} | {ratio:.2f}x | "
+                f"{ratio_parse:.2f}x | {rps_ratio:.2f}x |"
             )
     table = "\n".join(lines)
     print(table)

@@ -2,6 +2,8 @@
 
     python bench/learning.py --scenarios intersection,merge --steps 30000 --seeds 0,1,2 --jobs 2
 
+Evaluation: 20 episodes after every rollout (the policy changes once per rollout).
+
 Runs land in runs/learning/<scenario>/<algo>/seed<k> (finished runs are reused); the plots and
 bench/results/learning.md are written from their eval records.
 """
@@ -16,6 +18,7 @@ import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -26,10 +29,15 @@ def run_dir(root: Path, scenario: str, algo: str, seed: int) -> Path:
     return root / scenario / algo / f"seed{seed}"
 
 
-def train(root: Path, scenario: str, algo: str, seed: int, steps: int, envs: int) -> Path:
+def finished(out: Path, steps: int) -> bool:
+    meta = out / "checkpoints" / "last" / "meta.json"
+    return meta.exists() and json.loads(meta.read_text())["state"]["global_step"] >= steps
+
+
+def train(root: Path, scenario: str, algo: str, seed: int, steps: int, args: Any) -> Path:
     out = run_dir(root, scenario, algo, seed)
     meta = out / "checkpoints" / "last" / "meta.json"
-    if meta.exists() and json.loads(meta.read_text())["state"]["global_step"] >= steps:
+    if finished(out, steps) or args.report_only:
         return out
     cmd = [sys.executable, "-m", "telldrive.cli", "train", "--no-progress"]
     if meta.exists():
@@ -45,7 +53,11 @@ def train(root: Path, scenario: str, algo: str, seed: int, steps: int, envs: int
             "--seed",
             str(seed),
             "--num-envs",
-            str(envs),
+            str(args.num_envs),
+            "--eval-every",
+            str(args.eval_every),
+            "--eval-episodes",
+            str(args.eval_episodes),
             "--out",
             str(out),
         ]
@@ -78,6 +90,9 @@ def main() -> None:
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--num-envs", type=int, default=1)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--eval-every", type=int, default=1600, help="the policy changes per rollout")
+    ap.add_argument("--eval-episodes", type=int, default=20)
+    ap.add_argument("--report-only", action="store_true", help="report the finished runs only")
     ap.add_argument("--root", default="runs/learning")
     ap.add_argument("--out", default="bench/results")
     a = ap.parse_args()
@@ -88,14 +103,22 @@ def main() -> None:
 
     root = Path(a.root)
     seeds = [int(s) for s in a.seeds.split(",")]
-    cells = [(s, al, k) for s in a.scenarios.split(",") for al in ALGOS for k in seeds]
+    # Seed-major order: an interrupted benchmark has every algo for its first seeds.
+    cells = [(s, al, k) for s in a.scenarios.split(",") for k in seeds for al in ALGOS]
     with ThreadPoolExecutor(a.jobs) as pool:
-        list(pool.map(lambda c: train(root, c[0], c[1], c[2], a.steps, a.num_envs), cells))
+        list(pool.map(lambda c: train(root, c[0], c[1], c[2], a.steps, a), cells))
     rows = []
     for scenario in a.scenarios.split(","):
+        done = [
+            k
+            for k in seeds
+            if all(finished(run_dir(root, scenario, al, k), a.steps) for al in ALGOS)
+        ]
+        if not done:
+            continue
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
         for algo in ALGOS:
-            cs = [curve(run_dir(root, scenario, algo, k)) for k in seeds]
+            cs = [curve(run_dir(root, scenario, algo, k)) for k in done]
             steps = cs[0][0][: min(len(c[0]) for c in cs)]
             for ax, idx, label in ((axes[0], 1, "success rate"), (axes[1], 2, "eval return")):
                 mean, half = band([c[idx] for c in cs])
@@ -106,19 +129,27 @@ def main() -> None:
             s_mean, _ = band([c[1] for c in cs])
             reach = steps[np.argmax(s_mean >= 0.7)] if np.any(s_mean >= 0.7) else None
             rows.append(
-                (scenario, algo, float(s_mean[-1]), float(band([c[2] for c in cs])[0][-1]), reach)
+                (
+                    scenario,
+                    algo,
+                    len(done),
+                    float(s_mean[-1]),
+                    float(band([c[2] for c in cs])[0][-1]),
+                    reach,
+                )
             )
         axes[0].legend()
-        fig.suptitle(f"{scenario}: mean and 95% CI over seeds {a.seeds}")
+        fig.suptitle(f"{scenario}: mean and 95% CI over seeds {done}")
         fig.tight_layout()
         fig.savefig(Path(a.out) / f"learning-{scenario}.png", dpi=100)
     table = [
-        "| scenario | algo | final success | final return | steps to 70% success |",
-        "|---|---|---|---|---|",
+        "| scenario | algo | seeds | final success | final return | steps to 70% success |",
+        "|---|---|---|---|---|---|",
     ]
     table += [
-        f"| {s} | {al} | {sr:.0%} | {r:.2f} | {reach if reach is not None else 'not reached'} |"
-        for s, al, sr, r, reach in rows
+        f"| {s} | {al} | {n} | {sr:.0%} | {r:.2f} |"
+        f" {reach if reach is not None else 'not reached'} |"
+        for s, al, n, sr, r, reach in rows
     ]
     text = (
         "# Learning: la-ppo vs a-ppo vs v-ppo\n\n"

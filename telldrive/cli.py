@@ -11,6 +11,7 @@ from typing import Any, NoReturn
 
 import typer
 
+from telldrive.cli_experiment import experiment_cmd
 from telldrive.cli_memory import memory_app
 from telldrive.cli_student import publish_cmd
 from telldrive.cli_teacher import teacher_app
@@ -33,6 +34,7 @@ app.add_typer(memory_app, name="memory")
 app.command("publish")(publish_cmd)
 app.command("up")(up_cmd)
 app.add_typer(teacher_app, name="teacher")
+app.command("experiment")(experiment_cmd)
 
 SERVICES = ("memory", "teacher", "student", "trainer", "dashboard")
 
@@ -231,6 +233,40 @@ def train_cmd(
     redis_url: str | None = typer.Option(
         None, "--redis-url", help="Redis: announce publications; the remote teacher's queue"
     ),
+    publish_always: bool = typer.Option(
+        False,
+        "--publish-always",
+        help="publish each new best even if the served version scored better",
+    ),
+    reflect_url: str | None = typer.Option(
+        None, "--reflect-url", help="teacher service: flagged evaluation episodes to its /reflect"
+    ),
+    reflect_token: str | None = typer.Option(
+        None,
+        "--reflect-token",
+        envvar=["TELLDRIVE_REFLECT_TOKEN", "TELLDRIVE_API_TOKEN"],
+        show_envvar=False,
+        help="bearer token for /reflect (default: $TELLDRIVE_REFLECT_TOKEN, $TELLDRIVE_API_TOKEN)",
+    ),
+    backend: str = typer.Option(
+        "local",
+        "--backend",
+        envvar="TELLDRIVE_TRAIN_BACKEND",
+        help="where rollouts run: local (this process and its env workers) or ray (Ray actors)",
+    ),
+    num_workers: int | None = typer.Option(
+        None,
+        "--num-workers",
+        envvar="TELLDRIVE_TRAIN_NUM_WORKERS",
+        help="ray: rollout workers (actors) sharing the --num-envs envs (default: one per env)",
+    ),
+    ray_address: str | None = typer.Option(
+        None,
+        "--ray-address",
+        envvar="TELLDRIVE_RAY_ADDRESS",
+        help="ray: the cluster (HOST:6379 on a node, ray://HOST:10001 from outside; "
+        "default: $RAY_ADDRESS, else a local Ray)",
+    ),
 ) -> None:
     """Train a student with PPO; la-ppo is guided by the teacher for the first 10% of steps."""
     from pydantic import ValidationError
@@ -272,6 +308,7 @@ def train_cmd(
                 eval_every=eval_every,
                 eval_episodes=eval_episodes,
                 guide_prob=guide_prob,
+                reflect_url=reflect_url,
             )
         except ConfigError as exc:
             fail(f"--env-config: {exc}")
@@ -285,11 +322,32 @@ def train_cmd(
         trainer = Trainer(cfg, Path(out), progress=progress)
     trainer.registry = Path(registry) if registry else None
     trainer.redis_url = redis_url
+    trainer.publish_always = publish_always
+    trainer.reflect_token = reflect_token or None
+    _set_backend(trainer, backend, num_workers, ray_address)
     state = trainer.train()
     typer.echo(
         f"{trainer.cfg.algo} on {trainer.cfg.scenario}: {state.global_step} steps, "
         f"best eval success {max(state.best_success, 0):.0%}, run in {trainer.out}"
     )
+
+
+def _set_backend(
+    trainer: Any, backend: str, num_workers: int | None, ray_address: str | None
+) -> None:
+    """Check the rollout backend's options (the run's config is the same on either)."""
+    if backend not in ("local", "ray"):
+        fail(f"--backend: unknown backend {backend!r}; expected local, ray")
+    num_envs = trainer.cfg.num_envs
+    if backend == "ray":
+        if importlib.util.find_spec("ray") is None:
+            fail("--backend ray needs Ray: pip install 'telldrive[ray]'")
+        workers = num_envs if num_workers is None else num_workers
+        if not 1 <= workers <= num_envs:
+            fail(f"--num-workers must be between 1 and --num-envs ({num_envs}), got {workers}")
+        trainer.num_workers = workers
+        trainer.ray_address = ray_address or None
+    trainer.backend = backend
 
 
 @app.command("serve")

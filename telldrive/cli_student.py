@@ -2,7 +2,9 @@
 
 The checkpoint is validated (it loads, it is for that scenario), copied to the scenario's next
 version and the scenario's CURRENT pointer is replaced atomically; with ``--redis-url`` the
-running students are told at once (else they pick it up on ``POST /models/reload``).
+running students are told at once (else they pick it up on ``POST /models/reload``). Publishing
+by hand always publishes; ``--success-rate`` (and ``--mean-return``) record the checkpoint's
+evaluation, which the trainer's automatic publishing must then match or beat.
 """
 
 from __future__ import annotations
@@ -27,6 +29,12 @@ def publish_cmd(
     redis_url: str | None = typer.Option(
         None, "--redis-url", help=f"announce on Redis (default: ${REDIS_ENV}, if set)"
     ),
+    success_rate: float | None = typer.Option(
+        None, "--success-rate", help="record its evaluation success rate (0..1)"
+    ),
+    mean_return: float | None = typer.Option(
+        None, "--mean-return", help="record its evaluation mean return (with --success-rate)"
+    ),
 ) -> None:
     """Publish a checkpoint as the scenario's next model version (students hot-reload it)."""
     from telldrive import registry
@@ -39,8 +47,11 @@ def publish_cmd(
         fail(f"--scenario: unknown scenario {scenario!r}; expected one of {', '.join(SCENARIOS)}")
     root = registry_dir or os.environ.get(REGISTRY_ENV) or "models"
     url = redis_url or os.environ.get(REDIS_ENV) or None
+    if mean_return is not None and success_rate is None:
+        fail("--mean-return needs --success-rate")
     try:
-        pointer = registry.publish(checkpoint, root, scenario, redis_url=url)
+        score = None if success_rate is None else registry.Score(success_rate, mean_return)
+        pointer = registry.publish(checkpoint, root, scenario, redis_url=url, score=score)
     except registry.AnnounceError as exc:
         typer.echo(f"warning: {exc}", err=True)
         pointer = exc.pointer

@@ -1,8 +1,11 @@
 """``telldrive up``: the whole system on one machine (a local redis-server, SQLite files, the
 services as local processes), all state under one data directory.
 
-The command table here (``SERVICES``, ``DEFAULT_PORTS``, ``serve_args``) is the one source of
-truth for how each service is started; docker-compose.yml runs the same commands (tested).
+The command table here (``SERVICES``, ``DEFAULT_PORTS``, ``serve_args``, ``worker_args``) is the
+one source of truth for how each process is started; docker-compose.yml runs the same commands
+(tested). Next to the teacher service run ``TEACHER_WORKERS`` queue workers, each its own process
+(``telldrive teacher worker``); one that dies after running a while is restarted, while any other
+process that dies stops everything.
 """
 
 from __future__ import annotations
@@ -34,8 +37,13 @@ DEFAULT_PORTS: dict[str, int] = {
 REDIS_PORT = 6379
 BASE_PORT = DEFAULT_PORTS["memory"]
 HOST = "127.0.0.1"
-#: Queue consumers the teacher runs inside its process.
-TEACHER_QUEUE_WORKERS = 2
+#: Teacher queue worker processes (``telldrive teacher worker``), named teacher-worker-1, -2, ...
+TEACHER_WORKERS = 2
+WORKER = "teacher-worker"
+#: A worker that dies after running this long is restarted; sooner, it is taken as broken.
+WORKER_MIN_UPTIME_S = 5.0
+#: Default XAUTOCLAIM idle time for ``up``'s workers [ms]: under the trainer's 30 s deadline.
+CLAIM_IDLE_MS = 10_000
 #: Seconds each service may take to stop before it is killed (the trainer stops its workers).
 STOP_TIMEOUT_S = {"trainer": 45.0}
 DEFAULT_STOP_TIMEOUT_S = 15.0
@@ -44,6 +52,11 @@ DEFAULT_STOP_TIMEOUT_S = 15.0
 def serve_args(name: str, host: str, port: int) -> list[str]:
     """Arguments of ``telldrive`` that start service ``name``: the same here and in compose."""
     return ["serve", name, "--host", host, "--port", str(port)]
+
+
+def worker_args() -> list[str]:
+    """Arguments of ``telldrive`` that start one teacher queue worker (here and in compose)."""
+    return ["teacher", "worker", "--workers", "1"]
 
 
 def ports(base_port: int = BASE_PORT) -> dict[str, int]:
@@ -57,11 +70,15 @@ def service_env(
     """Environment variables ``telldrive up`` gives service ``name`` (over the caller's own)."""
     if name == "memory":
         return {"TELLDRIVE_MEMORY_DB_PATH": str(data / "memory.sqlite3")}
-    if name == "teacher":
+    if name in ("teacher", WORKER):
         env = {
             "TELLDRIVE_TEACHER_MEMORY_URL": f"http://{HOST}:{port_of['memory']}",
             "TELLDRIVE_TEACHER_REDIS_URL": redis_url,
-            "TELLDRIVE_TEACHER_QUEUE_WORKERS": str(TEACHER_QUEUE_WORKERS),
+            "TELLDRIVE_TEACHER_QUEUE_WORKERS": "0",  # the service: the worker processes consume
+            # a dead worker's requests go to the other well within the trainer's advice deadline
+            "TELLDRIVE_TEACHER_CLAIM_IDLE_MS": os.environ.get(
+                "TELLDRIVE_TEACHER_CLAIM_IDLE_MS", str(CLAIM_IDLE_MS)
+            ),
         }
         if token:
             env["TELLDRIVE_TEACHER_MEMORY_TOKEN"] = token
@@ -76,6 +93,7 @@ def service_env(
             "TELLDRIVE_TRAINER_RUNS_DIR": str(data / "runs"),
             "TELLDRIVE_TRAINER_REGISTRY": str(data / "models"),
             "TELLDRIVE_TRAINER_REDIS_URL": redis_url,
+            "TELLDRIVE_TRAINER_TEACHER_URL": f"http://{HOST}:{port_of['teacher']}",
         }
     if name == "dashboard":
         return {
@@ -99,6 +117,9 @@ class _Child:
     log: Path
     url: str | None = None
     handles: list[IO[bytes]] = field(default_factory=list)
+    cmd: list[str] = field(default_factory=list)
+    env: dict[str, str] = field(default_factory=dict)
+    started_at: float = field(default_factory=time.monotonic)
 
 
 def _port_free(port: int) -> bool:
@@ -158,7 +179,15 @@ def _start(name: str, cmd: list[str], env: dict[str, str], log: Path) -> _Child:
         start_new_session=True,  # Ctrl-C reaches `up` alone; it stops the children in order
         preexec_fn=_die_with_parent if sys.platform == "linux" else None,
     )
-    return _Child(name, proc, log, handles=[handle])
+    return _Child(name, proc, log, handles=[handle], cmd=cmd, env=env)
+
+
+def _restart(child: _Child) -> None:
+    """Start a dead worker again with the same command, environment and log."""
+    for h in child.handles:
+        h.close()
+    fresh = _start(child.name, child.cmd, child.env, child.log)
+    child.proc, child.handles, child.started_at = fresh.proc, fresh.handles, fresh.started_at
 
 
 def _wait_redis(child: _Child, port: int, deadline: float) -> None:
@@ -238,10 +267,11 @@ def up_cmd(
     redis_port: int = typer.Option(REDIS_PORT, "--redis-port", help="local redis-server port"),
     timeout: float = typer.Option(120.0, help="seconds to wait for every service to be healthy"),
 ) -> None:
-    """Start redis-server, memory, teacher, student, trainer, dashboard here; Ctrl-C stops all.
+    """Start redis-server, memory, teacher (+2 queue workers), student, trainer, dashboard here.
 
     Ports: memory 8001, teacher 8002, student 8003, trainer 8004, dashboard 8005, redis 6379 (on
-    127.0.0.1). TELLDRIVE_API_TOKEN and the other TELLDRIVE_* variables pass through.
+    127.0.0.1). TELLDRIVE_API_TOKEN and the other TELLDRIVE_* variables pass through. Ctrl-C
+    stops everything.
     """
 
     def fail(message: str) -> None:
@@ -280,26 +310,45 @@ def up_cmd(
         children.append(_start("redis", redis_cmd, dict(os.environ), logs / "redis.log"))
         deadline = time.monotonic() + timeout
         _wait_redis(children[0], redis_port, deadline)
+        python = [sys.executable, "-m", "telldrive.cli"]
         for name in SERVICES:
             env = {**os.environ, **service_env(name, data, port_of, redis_url, token)}
-            cmd = [sys.executable, "-m", "telldrive.cli", *serve_args(name, HOST, port_of[name])]
+            cmd = [*python, *serve_args(name, HOST, port_of[name])]
             child = _start(name, cmd, env, logs / f"{name}.log")
             child.url = f"http://{HOST}:{port_of[name]}"
             children.append(child)
+            if name == "teacher":
+                env = {**os.environ, **service_env(WORKER, data, port_of, redis_url, token)}
+                for i in range(1, TEACHER_WORKERS + 1):
+                    log = logs / f"{WORKER}-{i}.log"
+                    children.append(_start(f"{WORKER}-{i}", [*python, *worker_args()], env, log))
         _wait_healthy(children, deadline)
         typer.echo(f"telldrive up: data in {data}")
         typer.echo(f"  {'redis':8} {redis_url}")
         for child in children[1:]:
-            typer.echo(f"  {child.name:8} {child.url}")
+            if child.url is not None:
+                typer.echo(f"  {child.name:8} {child.url}")
+        workers = [c for c in children if c.name.startswith(WORKER)]
+        pids = ", ".join(str(c.proc.pid) for c in workers)
+        typer.echo(f"  {len(workers)} teacher queue workers (pids {pids})")
         typer.echo("ready; Ctrl-C stops everything", err=False)
         sys.stdout.flush()
         while True:
             for child in children:
-                if child.proc.poll() is not None:
-                    raise RuntimeError(
-                        f"{child.name} exited with {child.proc.returncode} "
-                        f"(log: {child.log}):\n{_tail(child.log)}"
+                if child.proc.poll() is None:
+                    continue
+                message = (
+                    f"{child.name} exited with {child.proc.returncode} "
+                    f"(log: {child.log}):\n{_tail(child.log)}"
+                )
+                uptime = time.monotonic() - child.started_at
+                if child.name.startswith(WORKER) and uptime >= WORKER_MIN_UPTIME_S:
+                    _restart(child)
+                    typer.echo(
+                        f"{message}\nrestarted {child.name} (pid {child.proc.pid})", err=True
                     )
+                    continue
+                raise RuntimeError(message)
             time.sleep(0.5)
     except (KeyboardInterrupt, _Stop):
         typer.echo("stopping ...", err=True)

@@ -5,13 +5,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
-from telldrive.driving import action_index, make_env, scene_from_env
-from telldrive.schemas import Scene
+from telldrive.driving import action_index, action_names, make_env, scene_from_env
+from telldrive.schemas import ActionName, Scene
 from telldrive.teachers import RandomPolicy, RuleTeacher
 
 POLICIES = ("rule", "random", "idm")
@@ -27,6 +27,20 @@ class EpisodeResult:
     mean_delta_ttcp: float | None
     decision_ms: float
     steps: int
+
+
+@dataclass
+class EpisodeTrace:
+    """One episode step by step: s_t, a_t, r_t and whether step t ended in an infraction."""
+
+    scenario: str
+    seed: int
+    scenes: list[Scene] = field(default_factory=list)
+    actions: list[ActionName] = field(default_factory=list)
+    rewards: list[float] = field(default_factory=list)
+    infractions: list[bool] = field(default_factory=list)
+    crashed: bool = False
+    success: bool = False
 
 
 @dataclass(frozen=True)
@@ -83,12 +97,19 @@ def run_episodes(
     episodes: int,
     seed: int,
     env_config: dict[str, Any] | None = None,
+    on_episode: Callable[[EpisodeTrace], None] | None = None,
 ) -> Iterator[EpisodeResult]:
-    """Episode k uses seed ``seed + k``: the same seed gives the same episodes for every policy."""
+    """Episode k uses seed ``seed + k``: the same seed gives the same episodes for every policy.
+
+    With ``on_episode``, each episode's trace (its Scenes, actions, rewards, infractions) is
+    handed to it when the episode ends, before its result is yielded.
+    """
     env = make_env(scenario, env_config)
+    names = action_names(env)
     try:
         for k in range(episodes):
             obs, _ = env.reset(seed=seed + k)
+            trace = EpisodeTrace(scenario, seed + k) if on_episode is not None else None
             done, ret, decide_s, steps = False, 0.0, 0.0, 0
             speeds: list[float] = []
             deltas: list[float] = []
@@ -106,6 +127,14 @@ def run_episodes(
                 speeds.append(float(info["speed"]))
                 steps += 1
                 done = terminated or truncated
+                if trace is not None:
+                    trace.scenes.append(scene)
+                    trace.actions.append(names[int(action)])
+                    trace.rewards.append(float(reward))
+                    trace.infractions.append(bool(info["crashed"]))
+            if trace is not None and on_episode is not None:
+                trace.crashed, trace.success = bool(info["crashed"]), bool(info["success"])
+                on_episode(trace)
             yield EpisodeResult(
                 success=bool(info["success"]),
                 crashed=bool(info["crashed"]),

@@ -5,6 +5,11 @@ request id, and only then XACKs. An entry whose consumer died stays pending and 
 live consumer by XAUTOCLAIM; results are written with SET NX, so a redelivered request is
 answered once. These helpers take a synchronous ``redis.Redis``; the teacher's async worker uses
 the same names and encodings with ``redis.asyncio``.
+
+Every consumer, in whatever process, counts what it did in the hash ``STATS`` (``answered``,
+``duplicate``, ``reclaimed``, ``dead_letter``, ``invalid``); a result and its ``answered`` count are
+written by one script (``STORE_RESULTS``), so ``answered`` is exactly the number of stored
+results, even when a worker is killed.
 """
 
 from __future__ import annotations
@@ -19,6 +24,20 @@ REQUESTS = "teacher:requests"
 DEAD_LETTER = "teacher:requests:dead"
 GROUP = "teacher"
 RESULT_PREFIX = "teacher:result:"
+#: Hash of entries handled by every consumer of the group, by outcome.
+STATS = "teacher:stats"
+#: KEYS = result keys..., STATS; ARGV = results..., ttl. SET NX each result, count the stored ones
+#: as answered and the rest as duplicate, atomically; returns how many were stored.
+STORE_RESULTS = """
+local n = #KEYS - 1
+local stored = 0
+for i = 1, n do
+  if redis.call('SET', KEYS[i], ARGV[i], 'NX', 'EX', ARGV[n + 1]) then stored = stored + 1 end
+end
+if stored > 0 then redis.call('HINCRBY', KEYS[n + 1], 'answered', stored) end
+if n - stored > 0 then redis.call('HINCRBY', KEYS[n + 1], 'duplicate', n - stored) end
+return stored
+"""
 #: The stream is trimmed to about this many entries (acknowledged entries need not stay).
 STREAM_MAXLEN = 100_000
 FIELD = "body"
@@ -122,6 +141,11 @@ def reclaim(
     """Take over entries that other consumers read but did not ack for ``min_idle_ms``."""
     raw = redis.xautoclaim(stream, group, consumer, min_idle_ms, start_id="0-0", count=count)
     return entries(raw[1])
+
+
+def stats(redis: Any) -> dict[str, int]:
+    """What every consumer of the group handled so far, by outcome."""
+    return {_str(k): int(v) for k, v in (redis.hgetall(STATS) or {}).items()}
 
 
 def fetch_results(redis: Any, request_ids: Sequence[str]) -> list[QueueResult | None]:

@@ -4,7 +4,8 @@ Layout::
 
     <root>/<scenario>/v1/            a copy of a checkpoint (model.safetensors, meta.json)
     <root>/<scenario>/v1/golden.json the policy's output on ``golden_observation`` at publish
-    <root>/<scenario>/CURRENT        {"version": 2, "history": [1], ...}: what to serve
+    <root>/<scenario>/v1/publish.json when, from where, and its evaluation score (or null)
+    <root>/<scenario>/CURRENT        {"version": 2, "history": [1], "score": ...}: what to serve
 
 A version directory is written under a temporary name and renamed into place, so a reader sees
 a whole checkpoint or none. The pointer is replaced with write-temp + ``os.replace`` under a
@@ -12,12 +13,19 @@ lock file, so concurrent publishers never lose each other's update. ``history`` 
 versions served before, most recent last: ``rollback`` pops it. With a Redis URL, each change is
 announced on ``CHANNEL`` as JSON ``{"scenario", "version", "event"}``; the student service
 reloads on it.
+
+A version may carry a ``Score`` (its evaluation success rate and mean return, recorded at publish
+time; the pointer carries the served version's). ``publish(..., only_if_better=True)``, what the
+trainer does, refuses (``NotBetter``) a checkpoint that scores lower than the served version, or
+any checkpoint when the served version has no recorded score; a plain ``publish`` (``telldrive
+publish``) always publishes.
 """
 
 from __future__ import annotations
 
 import fcntl
 import json
+import math
 import os
 import re
 import shutil
@@ -36,6 +44,7 @@ from telldrive.schemas import SCENARIOS
 FORMAT = "telldrive-registry/1"
 POINTER = "CURRENT"
 GOLDEN = "golden.json"
+PUBLISH_META = "publish.json"
 #: The Redis pub/sub channel that announces a changed pointer.
 CHANNEL = "telldrive:models"
 _VERSION = re.compile(r"^v([1-9][0-9]*)$")
@@ -56,12 +65,57 @@ class AnnounceError(RegistryError):
         self.pointer = pointer
 
 
+class NotBetter(RegistryError):
+    """``only_if_better``: the served version scores higher (or has no score); nothing changed."""
+
+    def __init__(self, message: str, served: Pointer) -> None:
+        super().__init__(message)
+        self.served = served
+
+
+@dataclass(frozen=True)
+class Score:
+    """A version's evaluation at publish time: compared by success rate, then mean return."""
+
+    success_rate: float
+    mean_return: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.success_rate) and 0.0 <= self.success_rate <= 1.0):
+            raise RegistryError(f"success_rate must be in [0, 1], got {self.success_rate}")
+        if self.mean_return is not None and not math.isfinite(self.mean_return):
+            raise RegistryError(f"mean_return must be finite, got {self.mean_return}")
+
+    def key(self) -> tuple[float, float]:
+        ret = -math.inf if self.mean_return is None else self.mean_return
+        return (self.success_rate, ret)
+
+    def at_least(self, other: Score) -> bool:
+        """At least as good as ``other``: higher success, or the same and no lower return."""
+        return self.key() >= other.key()
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"success_rate": self.success_rate, "mean_return": self.mean_return}
+
+    @classmethod
+    def parse(cls, data: Any) -> Score | None:
+        if data is None:
+            return None
+        ret = data.get("mean_return")
+        return cls(float(data["success_rate"]), None if ret is None else float(ret))
+
+    def __str__(self) -> str:
+        ret = "" if self.mean_return is None else f", mean return {self.mean_return:.3g}"
+        return f"success {self.success_rate:.0%}{ret}"
+
+
 @dataclass(frozen=True)
 class Pointer:
     scenario: str
     version: int
     history: tuple[int, ...]  # versions served before, most recent last
     updated_at: str
+    score: Score | None = None  # the served version's, when it was recorded
 
     @property
     def previous(self) -> int | None:
@@ -74,6 +128,7 @@ class Pointer:
             "version": self.version,
             "history": list(self.history),
             "updated_at": self.updated_at,
+            "score": None if self.score is None else self.score.as_dict(),
         }
 
 
@@ -109,11 +164,23 @@ def current(root: Path | str, scenario: str) -> Pointer | None:
             version=int(data["version"]),
             history=tuple(int(v) for v in data.get("history", [])),
             updated_at=str(data.get("updated_at", "")),
+            score=Score.parse(data.get("score")),
         )
     except FileNotFoundError:
         return None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         raise RegistryError(f"unreadable pointer {str(path)!r}: {exc}") from None
+
+
+def version_score(root: Path | str, scenario: str, version: int) -> Score | None:
+    """The score recorded when ``version`` was published (None: none recorded)."""
+    path = version_dir(root, scenario, version) / PUBLISH_META
+    try:
+        return Score.parse(json.loads(path.read_text()).get("score"))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise RegistryError(f"unreadable {str(path)!r}: {exc}") from None
 
 
 def golden_observation(shape: tuple[int, ...]) -> np.ndarray:
@@ -181,7 +248,8 @@ def _now() -> str:
 def _move(
     root: Path, scenario: str, version: int, history: list[int], redis_url: str | None, event: Event
 ) -> Pointer:
-    pointer = Pointer(scenario, version, tuple(history), _now())
+    score = version_score(root, scenario, version)
+    pointer = Pointer(scenario, version, tuple(history), _now(), score)
     _write_pointer(root / scenario, pointer)
     if redis_url:
         try:
@@ -201,13 +269,20 @@ def publish(
     scenario: str,
     redis_url: str | None = None,
     validate: bool = True,
+    score: Score | None = None,
+    only_if_better: bool = False,
 ) -> Pointer:
     """Copy a checkpoint into the next version of ``scenario`` and point CURRENT at it.
 
     With ``validate`` (the default) the checkpoint is loaded first: a checkpoint for another
-    scenario, or one that does not load, is refused and nothing changes.
+    scenario, or one that does not load, is refused and nothing changes. ``score`` is recorded
+    with the version. With ``only_if_better`` (``score`` required) it is published only when
+    nothing is served yet or the served version has a score that ``score`` is at least as good
+    as; otherwise ``NotBetter`` is raised and nothing changes.
     """
     _check_scenario(scenario)
+    if only_if_better and score is None:
+        raise RegistryError("only_if_better needs the checkpoint's score")
     src, root = Path(checkpoint), Path(root)
     missing = [f for f in CHECKPOINT_FILES if not (src / f).is_file()]
     if missing:
@@ -222,10 +297,30 @@ def publish(
             shutil.copy2(src / name, staging / name)
         if golden is not None:
             (staging / GOLDEN).write_text(json.dumps(golden))
+        meta = {
+            "source": str(src.resolve()),
+            "published_at": _now(),
+            "score": None if score is None else score.as_dict(),
+        }
+        (staging / PUBLISH_META).write_text(json.dumps(meta, indent=2))
         with _locked(root, scenario):
+            old = current(root, scenario)
+            if only_if_better and old is not None:
+                assert score is not None
+                if old.score is None:
+                    raise NotBetter(
+                        f"{scenario} v{old.version} is served without a recorded score; "
+                        "not replacing it (publish by hand, or force)",
+                        old,
+                    )
+                if not score.at_least(old.score):
+                    raise NotBetter(
+                        f"{scenario} v{old.version} scores better ({old.score}) than this "
+                        f"checkpoint ({score})",
+                        old,
+                    )
             version = max(versions(root, scenario), default=0) + 1
             os.rename(staging, version_dir(root, scenario, version))
-            old = current(root, scenario)
             history = [*old.history, old.version] if old is not None else []
             return _move(root, scenario, version, history, redis_url, "publish")
     finally:

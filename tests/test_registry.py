@@ -122,3 +122,47 @@ def test_publish_command_prints_the_version_or_one_error_line(tmp_path: Path, ck
     bad = runner.invoke(app, ["publish", str(ckpt), "--scenario", "highway", "--registry", reg])
     assert bad.exit_code == 2 and "not 'highway'" in bad.output
     assert "Traceback" not in bad.output
+
+
+def test_only_if_better_never_replaces_a_better_served_version(tmp_path: Path, ckpt: Path) -> None:
+    root = tmp_path / "reg"
+    Score = registry.Score
+    first = registry.publish(ckpt, root, "merge", score=Score(0.6, 2.0), only_if_better=True)
+    assert first.version == 1 and first.score == Score(0.6, 2.0)
+    for worse in (Score(0.4, 9.0), Score(0.6, 1.0)):  # lower success; same success, lower return
+        with pytest.raises(registry.NotBetter, match=r"v1 scores better") as err:
+            registry.publish(ckpt, root, "merge", score=worse, only_if_better=True)
+        assert err.value.served == first
+    assert registry.versions(root, "merge") == [1] and registry.current(root, "merge") == first
+    assert not [p for p in (root / "merge").iterdir() if p.name.startswith(".staging")]
+    tie = registry.publish(ckpt, root, "merge", score=Score(0.6, 2.0), only_if_better=True)
+    better = registry.publish(ckpt, root, "merge", score=Score(0.8), only_if_better=True)
+    assert (tie.version, better.version) == (2, 3)
+    assert registry.current(root, "merge") == better  # the score is in the pointer file
+    assert registry.rollback(root, "merge").score == Score(0.6, 2.0)  # the version's own score
+    recorded = json.loads((registry.version_dir(root, "merge", 3) / "publish.json").read_text())
+    assert recorded["score"] == {"success_rate": 0.8, "mean_return": None}
+
+
+def test_a_version_published_by_hand_without_a_score_is_not_replaced_automatically(
+    tmp_path: Path, ckpt: Path
+) -> None:
+    from typer.testing import CliRunner
+
+    from telldrive.cli import app
+
+    root = tmp_path / "reg"
+    registry.publish(ckpt, root, "merge", score=registry.Score(0.9, 5.0))
+    manual = registry.publish(ckpt, root, "merge")  # by hand, no score: still published
+    assert manual.version == 2 and manual.score is None
+    with pytest.raises(registry.NotBetter, match="without a recorded score"):
+        registry.publish(ckpt, root, "merge", score=registry.Score(1.0), only_if_better=True)
+    with pytest.raises(registry.RegistryError, match="needs the checkpoint's score"):
+        registry.publish(ckpt, root, "merge", only_if_better=True)
+    runner = CliRunner()
+    args = ["publish", str(ckpt), "--scenario", "merge", "--registry", str(root)]
+    ok = runner.invoke(app, [*args, "--success-rate", "0.5", "--mean-return", "1.5"])
+    assert ok.exit_code == 0 and "published merge v3 (was v2)" in ok.output  # by hand: always
+    assert registry.current(root, "merge").score == registry.Score(0.5, 1.5)  # type: ignore[union-attr]
+    bad = runner.invoke(app, [*args, "--success-rate", "1.5"])
+    assert bad.exit_code == 2 and "success_rate must be in [0, 1]" in bad.output

@@ -13,9 +13,10 @@ from typing import Any
 import torch
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
+from starlette.types import Receive, Scope, Send
 
 from services.student import errors
-from services.student.fastpath import FastPath
+from services.student.fastpath import HANDLERS, Parts, answer
 from services.student.metrics import StudentMetrics
 from services.student.routers import decide, models, ops
 from services.student.schemas import BatchRequest, DecideRequest
@@ -36,6 +37,23 @@ started with.
 `/models/reload` and `/models/rollback` require `Authorization: Bearer <token>` when
 `TELLDRIVE_API_TOKEN` is set.
 """
+
+
+class StudentApp(FastAPI):
+    """FastAPI, with POST /decide and /decide/batch answered in front of it when ``fast_path``
+    is on (fastpath.py): the same functions and error bodies as the routes, without FastAPI's
+    per-request machinery."""
+
+    fast_parts: Parts | None = None  # set: the fast path is on
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        parts = self.fast_parts
+        if parts is not None and scope["type"] == "http" and scope["method"] == "POST":
+            handler = HANDLERS.get(scope["path"])
+            if handler is not None:
+                await answer(parts, handler, scope, receive, send)
+                return
+        await super().__call__(scope, receive, send)
 
 
 def _openapi(app: FastAPI) -> dict[str, Any]:
@@ -84,7 +102,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 with contextlib.suppress(asyncio.CancelledError):
                     await task
 
-    app = FastAPI(
+    app = StudentApp(
         title="TeLL-Drive student",
         version="1",
         description=DESCRIPTION,
@@ -97,7 +115,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.models = ModelSet(settings)
     errors.install(app)
     if settings.fast_path:
-        app.add_middleware(FastPath)
+        app.fast_parts = Parts(settings, app.state.models, app.state.metrics)
     for module in (decide, models, ops):
         app.include_router(module.router)
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]

@@ -8,7 +8,6 @@ share of a decision is most of it (bench/decide_latency.py).
 
 from __future__ import annotations
 
-import json
 import time
 from typing import Any, TypeVar
 
@@ -52,7 +51,7 @@ def _public(model: LoadedModel, d: Decision) -> dict[str, Any]:
     return {
         "action": d.action,
         "action_name": names[d.action],
-        "probabilities": dict(zip(names, d.probabilities.tolist(), strict=True)),
+        "probabilities": dict(zip(names, d.probabilities, strict=True)),
         "value": d.value,
     }
 
@@ -68,17 +67,11 @@ def decide_json(models: ModelSet, metrics: StudentMetrics, raw: bytes, t0: float
         obs = scene_to_observation(body.scene)
     decision = models.decide_one(model, obs, body.deterministic)
     elapsed = time.perf_counter() - t0
-    # DecideResponse's fields, dumped directly: json.dumps of a dict is a few us cheaper than
-    # building the model (test_api checks the reply against the schema).
-    reply = _public(model, decision)
-    reply["scenario"] = body.scenario
-    reply["model_version"] = model.version
-    reply["deterministic"] = body.deterministic
-    reply["server_time_ms"] = elapsed * 1e3
-    count, latency = metrics.decision("decide", body.scenario, model.version_label)
-    count.inc()
-    latency.observe(elapsed)
-    return json.dumps(reply, allow_nan=False).encode()
+    # DecideResponse's fields from a per-model template (test_api checks the reply against the
+    # schema and against json.dumps of the same fields)
+    reply = model.decide_reply(decision, body.deterministic, elapsed * 1e3)
+    metrics.decisions.record("decide", body.scenario, model.version_label, 1, elapsed)
+    return reply
 
 
 def batch_json(
@@ -100,7 +93,5 @@ def batch_json(
         decisions=[DecisionPublic.model_construct(**_public(model, d)) for d in decisions],
         server_time_ms=elapsed * 1e3,
     )
-    count, latency = metrics.decision("batch", body.scenario, model.version_label)
-    count.inc(len(decisions))
-    latency.observe(elapsed)
+    metrics.decisions.record("batch", body.scenario, model.version_label, len(decisions), elapsed)
     return reply.model_dump_json().encode()

@@ -1,17 +1,36 @@
 """Inference engines for the student policy, tuned for a network of a few 128-wide layers.
 
-For one observation the framework costs more than the arithmetic: eager PyTorch spent about
-40 us (v-ppo) to 185 us (la-ppo) here, mostly in dispatch; TorchScript 31 / 86 us;
-numpy products on preallocated buffers 8-30 us (bench/decide_latency.py). So the default engine
-compiles ``StudentPolicy`` into numpy: buffers allocated once per model for single decisions,
-batches allocate their own. An engine is not thread-safe: the service calls it from its event
-loop only (a reload builds and checks a *new* engine in a worker thread).
+For one observation the framework costs more than the arithmetic, and inside a server (between
+the HTTP parser, the event loop and the client on the same cores) every numpy call costs several
+times what it costs in a tight loop: caches and branch predictors are cold. Eager PyTorch spent
+about 40 us (v-ppo) to 185 us (la-ppo) in a tight loop here, mostly in dispatch; TorchScript
+31 / 86 us. So the default engine compiles ``StudentPolicy`` into as few numpy products as the
+maths allows, on buffers allocated once per model (bench/decide_latency.py):
+
+- biases ride in the products: the input buffer ends with a constant 1 and each weight matrix
+  with its bias row, so a layer is one ``matmul`` and one ``tanh``;
+- the first layer has one extra output column of zero weights: 0 for a finite observation, NaN
+  when an entry is infinite (a number past float32), and the next layer's zero weights on it
+  spread that NaN to every output. A non-finite input therefore shows as non-finite outputs, which
+  the caller checks anyway: no separate pass over the input;
+- la-ppo: the attention over its two tokens {h_S, h_T} is reassociated. Per head the score of
+  token x is (h_S W_Q,h) . (x W_K,h) / sqrt(d) = (h_S A_h) . x with A_h = W_Q,h W_K,h^T / sqrt(d),
+  and the policy and value heads are linear in the fused output, so W_V,h W_O,h W_head = C_h folds
+  the values, the output projection and both heads into [H, A + 1]: after the two encoders, one
+  product of the two tokens with [A | C | W_head] gives h_S A_h, every token's C_h projection and
+  h_S W_head; one more gives the scores, and the rest is a few dozen scalars, done in Python.
+
+``values()`` is the served call (Python floats out); ``one()`` wraps it in arrays. Batches
+(``batch``) run the layers as written, on their own arrays. An engine is not thread-safe: the
+service calls it from its event loop only (a reload builds and checks a *new* engine in a worker
+thread).
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, Protocol
+from functools import partial
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 import torch
@@ -28,8 +47,14 @@ class Engine(Protocol):
     name: str
     n_actions: int
 
+    def values(self) -> list[float]:
+        """Logits then value for the observation in ``self.input`` (write it there first).
+
+        Non-finite if the observation is (an entry past float32)."""
+        ...
+
     def one(self) -> Forward:
-        """The observation in ``self.input`` (write it there first); results in reused buffers."""
+        """``values()`` as arrays [1, A] and [1]."""
         ...
 
     def batch(self, obs: np.ndarray) -> Forward:
@@ -38,12 +63,143 @@ class Engine(Protocol):
 
     @property
     def input(self) -> np.ndarray:
-        """The preallocated [1, *shape] float32 input buffer of ``one``."""
+        """The preallocated [1, *shape] float32 input buffer of ``values`` / ``one``."""
         ...
 
 
 def _w(sd: dict[str, torch.Tensor], name: str) -> np.ndarray:
     return np.ascontiguousarray(sd[name].detach().cpu().numpy().astype(np.float32))
+
+
+def _f64(sd: dict[str, torch.Tensor], name: str) -> np.ndarray:
+    return sd[name].detach().cpu().double().numpy()
+
+
+def _stack(*rows: np.ndarray) -> np.ndarray:
+    """Matrices and bias rows stacked, in float32, C order."""
+    return np.ascontiguousarray(np.vstack([np.atleast_2d(r) for r in rows]), dtype=np.float32)
+
+
+class _Program:
+    """One observation through the policy in a handful of numpy calls (see the module doc).
+
+    The calls are bound once (``functools.partial`` of ``ndarray.dot`` and ``np.tanh`` with
+    their output buffers): ``values`` only runs them. ``dot`` rather than ``matmul``: about 1 us
+    less per call for these shapes."""
+
+    def __init__(self, policy: StudentPolicy, shape: tuple[int, ...]) -> None:
+        sd = policy.state_dict()
+        n_in = policy.obs_dim
+        hid = sd["f_s.0.weight"].shape[0]
+        n_out = policy.n_actions + 1  # logits and value
+        head_w = np.concatenate([_f64(sd, "pi.weight"), _f64(sd, "v.weight")]).T  # [H, A + 1]
+        head_b = np.concatenate([_f64(sd, "pi.bias"), _f64(sd, "v.bias")])
+        # input [x | 1]; the observation buffer is a view of x
+        xa = np.zeros((1, n_in + 1), dtype=np.float32)
+        xa[0, n_in] = 1.0
+        self.input = xa[:, :n_in].reshape(1, *shape)
+        assert np.shares_memory(self.input, xa)
+        self.fused = policy.f_t is not None
+        if not self.fused:
+            # [x | 1] -> [h1 | check | 1] -> [h2 | 1] -> logits, value
+            w1 = _stack(
+                np.hstack([_f64(sd, "f_s.0.weight").T, np.zeros((n_in, 1))]),
+                np.append(_f64(sd, "f_s.0.bias"), 0.0),
+            )
+            h1a = np.ones((1, hid + 2), dtype=np.float32)
+            h1 = h1a[:, : hid + 1]
+            w2 = _stack(_f64(sd, "f_s.2.weight").T, np.zeros(hid), _f64(sd, "f_s.2.bias"))
+            h2a = np.ones((1, hid + 1), dtype=np.float32)
+            h2 = h2a[:, :hid]
+            out = np.zeros((1, n_out), dtype=np.float32)
+            self.steps = self._bind(
+                (xa, w1, h1), h1, (h1a, w2, h2), h2, (h2a, _stack(head_w, head_b), out)
+            )
+            self.out = out[0].tolist
+            return
+        assert policy.attention is not None
+        heads, d = policy.attention.heads, policy.attention.d
+        # [x | 1] -> [1 | h1_T | h1_S | check | 1]: f_S and f_T read the same input, one product
+        w1 = _stack(
+            np.hstack(
+                [_f64(sd, "f_t.0.weight").T, _f64(sd, "f_s.0.weight").T, np.zeros((n_in, 1))]
+            ),
+            np.concatenate([_f64(sd, "f_t.0.bias"), _f64(sd, "f_s.0.bias"), [0.0]]),
+        )
+        h1a = np.ones((1, 2 * hid + 3), dtype=np.float32)
+        h1 = h1a[:, 1 : 2 * hid + 2]
+        # -> the two tokens [h_S | h_T]: [h1_S | check | 1] @ [W; 0; b] and [1 | h1_T] @ [b; W]
+        # (two products read half the weights of one block-diagonal product; the check row
+        # spreads a NaN to h_S, hence to every output)
+        hst = np.zeros((1, 2 * hid), dtype=np.float32)
+        w2_s = _stack(_f64(sd, "f_s.2.weight").T, np.zeros(hid), _f64(sd, "f_s.2.bias"))
+        w2_t = _stack(_f64(sd, "f_t.2.bias"), _f64(sd, "f_t.2.weight").T)
+        tokens = hst.reshape(2, hid)  # rows h_S, h_T
+        wq = _f64(sd, "attention.w_q.weight").T.reshape(hid, heads, d)
+        wk = _f64(sd, "attention.w_k.weight").T.reshape(hid, heads, d)
+        wv = _f64(sd, "attention.w_v.weight").T.reshape(hid, heads, d)
+        wo = _f64(sd, "attention.w_o.weight").T  # [heads * d, H]
+        a = [wq[:, h, :] @ wk[:, h, :].T / math.sqrt(d) for h in range(heads)]
+        c = [wv[:, h, :] @ wo[h * d : (h + 1) * d, :] @ head_w for h in range(heads)]
+        # h_S @ [A_1 .. A_heads] = [u_1 .. u_heads]; tokens @ [C_1 .. C_heads | W_head]: row 0
+        # (h_S) gives h_S C_h and h_S W_head, row 1 (h_T) gives h_T C_h (and unused columns)
+        wu = _stack(np.hstack(a))
+        u = np.zeros((1, heads * hid), dtype=np.float32)
+        wy = _stack(np.hstack([*c, head_w]))
+        y = np.zeros((2, wy.shape[1]), dtype=np.float32)
+        scores = np.zeros((2, heads), dtype=np.float32)  # [token, head]
+        self.steps = self._bind(
+            (xa, w1, h1),
+            h1,
+            (h1a[:, hid + 1 :], w2_s, hst[:, :hid]),
+            (h1a[:, : hid + 1], w2_t, hst[:, hid:]),
+            hst,
+            (hst[:, :hid], wu, u),
+            (tokens, wy, y),
+            (tokens, u.reshape(heads, hid).T, scores),
+        )
+        self.scores = scores.tolist
+        self.tail = y.tolist  # [2, heads * (A + 1) + A + 1]
+        self.heads, self.n_out = heads, n_out
+        self.const = (_f64(sd, "attention.w_o.bias") @ head_w + head_b).tolist()
+
+    @staticmethod
+    def _bind(*steps: tuple[np.ndarray, np.ndarray, np.ndarray] | np.ndarray) -> tuple[Any, ...]:
+        """(a, w, out): ``a.dot(w, out)``; an array: tanh in place."""
+        bound = []
+        for step in steps:
+            if isinstance(step, tuple):
+                a, w, out = step
+                # dot writes only into a C-contiguous array of its result type
+                assert out.flags.c_contiguous and out.dtype == np.float32 == a.dtype == w.dtype
+                bound.append(partial(a.dot, w, out))
+            else:
+                bound.append(partial(np.tanh, step, step))
+        return tuple(bound)
+
+    def values(self) -> list[float]:
+        for step in self.steps:
+            step()
+        if not self.fused:
+            values: list[float] = self.out()
+            return values
+        (s_s, s_t), (y_s, y_t) = self.scores(), self.tail()
+        n_out = self.n_out
+        base = self.heads * n_out
+        out = [self.const[j] + y_s[base + j] for j in range(n_out)]
+        for h in range(self.heads):
+            # softmax over the two tokens: the weight on h_S
+            diff = s_t[h] - s_s[h]
+            if diff > 0.0:
+                e = math.exp(-diff)
+                w_s = e / (1.0 + e)
+            else:
+                w_s = 1.0 / (1.0 + math.exp(diff))
+            w_t = 1.0 - w_s
+            k = h * n_out
+            for j in range(n_out):
+                out[j] += w_s * y_s[k + j] + w_t * y_t[k + j]
+        return out
 
 
 class NumpyEngine:
@@ -54,16 +210,18 @@ class NumpyEngine:
     def __init__(self, policy: StudentPolicy, shape: tuple[int, ...]) -> None:
         sd = policy.state_dict()
         self.n_actions = policy.n_actions
-        self.obs_dim = policy.obs_dim
         self.fused = policy.f_t is not None
-        hidden = sd["f_s.0.weight"].shape[0]
+        self.hidden = sd["f_s.0.weight"].shape[0]
+        self._program = _Program(policy, shape)
+        # batches: the layers as written, float32 weights [in, out]
+        self.w1, self.b1 = _w(sd, "f_s.0.weight").T.copy(), _w(sd, "f_s.0.bias")
+        self.w2_s, self.b2_s = _w(sd, "f_s.2.weight").T.copy(), _w(sd, "f_s.2.bias")
         if self.fused:
             assert policy.attention is not None
             self.heads, self.d = policy.attention.heads, policy.attention.d
             # f_S and f_T read the same input: one product for both first layers.
             self.w1 = np.concatenate([_w(sd, "f_s.0.weight"), _w(sd, "f_t.0.weight")]).T.copy()
             self.b1 = np.concatenate([_w(sd, "f_s.0.bias"), _w(sd, "f_t.0.bias")])
-            self.w2_s, self.b2_s = _w(sd, "f_s.2.weight").T.copy(), _w(sd, "f_s.2.bias")
             self.w2_t, self.b2_t = _w(sd, "f_t.2.weight").T.copy(), _w(sd, "f_t.2.bias")
             self.w_q = _w(sd, "attention.w_q.weight").T.copy()
             # keys and values of a token in one product: [H, 2 * heads * d]
@@ -74,56 +232,46 @@ class NumpyEngine:
                 _w(sd, "attention.w_o.weight").T.copy(),
                 _w(sd, "attention.w_o.bias"),
             )
-        else:
-            self.w1, self.b1 = _w(sd, "f_s.0.weight").T.copy(), _w(sd, "f_s.0.bias")
-            self.w2_s, self.b2_s = _w(sd, "f_s.2.weight").T.copy(), _w(sd, "f_s.2.bias")
         # policy and value heads in one product: [H, A + 1]
         self.w_head = np.concatenate([_w(sd, "pi.weight"), _w(sd, "v.weight")]).T.copy()
         self.b_head = np.concatenate([_w(sd, "pi.bias"), _w(sd, "v.bias")])
-        self.hidden = hidden
-        self._input = np.zeros((1, *shape), dtype=np.float32)
-        self._x = self._input.reshape(1, -1)
-        self._h1 = np.zeros((1, self.w1.shape[1]), dtype=np.float32)
-        self._hs = np.zeros((1, hidden), dtype=np.float32)
-        self._out = np.zeros((1, self.n_actions + 1), dtype=np.float32)
-        if self.fused:
-            self._ht = np.zeros((1, hidden), dtype=np.float32)
-            # one observation: both second layers write into one row [h_S | h_T], so that
-            # [h_S; h_T] (the two attention tokens) is a free reshape of it.
-            self.b2_st = np.concatenate([self.b2_s, self.b2_t])
-            self._hst = np.zeros((1, 2 * hidden), dtype=np.float32)
-            # Attention over two tokens, reassociated (same maths, half the weights to stream):
-            # score_x,h = (h_S W_Q,h) . (x W_K,h) = (h_S A_h) . x with A_h = W_Q,h W_K,h^T / sqrt(d)
-            # output   = sum_h sum_x alpha_x,h (x W_V,h) W_O,h = sum_h sum_x alpha_x,h x B_h
-            # with B_h = W_V,h W_O,h. A and B are [H, heads * H]: two products per decision.
-            heads, d = self.heads, self.d
-            wq, wk = self.w_q.reshape(hidden, heads, d), self.w_kv[:, : heads * d]
-            wv, wo = self.w_kv[:, heads * d :].reshape(hidden, heads, d), self.w_o
-            wk = wk.reshape(hidden, heads, d)
-            scale = 1.0 / math.sqrt(d)
-            a = [wq[:, h, :] @ wk[:, h, :].T * scale for h in range(heads)]
-            b = [wv[:, h, :] @ wo[h * d : (h + 1) * d, :] for h in range(heads)]
-            self.a_cat = np.concatenate(a, axis=1).astype(np.float32)  # [H, heads * H]
-            self.b_cat = np.concatenate(b, axis=1).astype(np.float32)  # [H, heads * H]
-            self._u = np.zeros((1, heads * hidden), dtype=np.float32)
-            self._y = np.zeros((2, heads * hidden), dtype=np.float32)
-            self._h = np.zeros((1, hidden), dtype=np.float32)
+        # The NaN spread needs IEEE products in the BLAS (0 * inf = NaN, no skipped zeros):
+        # checked once; a BLAS that fails it gets an explicit check of the input instead.
+        self.checks_input = not self._spreads_nan()
+
+    def _spreads_nan(self) -> bool:
+        buf = self._program.input
+        with np.errstate(all="ignore"):
+            buf.fill(0.0)
+            buf.flat[0] = np.inf
+            out = self._program.values()
+        buf.fill(0.0)
+        return not any(math.isfinite(v) for v in out)
 
     @property
     def input(self) -> np.ndarray:
-        return self._input
+        return self._program.input
 
-    def _trunk(self, x: np.ndarray, one: bool) -> np.ndarray:
-        h1 = np.matmul(x, self.w1, out=self._h1 if one else None)
+    def values(self) -> list[float]:
+        if self.checks_input and not np.isfinite(self._program.input).all():
+            return [math.nan] * (self.n_actions + 1)
+        return self._program.values()
+
+    def one(self) -> Forward:
+        out = np.asarray([self._program.values()], dtype=np.float32)
+        return Forward(out[:, : self.n_actions], out[:, self.n_actions])
+
+    def _trunk(self, x: np.ndarray) -> np.ndarray:
+        h1 = x @ self.w1
         h1 += self.b1
         np.tanh(h1, out=h1)
         hid = self.hidden
-        h_s = np.matmul(h1[:, :hid], self.w2_s, out=self._hs if one else None)
+        h_s = h1[:, :hid] @ self.w2_s
         h_s += self.b2_s
         np.tanh(h_s, out=h_s)
         if not self.fused:
             return h_s
-        h_t = np.matmul(h1[:, hid:], self.w2_t, out=self._ht if one else None)
+        h_t = h1[:, hid:] @ self.w2_t
         h_t += self.b2_t
         np.tanh(h_t, out=h_t)
         # FusionAttention with the two tokens {h_T, h_S}: per head a softmax over 2 scores.
@@ -141,42 +289,11 @@ class NumpyEngine:
         h += h_s
         return h
 
-    def _head(self, h: np.ndarray, one: bool) -> Forward:
-        out = np.matmul(h, self.w_head, out=self._out if one else None)
-        out += self.b_head
-        return Forward(out[:, : self.n_actions], out[:, self.n_actions])
-
-    def _fused_one(self) -> np.ndarray:
-        hid, heads = self.hidden, self.heads
-        h1 = np.matmul(self._x, self.w1, out=self._h1)
-        h1 += self.b1
-        np.tanh(h1, out=h1)
-        hst = self._hst  # [h_S | h_T]
-        np.matmul(h1[:, :hid], self.w2_s, out=hst[:, :hid])
-        np.matmul(h1[:, hid:], self.w2_t, out=hst[:, hid:])
-        hst += self.b2_st
-        np.tanh(hst, out=hst)
-        h_s = hst[:, :hid]
-        tokens = hst.reshape(2, hid)  # rows: h_S, h_T
-        u = np.matmul(h_s, self.a_cat, out=self._u).reshape(heads, hid)
-        scores = (tokens[:, None, :] * u).sum(axis=-1)  # [2 tokens, heads]
-        alpha = np.exp(scores - scores.max(axis=0))
-        alpha /= alpha.sum(axis=0)
-        y = np.matmul(tokens, self.b_cat, out=self._y).reshape(2, heads, hid)
-        h = self._h
-        np.einsum("xh,xhk->k", alpha, y, out=h[0])
-        h += self.b_o
-        h += h_s
-        return h
-
-    def one(self) -> Forward:
-        if self.fused:
-            return self._head(self._fused_one(), True)
-        return self._head(self._trunk(self._x, True), True)
-
     def batch(self, obs: np.ndarray) -> Forward:
         x = np.ascontiguousarray(obs, dtype=np.float32).reshape(obs.shape[0], -1)
-        return self._head(self._trunk(x, False), False)
+        out = self._trunk(x) @ self.w_head
+        out += self.b_head
+        return Forward(out[:, : self.n_actions], out[:, self.n_actions])
 
 
 class TorchEngine:
@@ -200,6 +317,13 @@ class TorchEngine:
         with torch.inference_mode():
             out = self.policy(x)
         return Forward(out.logits.numpy(), out.value.numpy())
+
+    def values(self) -> list[float]:
+        if not np.isfinite(self._input).all():  # tanh would hide an infinite input
+            return [math.nan] * (self.n_actions + 1)
+        out = self.one()
+        values: list[float] = [*out.logits[0].tolist(), float(out.value[0])]
+        return values
 
     def one(self) -> Forward:
         return self._run(self._tensor)

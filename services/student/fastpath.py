@@ -1,36 +1,56 @@
-"""The ASGI fast path for POST /decide and /decide/batch, in front of FastAPI's routing.
+"""The fast path for POST /decide and /decide/batch, in front of all of FastAPI.
 
-Measured in the service process (bench/decide_latency.py, loopback): a raw ASGI reply takes
-about 100 us, the same reply from a FastAPI route about 200 us. The decision itself is tens of
-microseconds, so FastAPI's routing would be most of every request. This middleware answers the
-two hot paths with the same functions the FastAPI routes use (decisions.py) and the same error
-bodies (errors.reply_for); everything else goes on to FastAPI. It runs inside Starlette's
-ServerErrorMiddleware, so an unexpected exception is still a logged 500, never a hang.
+For a decision of tens of microseconds the framework would be most of every request: FastAPI's
+own ``__call__`` (checks for OpenTelemetry providers), its body-limit and error middleware, then
+the routing, the request object and the response object (bench/decide_latency.py). So
+``StudentApp.__call__`` (app.py) hands these two paths straight to ``answer``, which calls the
+same functions as the FastAPI routes (decisions.py) and maps errors with the same
+``errors.reply_for``; everything else, and everything when ``fast_path`` is off, goes through
+FastAPI as usual. An exception that ``reply_for`` does not know (a bug) is logged and answered
+500, as Starlette's error middleware would, then re-raised for the server to log.
+
+What the fast path leaves out: FastAPI's native OpenTelemetry instrumentation of these two
+paths (set ``fast_path`` off to trace them; the service's own Prometheus metrics count them).
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import NamedTuple
 
-from starlette.types import ASGIApp, Receive, Scope, Send
+from starlette.types import Receive, Scope, Send
 
 from services.student import errors
 from services.student.decisions import BodyTooLarge, batch_json, decide_json
+from services.student.metrics import StudentMetrics
+from services.student.serving import ModelSet
+from services.student.settings import Settings
+
+log = logging.getLogger("telldrive.student")
 
 JSON_HEADERS = [(b"content-type", b"application/json")]
 
 
-def _decide(state: Any, raw: bytes, t0: float) -> bytes:
-    return decide_json(state.models, state.metrics, raw, t0)
+class Parts(NamedTuple):
+    """What the fast path reads per request (the same objects as ``app.state``'s)."""
+
+    settings: Settings
+    models: ModelSet
+    metrics: StudentMetrics
 
 
-def _batch(state: Any, raw: bytes, t0: float) -> bytes:
-    return batch_json(state.models, state.metrics, state.settings.max_batch, raw, t0)
+def _decide(parts: Parts, raw: bytes, t0: float) -> bytes:
+    return decide_json(parts.models, parts.metrics, raw, t0)
 
 
-HANDLERS: dict[str, Callable[[Any, bytes, float], bytes]] = {
+def _batch(parts: Parts, raw: bytes, t0: float) -> bytes:
+    return batch_json(parts.models, parts.metrics, parts.settings.max_batch, raw, t0)
+
+
+Handler = Callable[[Parts, bytes, float], bytes]
+HANDLERS: dict[str, Handler] = {
     "/decide": _decide,
     "/decide/batch": _batch,
 }
@@ -56,34 +76,37 @@ async def _read(scope: Scope, receive: Receive, limit: int) -> bytes | None:
             return chunks[0] if len(chunks) == 1 else b"".join(chunks)
 
 
-class FastPath:
-    def __init__(self, app: ASGIApp) -> None:
-        self.app = app
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        handler = HANDLERS.get(scope["path"]) if scope["type"] == "http" else None
-        if handler is None or scope["method"] != "POST":
-            await self.app(scope, receive, send)
+async def answer(
+    parts: Parts, handler: Handler, scope: Scope, receive: Receive, send: Send
+) -> None:
+    """One request of a fast path."""
+    t0 = time.perf_counter()
+    headers = JSON_HEADERS
+    try:
+        raw = await _read(scope, receive, parts.settings.max_body_bytes)
+        if raw is None:
             return
-        t0 = time.perf_counter()
-        state = scope["app"].state
-        headers = JSON_HEADERS
-        try:
-            raw = await _read(scope, receive, state.settings.max_body_bytes)
-            if raw is None:
-                return
-            status, body = 200, handler(state, raw, t0)
-        except Exception as exc:
-            reply = errors.reply_for(exc, state.metrics)
-            if reply is None:
-                raise
-            status, body, extra = reply
-            headers = JSON_HEADERS + extra
-        await send(
-            {
-                "type": "http.response.start",
-                "status": status,
-                "headers": [*headers, (b"content-length", str(len(body)).encode())],
-            }
-        )
-        await send({"type": "http.response.body", "body": body})
+        status, body = 200, handler(parts, raw, t0)
+    except Exception as exc:
+        reply = errors.reply_for(exc, parts.metrics)
+        if reply is None:
+            log.exception("unexpected error on %s", scope["path"])
+            await send(
+                {
+                    "type": "http.response.start",
+                    "status": 500,
+                    "headers": [(b"content-type", b"text/plain; charset=utf-8")],
+                }
+            )
+            await send({"type": "http.response.body", "body": b"Internal Server Error"})
+            raise
+        status, body, extra = reply
+        headers = JSON_HEADERS + extra
+    await send(
+        {
+            "type": "http.response.start",
+            "status": status,
+            "headers": [*headers, (b"content-length", str(len(body)).encode())],
+        }
+    )
+    await send({"type": "http.response.body", "body": body})

@@ -8,6 +8,9 @@ dict assignment.
 
 from __future__ import annotations
 
+import bisect
+import itertools
+import json
 import logging
 import math
 import threading
@@ -15,7 +18,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
@@ -56,15 +59,43 @@ class LoadedModel:
     path: str
     loaded_at: float  # unix time
     version_label: str = field(init=False)
+    #: the /decide reply (DecideResponse) as a %-format of action, action name (JSON),
+    #: probabilities, value, deterministic (JSON) and server time; see ``decide_reply``
+    reply_format: str = field(init=False, repr=False)
+    names_json: tuple[str, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "version_label", f"v{self.version}")
+        keys = [json.dumps(n).replace("%", "%%") for n in self.action_names]
+        probs = ", ".join(f"{k}: %r" for k in keys)
+        scenario = json.dumps(self.scenario).replace("%", "%%")
+        fmt = (
+            f'{{"action": %d, "action_name": %s, "probabilities": {{{probs}}}, "value": %r, '
+            f'"scenario": {scenario}, "model_version": {self.version:d}, "deterministic": %s, '
+            f'"server_time_ms": %r}}'
+        )
+        object.__setattr__(self, "reply_format", fmt)
+        object.__setattr__(self, "names_json", tuple(json.dumps(n) for n in self.action_names))
+
+    def decide_reply(self, d: Decision, deterministic: bool, server_time_ms: float) -> bytes:
+        """DecideResponse as JSON (the same text as ``json.dumps`` of its fields, in a
+        fraction of the time: the keys and constants are in ``reply_format`` already).
+
+        Every number is a finite Python float or int here (``decide_one`` checks)."""
+        text = self.reply_format % (
+            d.action,
+            self.names_json[d.action],
+            *d.probabilities,
+            d.value,
+            "true" if deterministic else "false",
+            server_time_ms,
+        )
+        return text.encode()
 
 
-@dataclass(frozen=True)
-class Decision:
+class Decision(NamedTuple):  # a tuple: cheaper to make than a frozen dataclass
     action: int
-    probabilities: np.ndarray  # [A] float64
+    probabilities: list[float]  # [A], float64 arithmetic
     value: float
 
 
@@ -87,7 +118,7 @@ def _describe(obs: Sequence[Any]) -> str:
 def check_observation(obs: Sequence[Sequence[float]], shape: tuple[int, ...]) -> None:
     """422 unless ``obs`` (nested lists) has the model's [rows, features] shape."""
     rows, cols = shape
-    if len(obs) != rows or any(len(r) != cols for r in obs):
+    if len(obs) != rows or set(map(len, obs)) != {cols}:
         raise BadObservation(
             f"observation must have shape [{rows}, {cols}] (rows of presence, x, y, vx, vy, "
             f"cos_h, sin_h; row 0 the ego vehicle), got {_describe(obs)}",
@@ -249,20 +280,30 @@ class ModelSet:
     def decide_one(
         self, model: LoadedModel, obs: Sequence[Sequence[float]], deterministic: bool
     ) -> Decision:
-        """``obs``: nested lists of the model's observation shape."""
+        """``obs``: nested lists of the model's observation shape.
+
+        The softmax and the checks run on Python floats: for five actions that is cheaper than
+        any numpy call (engine.py)."""
         check_observation(obs, model.shape)
-        buf = model.engine.input
-        with np.errstate(over="ignore"):  # a float64 too large for float32: inf, refused below
+        engine = model.engine
+        buf = engine.input
+        # a float64 too large for float32 becomes inf, and the engine's outputs NaN: refused below
+        with np.errstate(over="ignore", invalid="ignore"):
             buf[0] = obs  # no new array: numpy converts the lists straight into the buffer
-        check_finite(buf)
-        out = model.engine.one()
-        probs = softmax(out.logits[0])
-        value = float(out.value[0])
-        if not (math.isfinite(value) and np.isfinite(probs).all()):
+            values = engine.values()
+        n = len(values) - 1
+        # float32 numbers: their float64 sum is finite exactly when every one of them is
+        if not math.isfinite(sum(values)):
+            check_finite(buf)  # the observation's fault: say where
             raise BadObservation(
                 "the model gives non-finite outputs for this observation", "non_finite"
             )
-        return Decision(self._choose(probs, deterministic), probs, value)
+        logits = values[:n]
+        top = max(logits)
+        exps = [math.exp(v - top) for v in logits]
+        total = sum(exps)
+        probs = [e / total for e in exps]
+        return Decision(self._choose(probs, deterministic), probs, values[n])
 
     def decide_batch(
         self,
@@ -285,11 +326,12 @@ class ModelSet:
                 "the model gives non-finite outputs for an observation", "non_finite"
             )
         return [
-            Decision(self._choose(p, deterministic), p, float(v))
-            for p, v in zip(probs, out.value, strict=True)
+            Decision(self._choose(p, deterministic), p, v)
+            for p, v in zip(probs.tolist(), out.value.tolist(), strict=True)
         ]
 
-    def _choose(self, probs: np.ndarray, deterministic: bool) -> int:
+    def _choose(self, probs: list[float], deterministic: bool) -> int:
         if deterministic:
-            return int(probs.argmax())
-        return min(int(np.searchsorted(np.cumsum(probs), self._rng.random())), len(probs) - 1)
+            return probs.index(max(probs))  # the first of equal maxima, as argmax
+        cumulative = list(itertools.accumulate(probs))
+        return min(bisect.bisect_left(cumulative, self._rng.random()), len(probs) - 1)

@@ -44,8 +44,8 @@ class Settings(ServiceSettings):
     )
     fast_path: bool = Field(
         default=True,
-        description="answer POST /decide[/batch] in an ASGI fast path before FastAPI's routing "
-        "(same code and errors; about 100 us less per request)",
+        description="answer POST /decide[/batch] in a fast path in front of FastAPI (same code "
+        "and errors, without FastAPI's per-request machinery, its OpenTelemetry spans included)",
     )
     max_batch: int = Field(default=1024, ge=1, description="observations per /decide/batch")
     max_body_bytes: int = Field(

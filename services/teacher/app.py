@@ -65,10 +65,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             stop = asyncio.Event()
             task = None
             redis = None
-            if settings.redis_url and settings.queue_workers > 0:
+            if settings.redis_url:  # the queue's shared counts in /metrics, and the workers
                 import redis.asyncio as aioredis
 
                 redis = aioredis.from_url(settings.redis_url)
+                app.state.redis = aioredis.from_url(
+                    settings.redis_url, socket_timeout=1.0, socket_connect_timeout=1.0
+                )
+            if redis is not None and settings.queue_workers > 0:
                 n = settings.queue_workers
                 app.state.worker_names = [
                     consumer_name(settings.consumer_prefix, i) for i in range(n)
@@ -83,6 +87,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                         await task
                 if redis is not None:
                     await redis.aclose()
+                    await app.state.redis.aclose()
+                    app.state.redis = None
 
     app = FastAPI(
         title="TeLL-Drive teacher",
@@ -94,6 +100,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.metrics = TeacherMetrics()
     app.state.worker_names = []
+    app.state.redis = None
     errors.install(app)
     app.include_router(advice.router)
     app.include_router(ops.router)

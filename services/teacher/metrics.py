@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from prometheus_client import CollectorRegistry, Counter, Histogram
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
 LATENCY_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.05, 0.1, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0)
 
@@ -53,5 +53,17 @@ class TeacherMetrics:
             "queue entries handled, by outcome (answered, duplicate, reclaimed, dead_letter, "
             "invalid)",
             ["outcome"],
+            registry=r,
+        )
+        # Read from Redis at scrape time (with redis_url): every consumer, in any process.
+        self.group_entries = Gauge(
+            "telldrive_teacher_queue_group_entries",
+            "queue entries handled by all consumers of the group (any process), by outcome",
+            ["outcome"],
+            registry=r,
+        )
+        self.group_pending = Gauge(
+            "telldrive_teacher_queue_group_pending",
+            "queue entries read by a consumer and not acknowledged yet",
             registry=r,
         )

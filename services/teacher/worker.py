@@ -6,6 +6,8 @@ the result with SET NX under the request id and XACKs only after that, so a cras
 and ack redelivers the entry, and a redelivered entry whose result exists is just acked
 (idempotent on request id). An entry delivered ``max_deliveries`` times goes to the dead-letter
 stream with an error result, so a client waiting on it gets an answer instead of a timeout.
+Outcomes are counted in this process' metrics and in the group's ``queues.STATS`` hash (all
+processes; results and their ``answered`` count are stored by one script).
 """
 
 from __future__ import annotations
@@ -52,6 +54,13 @@ class Worker:
         self.metrics = engine.metrics
         self._pending_done = False
         self._next_claim = 0.0
+        self._store = redis.register_script(queues.STORE_RESULTS)
+
+    async def _count(self, outcome: str, n: int = 1) -> None:
+        """In this process' metrics and in the group's shared STATS hash."""
+        if n:
+            self.metrics.queue.labels(outcome=outcome).inc(n)
+            await self.redis.hincrby(queues.STATS, outcome, n)
 
     async def run(self, stop: asyncio.Event | None = None) -> None:
         await ensure_group(self.redis)
@@ -84,7 +93,7 @@ class Worker:
             if len(claimed) == s.batch_size:
                 self._next_claim = now  # more may be waiting
         if claimed:
-            self.metrics.queue.labels(outcome="reclaimed").inc(len(claimed))
+            await self._count("reclaimed", len(claimed))
             await self.handle(claimed, redelivered=True)
         if not self._pending_done:  # a restarted consumer reads its own pending entries first
             got = await self.redis.xreadgroup(
@@ -118,17 +127,16 @@ class Worker:
         deliveries = await self._deliveries([e.entry_id for e in entries]) if redelivered else {}
         requests: list[tuple[queues.Entry, QueueRequest]] = []
         done: list[str] = []
-        pipe = self.redis.pipeline(transaction=False)
         for e in entries:
             try:
                 req = queues.decode_request(e.body)
             except ValidationError as exc:
-                self.metrics.queue.labels(outcome="invalid").inc()
+                await self._count("invalid")
                 await self._dead_letter(e, f"invalid request: {exc.errors()[:1]}", None)
                 done.append(e.entry_id)
                 continue
             if deliveries.get(e.entry_id, 0) > s.max_deliveries:
-                self.metrics.queue.labels(outcome="dead_letter").inc()
+                await self._count("dead_letter")
                 await self._dead_letter(
                     e, f"delivered {deliveries[e.entry_id]} times", req.request_id
                 )
@@ -139,24 +147,23 @@ class Worker:
             exists = await self.redis.mget([queues.result_key(r.request_id) for _, r in requests])
             for (e, _), value in zip(list(requests), exists, strict=True):
                 if value is not None:
-                    self.metrics.queue.labels(outcome="duplicate").inc()
                     done.append(e.entry_id)
+            await self._count("duplicate", sum(v is not None for v in exists))
             requests = [(e, r) for (e, r), v in zip(requests, exists, strict=True) if v is None]
         advice = await self.engine.advise([r.scene for _, r in requests])
-        for (e, r), a in zip(requests, advice, strict=True):
-            result = QueueResult(request_id=r.request_id, advice=a)
-            pipe.set(
-                queues.result_key(r.request_id),
-                result.model_dump_json(),
-                nx=True,
-                ex=s.result_ttl_s,
+        if requests:  # SET NX each result and count the stored ones, in one script
+            keys = [queues.result_key(r.request_id) for _, r in requests]
+            values = [
+                QueueResult(request_id=r.request_id, advice=a).model_dump_json()
+                for (_, r), a in zip(requests, advice, strict=True)
+            ]
+            answered = int(
+                await self._store(keys=[*keys, queues.STATS], args=[*values, s.result_ttl_s])
             )
-            done.append(e.entry_id)
-        stored = await pipe.execute() if requests else []
-        answered = sum(bool(x) for x in stored)
-        self.metrics.queue.labels(outcome="answered").inc(answered)
-        if len(stored) - answered:
-            self.metrics.queue.labels(outcome="duplicate").inc(len(stored) - answered)
+            self.metrics.queue.labels(outcome="answered").inc(answered)
+            if len(requests) - answered:
+                self.metrics.queue.labels(outcome="duplicate").inc(len(requests) - answered)
+            done += [e.entry_id for e, _ in requests]
         if done:  # only now: every result above is stored
             await self.redis.xack(queues.REQUESTS, queues.GROUP, *done)
 

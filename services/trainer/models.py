@@ -86,6 +86,11 @@ class Progress(BaseModel):
     published_version: str | None = None
     latest_eval: dict[str, Any] | None = None
     latest_train: dict[str, Any] | None = None
+    reflect: dict[str, Any] | None = Field(
+        default=None,
+        description="flagged evaluation episodes sent to the teacher's /reflect: reflect_flagged, "
+        "_skipped, _sent, _failed, _lessons (the run's final count once it ends)",
+    )
 
 
 class RunBase(BaseModel):

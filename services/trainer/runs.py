@@ -62,6 +62,9 @@ def read_progress(out: Path, steps: int) -> Progress:
         if not isinstance(record, dict):
             continue
         kind = record.get("type")
+        if kind in ("train", "reflect"):
+            counts = {k: v for k, v in record.items() if k.startswith("reflect_")}
+            progress.reflect = counts or progress.reflect
         if kind == "train":
             progress.latest_train = record
             progress.iterations = int(record.get("iteration", progress.iterations))
@@ -218,7 +221,17 @@ class RunManager:
             cmd.append(f"--registry={self.settings.registry}")
         if self.settings.redis_url:
             cmd.append(f"--redis-url={self.settings.redis_url}")
+        if self.settings.teacher_url and run.request.teacher == "remote":
+            cmd.append(f"--reflect-url={self.settings.teacher_url}")
         return cmd
+
+    def worker_env(self) -> dict[str, str]:
+        """The service's environment, with the teacher's token for /reflect (not on argv)."""
+        env = dict(os.environ)
+        token = self.settings.teacher_token or self.settings.api_token
+        if token is not None:
+            env["TELLDRIVE_REFLECT_TOKEN"] = token.get_secret_value()
+        return env
 
     def _start(self, run: RunRecord) -> None:
         out = Path(run.out)
@@ -233,6 +246,7 @@ class RunManager:
                     stdin=subprocess.DEVNULL,
                     stdout=logf,
                     stderr=subprocess.STDOUT,
+                    env=self.worker_env(),
                     start_new_session=True,  # a Ctrl-C meant for the service does not reach it
                 )
             except OSError as exc:

@@ -30,7 +30,17 @@ class Settings(ServiceSettings):
         default=None, description="model registry new best checkpoints go to; unset: none"
     )
     redis_url: str | None = Field(
-        default=None, description="Redis to announce publications on; unset: none"
+        default=None,
+        description="Redis to announce publications on, and the remote teacher's queue; "
+        "unset: none",
+    )
+    teacher_url: str | None = Field(
+        default=None,
+        description="teacher service: runs with teacher remote send flagged evaluation episodes "
+        "to its POST /reflect; unset: no reflection",
+    )
+    teacher_token: SecretStr | None = Field(
+        default=None, description="bearer token for the teacher's /reflect (default: api_token)"
     )
     max_parallel: int = Field(default=1, ge=1, description="runs at once; the others queue")
     max_steps: int = Field(default=10_000_000, ge=1, description="largest steps a run may ask")

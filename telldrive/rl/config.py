@@ -49,7 +49,9 @@ class TrainConfig(BaseModel):
     relax_until: float = Field(
         default=0.5, ge=0, le=1, description="share of steps by which sigma reaches sigma_end"
     )
-    lagrange_lr: float = Field(default=0.05, gt=0, description="dual ascent step of the multiplier")
+    lagrange_lr: float = Field(
+        default=0.01, gt=0, description="dual ascent step of the multiplier, per minibatch"
+    )
     lagrange_init: float = Field(default=1.0, ge=0, description="initial KL multiplier")
     distill_coef: float = Field(default=1.0, ge=0, description="weight of -log pi_hat_T(a_T|s)")
     qhat_coef: float = Field(default=0.5, ge=0, description="weight of the Q_hat_T regression")
@@ -62,6 +64,19 @@ class TrainConfig(BaseModel):
     eval_every: int = Field(default=500, ge=1, description="env steps between evaluations")
     eval_episodes: int = Field(default=5, ge=1, description="episodes per evaluation")
     eval_seed: int = Field(default=10_000, description="eval episodes use eval_seed + k")
+    # Reflection: flagged evaluation episodes to the teacher service (telldrive.rl.reflect)
+    reflect_url: str | None = Field(
+        default=None, description="teacher service whose POST /reflect gets flagged episodes"
+    )
+    reflect_per_eval: int = Field(
+        default=2, ge=0, description="flagged evaluation episodes sent per evaluation at most"
+    )
+    reflect_delta: float = Field(
+        default=1.0, gt=0, description="flag an episode when it crashed or max Omega >= this"
+    )
+    reflect_timeout_s: float = Field(
+        default=10.0, gt=0, description="per POST /reflect, and the wait for the last at the end"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> TrainConfig:

@@ -1,14 +1,16 @@
 """PPO with teacher guidance (LA-PPO) and its ablations: rollout, GAE, update, evaluate, save.
 
-Each iteration resets every env with a seed derived from (run seed, iteration, env) and reseeds
-torch and numpy the same way, so a run resumed from its last checkpoint gives the same numbers
-as one that was never interrupted. A rollout's last step is bootstrapped with V(s_T), so the
+Each iteration resets every env with a seed derived from (run seed, iteration, env), samples each
+env's actions from its own generator seeded the same way, and reseeds torch and numpy likewise,
+so a run resumed from its last checkpoint gives the same numbers as one that was never
+interrupted. The rollout itself is ``telldrive.rl.rollout.collect_rollout``, which the local
+backend runs here and the ray backend on Ray actors (telldrive.rl.ray_backend). A rollout's last step is bootstrapped with V(s_T), so the
 reset at the iteration boundary is a time-limit truncation, not a termination.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
+import contextlib
 import json
 import math
 import signal
@@ -24,18 +26,33 @@ import torch
 from torch.distributions import Categorical
 
 from telldrive.driving import action_names, make_env, scene_from_env
-from telldrive.evaluation import run_episodes, summarize
+from telldrive.evaluation import EpisodeTrace, run_episodes, summarize
 from telldrive.rl import losses
 from telldrive.rl.buffer import Rollout, TeacherBuffer, compute_gae, minibatches
 from telldrive.rl.checkpoint import ObservationSpec, load_checkpoint, save_checkpoint
 from telldrive.rl.config import TrainConfig
 from telldrive.rl.networks import StudentPolicy
+from telldrive.rl.rollout import (
+    LocalRollouts,
+    RolloutTask,
+    advice_vectors,
+    advise_within,
+    derive_seed,
+    reset_seeds,
+    sampler_seeds,
+)
+from telldrive.rl.vecenv import VectorEnv
 from telldrive.schemas import ACTIONS, Advice, Scene
 from telldrive.teachers import RuleTeacher, Teacher
 
+#: The info keys a training env passes on (highway-env's per-step info is much larger, and every
+#: key costs pickling and stacking in the vector env on every step).
+INFO_KEYS = ("success", "crashed", "speed")
+
 
 class SceneInfo(gym.Wrapper):
-    """Adds the Scene (JSON) of the state the policy acts on next to ``info["scene"]``."""
+    """Keeps only ``INFO_KEYS`` of the info and adds the Scene (JSON) of the state the policy acts
+    on next as ``info["scene"]`` while scenes are enabled."""
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
@@ -45,17 +62,19 @@ class SceneInfo(gym.Wrapper):
         self.scenes = enabled
         return enabled
 
+    def _info(self, info: dict[str, Any]) -> dict[str, Any]:
+        out = {k: info[k] for k in INFO_KEYS if k in info}
+        if self.scenes:
+            out["scene"] = scene_from_env(self.env).model_dump_json()
+        return out
+
     def reset(self, **kwargs: Any) -> Any:
         obs, info = self.env.reset(**kwargs)
-        if self.scenes:
-            info["scene"] = scene_from_env(self.env).model_dump_json()
-        return obs, info
+        return obs, self._info(info)
 
     def step(self, action: Any) -> Any:
         obs, reward, terminated, truncated, info = self.env.step(action)
-        if self.scenes:
-            info["scene"] = scene_from_env(self.env).model_dump_json()
-        return obs, reward, terminated, truncated, info
+        return obs, reward, terminated, truncated, self._info(info)
 
 
 def _env_fn(scenario: str, env_config: dict[str, Any]) -> Callable[[], gym.Env]:
@@ -66,16 +85,10 @@ def _env_fn(scenario: str, env_config: dict[str, Any]) -> Callable[[], gym.Env]:
     return make
 
 
-def make_vector_env(cfg: TrainConfig) -> Any:
+def make_vector_env(cfg: TrainConfig, local: int = 1) -> VectorEnv:
+    """``cfg.num_envs`` envs, the first ``local`` in this process (see telldrive.rl.vecenv)."""
     fns = [_env_fn(cfg.scenario, cfg.env_config) for _ in range(cfg.num_envs)]
-    mode = gym.vector.AutoresetMode.SAME_STEP
-    if cfg.num_envs == 1:
-        return gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)
-    return gym.vector.AsyncVectorEnv(fns, autoreset_mode=mode, context="fork")
-
-
-def derive_seed(*parts: int) -> int:
-    return int(np.random.SeedSequence(list(parts)).generate_state(1)[0])
+    return VectorEnv(fns, local=local, context="fork")
 
 
 @dataclass
@@ -105,6 +118,17 @@ class Trainer:
     #: Model registry to publish every new best checkpoint to (and Redis to announce it on).
     registry: Path | None = None
     redis_url: str | None = None
+    #: Publish every new best of the run even when the served version scores higher.
+    publish_always: bool = False
+    #: Bearer token for cfg.reflect_url (not part of the config: it is saved with checkpoints).
+    reflect_token: str | None = None
+    #: Where rollouts run (not part of the config: either backend gives the same numbers):
+    #: "local", or "ray" with ``num_workers`` actors sharing the envs (telldrive.rl.ray_backend)
+    #: on the cluster at ``ray_address`` (None: $RAY_ADDRESS, an initialized Ray, or a local one).
+    backend: str = "local"
+    num_workers: int = 1
+    ray_address: str | None = None
+    _reflector: Any = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -204,18 +228,25 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(self.cfg.model_dump_json(indent=2))
         self._tb = _tensorboard(self.out / "tb")
+        # Before the handlers: ray.init installs a SIGTERM handler of its own.
+        rollouts = self._make_rollouts()
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        envs = make_vector_env(self.cfg)
         bar = _bar(self.cfg.steps, self.state.global_step, self.progress)
+        self._reflector = _make_reflector(self.cfg, self.reflect_token)
         try:
             while self.state.iteration < stop_at and not self._stop:
                 t0 = time.perf_counter()
-                record = self._iteration(envs)
+                record = self._iteration(rollouts)
                 if record is None:  # interrupted mid-rollout: the last checkpoint stands
                     break
                 self.state.elapsed_s += time.perf_counter() - t0
                 record["sps"] = self.state.global_step / max(self.state.elapsed_s, 1e-9)
                 record["learn_share"] = self.state.learn_s / max(self.state.elapsed_s, 1e-9)
+                if self._reflector is not None:  # what the evaluations so far sent to /reflect
+                    record.update(self._reflector.counts())
+                if self.backend == "ray":  # workers replaced so far; this rollout's overhead
+                    record["workers_replaced"] = rollouts.replaced
+                    record["ray_overhead_s"] = rollouts.timings.overhead_s
                 self._log(record)
                 self._maybe_evaluate()
                 self.save("last")
@@ -228,17 +259,40 @@ class Trainer:
                 )
         finally:
             bar.close()
-            envs.close()
+            rollouts.close()
+            self._close_reflector()
             if self._tb is not None:
                 self._tb.close()
             for s, h in previous.items():
                 signal.signal(s, h)
         return self.state
 
+    def _make_rollouts(self) -> Any:
+        """The rollout backend: ``collect(policy, task, label, should_stop)`` and ``close()``."""
+        if self.backend == "ray":
+            from telldrive.rl.ray_backend import RayRollouts
+
+            return RayRollouts(self.cfg, self.num_workers, self._perm, self.ray_address)
+        if self.backend != "local":
+            raise ValueError(f"unknown backend {self.backend!r}; expected local, ray")
+        return LocalRollouts(make_vector_env(self.cfg), len(self.names))
+
+    def _close_reflector(self) -> None:
+        """Let the last reflections go out (bounded wait), then log what was sent in total."""
+        reflector, self._reflector = self._reflector, None
+        if reflector is None:
+            return
+        reflector.close(self.cfg.reflect_timeout_s)
+        record = {"type": "reflect", "step": self.state.global_step, **reflector.counts()}
+        if reflector.last_error:
+            record["last_error"] = reflector.last_error
+        with contextlib.suppress(OSError):
+            self._log(record)
+
     def _on_signal(self, signum: int, frame: Any) -> None:
         self._stop = True
 
-    def _iteration(self, envs: Any) -> dict[str, Any] | None:
+    def _iteration(self, rollouts: Any) -> dict[str, Any] | None:
         cfg, st = self.cfg, self.state
         it = st.iteration
         torch.manual_seed(derive_seed(cfg.seed, it, 1))
@@ -246,52 +300,25 @@ class Trainer:
         steps_left = cfg.steps - st.global_step
         T = min(cfg.steps_per_env, max(-(-steps_left // cfg.num_envs), 1))
         guided = cfg.algo == "la-ppo" and st.global_step < cfg.teacher_steps
-        envs.call("set_scenes", guided)
-        seeds = [derive_seed(cfg.seed, it, 3, i) % (2**31) for i in range(cfg.num_envs)]
-        obs, info = envs.reset(seed=seeds)
-        ro = Rollout.empty(T, cfg.num_envs, self.obs_shape)
-        scenes: list[list[str | None]] = []
-        advice_mask = np.zeros((T, cfg.num_envs), bool)
-        teacher_probs = np.zeros((T, cfg.num_envs, len(self.names)), np.float32)
-        ep_returns: list[float] = []
-        ep_success: list[float] = []
-        running = np.zeros(cfg.num_envs)
         guide_p = cfg.guide_prob * max(1.0 - st.global_step / max(cfg.teacher_steps, 1), 0.0)
-        for t in range(T):
-            if self._stop:
-                return None
-            current: list[str | None] = (
-                _scene_column(info, cfg.num_envs) if guided else [None] * cfg.num_envs
-            )
-            scenes.append(current)
-            with torch.no_grad():
-                out = self.policy(torch.as_tensor(obs, dtype=torch.float32))
-                dist = Categorical(logits=out.logits)
-                action = dist.sample()
-            act = action.numpy().copy()
-            if guided and guide_p > 0:
-                self._label_step(t, current, advice_mask, teacher_probs)
-                for e in range(cfg.num_envs):
-                    if advice_mask[t, e] and rng.uniform() < guide_p:
-                        act[e] = int(np.argmax(teacher_probs[t, e]))
-                action = torch.as_tensor(act)
-            ro.obs[t], ro.actions[t] = obs, act
-            ro.logp[t] = dist.log_prob(action).numpy()
-            ro.values[t] = out.value.numpy()
-            obs, reward, terminated, truncated, info = envs.step(act)
-            reward = reward.astype(np.float32)
-            running += reward
-            done = terminated | truncated
-            if np.any(truncated):  # bootstrap time-limit truncations with V(final_obs)
-                final = np.stack([info["final_obs"][e] for e in np.flatnonzero(truncated)])
-                with torch.no_grad():
-                    v_final = self.policy(torch.as_tensor(final, dtype=torch.float32)).value
-                reward[truncated] += cfg.gamma * v_final.numpy() * (~terminated[truncated])
-            ro.rewards[t], ro.dones[t] = reward, done
-            for k in np.flatnonzero(done):
-                ep_returns.append(float(running[k]))
-                ep_success.append(float(info["final_info"]["success"][k]))
-                running[k] = 0.0
+        env_ids = range(cfg.num_envs)
+        task = RolloutTask(
+            steps=T,
+            reset_seeds=reset_seeds(cfg.seed, it, env_ids),
+            sampler_seeds=sampler_seeds(cfg.seed, it, env_ids),
+            guided=guided,
+            guide_prob=guide_p,
+            gamma=cfg.gamma,
+        )
+        shard = rollouts.collect(self.policy, task, self._label_column, lambda: self._stop)
+        if shard is None:  # stopped mid-rollout
+            return None
+        st.teacher_requests += shard.teacher_requests  # a remote worker's step-wise labels
+        st.teacher_misses += shard.teacher_misses
+        ro, scenes = shard.rollout, shard.scenes
+        advice_mask, teacher_probs = shard.advice_mask, shard.teacher_probs
+        ep_returns, ep_success = shard.episodes()
+        last_values = shard.last_values
         steps = T * cfg.num_envs
         if guided and guide_p == 0:
             self._label_rollout(scenes, advice_mask, teacher_probs)
@@ -302,8 +329,6 @@ class Trainer:
                 teacher_probs.reshape(-1, len(self.names))[idx],
                 teacher_probs.reshape(-1, len(self.names))[idx].argmax(-1),
             )
-        with torch.no_grad():
-            last_values = self.policy(torch.as_tensor(obs, dtype=torch.float32)).value.numpy()
         adv, returns = compute_gae(
             ro.rewards, ro.values, ro.dones, last_values, cfg.gamma, cfg.gae_lambda
         )
@@ -335,15 +360,7 @@ class Trainer:
         """Advice for a batch within the deadline; a missing answer is None (masked out)."""
         assert self.teacher is not None
         self.state.teacher_requests += len(scenes)
-        pool = cf.ThreadPoolExecutor(max_workers=1)
-        try:
-            fut = pool.submit(self.teacher.advise, scenes)
-            result: list[Advice | None] = list(fut.result(timeout=self.cfg.advice_deadline_s))
-        except (cf.TimeoutError, Exception):
-            result = [None] * len(scenes)
-        finally:
-            pool.shutdown(wait=False, cancel_futures=True)
-        result = (result + [None] * len(scenes))[: len(scenes)]
+        result = advise_within(self.teacher, scenes, self.cfg.advice_deadline_s)
         self.state.teacher_misses += sum(r is None for r in result)
         return result
 
@@ -360,12 +377,9 @@ class Trainer:
             vec = np.asarray(a.probability_vector(), np.float32)[self._perm]
             probs[t, e], mask[t, e] = vec, True
 
-    def _label_step(
-        self, t: int, column: list[str | None], mask: np.ndarray, probs: np.ndarray
-    ) -> None:
-        cells = [(t, e) for e, s in enumerate(column) if s is not None]
-        scenes = [Scene.model_validate_json(column[e] or "") for _, e in cells]
-        self._fill(cells, self._advise(scenes), mask, probs)
+    def _label_column(self, column: list[str | None]) -> list[np.ndarray | None]:
+        """Step-wise labelling (``--guide-prob``): one step's scenes to teacher probabilities."""
+        return advice_vectors(column, self._advise, self._perm)
 
     def _label_rollout(
         self, scenes: list[list[str | None]], mask: np.ndarray, probs: np.ndarray
@@ -421,6 +435,10 @@ class Trainer:
                     distill = losses.distillation_loss(t_out.teacher_logits, t_act)
                     loss = loss + st.multiplier * kl + cfg.distill_coef * distill
                     kl_values.append(kl.item())
+                    # Dual ascent after every minibatch: the constraint bites within an update.
+                    st.multiplier = losses.lagrange_update(
+                        st.multiplier, kl_values[-1], sigma, cfg.lagrange_lr
+                    )
                     terms["kl_to_teacher"] = kl.item()
                     terms["distill_loss"] = distill.item()
                 self.optimizer.zero_grad()
@@ -430,10 +448,6 @@ class Trainer:
                 for k, v in terms.items():
                     sums[k] = sums.get(k, 0.0) + v
                 n += 1
-        if kl_values:  # dual ascent once per update on the mean KL
-            st.multiplier = losses.lagrange_update(
-                st.multiplier, float(np.mean(kl_values)), sigma, cfg.lagrange_lr
-            )
         metrics = {k: v / max(n, 1) for k, v in sums.items()}
         var = float(np.var(returns))
         metrics["explained_variance"] = (
@@ -449,17 +463,50 @@ class Trainer:
         if not (due or st.iteration >= cfg.iterations):
             return
         st.last_eval_step = st.global_step
-        summary = evaluate_policy(self.policy, cfg, cfg.eval_episodes, cfg.eval_seed)
+        reflector = self._reflector
+        if reflector is not None:
+            reflector.begin_evaluation()
+        summary = evaluate_policy(
+            self.policy,
+            cfg,
+            cfg.eval_episodes,
+            cfg.eval_seed,
+            on_episode=reflector.offer if reflector is not None else None,
+        )
         st.last_success = summary["success_rate"]
         self._log({"type": "eval", "step": st.global_step, **summary})
         if summary["success_rate"] > st.best_success:
             st.best_success = summary["success_rate"]
             best = self.save("best")
             if self.registry is not None:
-                from telldrive.registry import publish
+                self._publish(best, summary)
 
-                pointer = publish(best, self.registry, cfg.scenario, self.redis_url)
-                self._log({"type": "publish", "step": st.global_step, "version": pointer.version})
+    def _publish(self, best: Path, summary: dict[str, Any]) -> None:
+        """Publish a new best unless the served version scores better (``publish_always``)."""
+        from telldrive import registry
+
+        assert self.registry is not None
+        st, scenario = self.state, self.cfg.scenario
+        score = registry.Score(summary["success_rate"], summary["mean_return"])
+        record: dict[str, Any] = {"type": "publish", "step": st.global_step}
+        try:
+            pointer = registry.publish(
+                best,
+                self.registry,
+                scenario,
+                self.redis_url,
+                score=score,
+                only_if_better=not self.publish_always,
+            )
+        except registry.NotBetter as exc:
+            record.update(type="publish_skipped", served_version=exc.served.version)
+            record["reason"] = str(exc)
+            self._log(record)
+            return
+        except registry.AnnounceError as exc:  # published; the students reload later
+            pointer = exc.pointer
+            record["warning"] = str(exc)
+        self._log({**record, "version": pointer.version, **score.as_dict()})
 
 
 def make_teacher(cfg: TrainConfig) -> Teacher:
@@ -485,19 +532,29 @@ def policy_chooser(
 
 
 def evaluate_policy(
-    policy: StudentPolicy, cfg: TrainConfig, episodes: int, seed: int
+    policy: StudentPolicy,
+    cfg: TrainConfig,
+    episodes: int,
+    seed: int,
+    on_episode: Callable[[EpisodeTrace], Any] | None = None,
 ) -> dict[str, Any]:
-    results = list(
-        run_episodes(cfg.scenario, policy_chooser(policy), episodes, seed, cfg.env_config)
-    )
+    chooser = policy_chooser(policy)
+    results = list(run_episodes(cfg.scenario, chooser, episodes, seed, cfg.env_config, on_episode))
     return summarize(cfg.scenario, cfg.algo, seed, results).as_dict()
 
 
-def _scene_column(info: dict[str, Any], n: int) -> list[str | None]:
-    if "scene" not in info:
-        return [None] * n
-    mask = info.get("_scene", np.ones(n, bool))
-    return [str(info["scene"][e]) if mask[e] else None for e in range(n)]
+def _make_reflector(cfg: TrainConfig, token: str | None) -> Any:
+    if not cfg.reflect_url:
+        return None
+    from telldrive.rl.reflect import Reflector
+
+    return Reflector(
+        cfg.reflect_url,
+        token,
+        per_eval=cfg.reflect_per_eval,
+        delta=cfg.reflect_delta,
+        timeout_s=cfg.reflect_timeout_s,
+    )
 
 
 def _bar(total: int, initial: int, enabled: bool) -> Any:

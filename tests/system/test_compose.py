@@ -12,7 +12,14 @@ from typing import Any
 import pytest
 import yaml
 
-from telldrive.cli_up import DEFAULT_PORTS, SERVICES, serve_args
+from telldrive.cli_up import (
+    DEFAULT_PORTS,
+    SERVICES,
+    TEACHER_WORKERS,
+    WORKER,
+    serve_args,
+    worker_args,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = shutil.which("docker-compose") or (
@@ -48,6 +55,7 @@ def test_every_service_runs_the_command_telldrive_up_runs(config: dict[str, Any]
     for name in SERVICES:
         expected = ["telldrive", *serve_args(name, "0.0.0.0", DEFAULT_PORTS[name])]
         assert services[name]["command"] == expected, name
+    assert services[WORKER]["command"] == ["telldrive", *worker_args()]
 
 
 def test_healthchecks_and_dependencies(config: dict[str, Any]) -> None:
@@ -57,20 +65,26 @@ def test_healthchecks_and_dependencies(config: dict[str, Any]) -> None:
         assert test[0] == "CMD"
         if name != "redis":
             assert f"'127.0.0.1', {DEFAULT_PORTS[name]}" in " ".join(test), name
-    for name in SERVICES:
+    for name in (*SERVICES, WORKER):
         for dep, spec in services[name].get("depends_on", {}).items():
             assert dep in services and spec["condition"] == "service_healthy", (name, dep)
     assert services["teacher"]["depends_on"].keys() >= {"redis", "memory"}
+    assert services[WORKER]["depends_on"].keys() >= {"redis", "memory"}
 
 
-def test_teacher_scales_and_state_lives_in_volumes(config: dict[str, Any]) -> None:
-    teacher = config["services"]["teacher"]
-    assert "container_name" not in teacher and "ports" not in teacher
-    env = teacher["environment"]
-    assert env["TELLDRIVE_TEACHER_REDIS_URL"] == "redis://redis:6379/0"
-    assert int(env["TELLDRIVE_TEACHER_QUEUE_WORKERS"]) >= 1
+def test_teacher_workers_scale_and_state_lives_in_volumes(config: dict[str, Any]) -> None:
     services = config["services"]
+    teacher, worker = services["teacher"], services[WORKER]
+    for svc in (teacher, worker):
+        assert "container_name" not in svc and "ports" not in svc
+        assert svc["environment"]["TELLDRIVE_TEACHER_REDIS_URL"] == "redis://redis:6379/0"
+        assert svc["environment"]["TELLDRIVE_TEACHER_MEMORY_URL"] == "http://memory:8001"
+    assert teacher["environment"]["TELLDRIVE_TEACHER_QUEUE_WORKERS"] == "0"  # workers consume
+    assert worker["deploy"]["replicas"] == TEACHER_WORKERS  # as many as `telldrive up` starts
+    assert int(worker["environment"]["TELLDRIVE_TEACHER_CLAIM_IDLE_MS"]) < 30_000
+    trainer_env = services["trainer"]["environment"]
+    assert trainer_env["TELLDRIVE_TRAINER_TEACHER_URL"] == "http://teacher:8002"  # /reflect
     assert services["memory"]["environment"]["TELLDRIVE_MEMORY_DB_PATH"].startswith("/data/")
     assert set(config["volumes"]) >= {"redis-data", "memory-data", "models", "runs"}
-    for name in SERVICES:
+    for name in (*SERVICES, WORKER):
         assert "TELLDRIVE_API_TOKEN" in services[name]["environment"], name

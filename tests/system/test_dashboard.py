@@ -253,3 +253,94 @@ def test_dashboard_shows_live_data_without_console_errors(stack: dict[str, Any])
         driver.quit()
     errors = [e for e in logs if e["level"] in ("SEVERE", "ERROR")]
     assert errors == [], errors
+
+
+SERIES_JS = """
+const out = {};
+for (const chart of Object.values(Chart.instances)) {
+  out[chart.canvas.id] = Object.fromEntries(chart.data.datasets.map(
+    (d) => [d.label, d.data.filter((p) => p && p.y !== null).map((p) => [p.x, p.y])]));
+}
+return out;
+"""
+
+
+def test_dashboard_shows_a_run_of_the_trainer_service(tmp_path: Path) -> None:
+    """A real tiny run through the trainer service; the page draws that run's own numbers."""
+    procs: list[subprocess.Popen[bytes]] = []
+    driver = None
+    try:
+        trainer, trainer_url = _serve(
+            "trainer",
+            {
+                "TELLDRIVE_TRAINER_RUNS_DIR": str(tmp_path / "runs"),
+                "TELLDRIVE_TRAINER_POLL_S": "0.2",
+            },
+            tmp_path / "trainer.log",
+        )
+        procs.append(trainer)
+        body = {
+            "scenario": "intersection", "algo": "la-ppo", "teacher": "rule", "steps": 60,
+            "rollout_steps": 30, "batch_size": 16, "epochs": 1, "eval_every": 30,
+            "eval_episodes": 1, "num_envs": 1,
+        }  # fmt: skip
+        run_id = httpx.post(f"{trainer_url}/runs", json=body).json()["id"]
+        deadline = time.monotonic() + 180
+        while (run := httpx.get(f"{trainer_url}/runs/{run_id}").json())["status"] in (
+            "queued",
+            "running",
+        ):
+            assert time.monotonic() < deadline, run
+            time.sleep(0.5)
+        assert run["status"] == "finished", run
+        log = [json.loads(x) for x in (Path(run["out"]) / "log.jsonl").read_text().splitlines()]
+        train = [r for r in log if r["type"] == "train"]
+        evals = [r for r in log if r["type"] == "eval"]
+        assert len(train) == 2 and len(evals) == 2
+        dashboard, dashboard_url = _serve(
+            "dashboard",
+            {
+                "TELLDRIVE_DASHBOARD_MEMORY_URL": "",
+                "TELLDRIVE_DASHBOARD_TEACHER_URL": "",
+                "TELLDRIVE_DASHBOARD_STUDENT_URL": "",
+                "TELLDRIVE_DASHBOARD_TRAINER_URL": trainer_url,  # the trainer service only
+                "TELLDRIVE_DASHBOARD_SCRAPE_INTERVAL_S": "0.5",
+                "TELLDRIVE_DASHBOARD_POLL_MS": "500",
+            },
+            tmp_path / "d.log",
+        )
+        procs.append(dashboard)
+        driver = _browser(tmp_path / "chromium-profile")
+        driver.get(dashboard_url + "/")
+        deadline = time.monotonic() + 30
+        while True:
+            series = driver.execute_script(SERIES_JS)
+            status = driver.execute_script(STATUS_JS)
+            if f"{run_id} (eval)" in series.get("chart-success", {}) and status.get("trainer"):
+                break
+            assert time.monotonic() < deadline, (series, status)
+            time.sleep(0.25)
+        assert status == {"trainer": "up"}
+        success, ret = series["chart-success"], series["chart-return"]
+        assert success[f"{run_id} (eval)"] == [[r["step"], r["success_rate"]] for r in evals]
+        assert ret[f"{run_id} (eval)"] == [[r["step"], r["mean_return"]] for r in evals]
+        expected = [[r["step"], r["ep_return"]] for r in train if r["ep_return"] is not None]
+        assert ret.get(run_id, []) == expected
+        coverage = series["chart-coverage"][run_id]
+        assert coverage == [[r["step"], r["teacher_coverage"]] for r in train]
+        assert coverage[0][1] == 1.0  # the rule teacher labelled every state of the first rollout
+        note = driver.find_element("css selector", "#training-note").text
+        assert "training runs: 1" in note and "trainer: ok" in note
+        logs = driver.get_log("browser")
+    finally:
+        if driver is not None:
+            driver.quit()
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    errors = [e for e in logs if e["level"] in ("SEVERE", "ERROR")]
+    assert errors == [], errors

@@ -1,10 +1,13 @@
-"""``telldrive up`` as a real process: redis-server and the four services come up, a tiny
-training run goes through the trainer service, the student serves the checkpoint it published,
-SIGTERM stops every child, and a second ``up`` finds the data the first one left."""
+"""``telldrive up`` as a real process: redis-server, the services and two teacher queue workers
+come up, a tiny training run goes through the trainer service, the student serves the checkpoint
+it published, SIGTERM stops every child, and a second ``up`` finds the data the first one left.
+A teacher worker killed with SIGKILL mid-run loses no advice request and answers none twice;
+the run's flagged evaluation episodes become lessons in the memory service."""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import signal
@@ -19,7 +22,8 @@ from typing import Any
 import httpx
 import pytest
 
-from telldrive.cli_up import SERVICES, free_port_block, ports
+from telldrive import queues
+from telldrive.cli_up import SERVICES, TEACHER_WORKERS, WORKER_MIN_UPTIME_S, free_port_block, ports
 from telldrive.rl import load_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -70,11 +74,11 @@ def wait_for(check: Callable[[], Any], timeout: float, what: str) -> Any:
 
 
 class Up:
-    def __init__(self, data: Path, log: Path) -> None:
+    def __init__(self, data: Path, log: Path, **extra_env: str) -> None:
         self.base, self.redis_port = free_port_block()
         self.urls = {n: f"http://127.0.0.1:{p}" for n, p in ports(self.base).items()}
         self.log = log
-        env = {**os.environ, "TELLDRIVE_API_TOKEN": TOKEN, "PYTHONPATH": str(ROOT)}
+        env = {**os.environ, "TELLDRIVE_API_TOKEN": TOKEN, "PYTHONPATH": str(ROOT), **extra_env}
         with log.open("wb") as f:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "telldrive.cli", "up", "--data-dir", str(data),
@@ -130,14 +134,17 @@ def test_up_trains_publishes_serves_and_stops(tmp_path: Path) -> None:
         run = wait_for(done, 120, "the training run")
         assert run["status"] == "finished", run
         assert run["progress"]["steps_done"] == 60 and run["progress"]["latest_eval"]
-        # The teacher service's queue workers answered the run's advice requests.
+        # The teacher's queue workers answered the run's advice requests (the teacher service
+        # shows the counts all its worker processes keep in Redis).
         metrics = httpx.get(f"{up.urls['teacher']}/metrics").text
         answered = [
             float(line.rsplit(" ", 1)[1])
             for line in metrics.splitlines()
-            if line.startswith("telldrive_teacher_advice_total") and 'source="rule"' in line
+            if line.startswith('telldrive_teacher_queue_group_entries{outcome="answered"}')
         ]
         assert answered and answered[0] > 0, metrics
+        reflect = run["progress"]["reflect"]  # the run reflected on the teacher service
+        assert reflect is not None and reflect["reflect_failed"] == 0, reflect
         version = run["progress"]["published_version"]
         assert version is not None
 
@@ -170,7 +177,7 @@ def test_up_trains_publishes_serves_and_stops(tmp_path: Path) -> None:
         assert cfg.scenario == "intersection" and cfg.steps == 10**5
         latest = stopped["progress"]["published_version"] or version  # each run publishes its best
         kids = up.stop()
-        assert len(kids) == 1 + len(SERVICES)  # redis-server and the services
+        assert len(kids) == 1 + len(SERVICES) + TEACHER_WORKERS  # redis, services, workers
         for pid in kids:
             assert not Path(f"/proc/{pid}").exists(), f"child {pid} still there"
     finally:
@@ -256,3 +263,116 @@ def test_children_die_with_a_killed_up(tmp_path: Path) -> None:
         wait_for(lambda: all(_gone(pid) for pid in kids), 30, "the orphans to exit")
     finally:
         up.close()
+
+
+def worker_pids(up: Up) -> list[int]:
+    return [
+        pid
+        for pid in children_of(up.proc.pid)
+        if "\0teacher\0worker\0" in Path(f"/proc/{pid}/cmdline").read_text()
+    ]
+
+
+@needs_redis
+def test_a_killed_teacher_worker_loses_no_advice_and_flagged_episodes_become_lessons(
+    tmp_path: Path,
+) -> None:
+    import redis
+
+    # An LLM endpoint that accepts connections and never answers: every advice waits for the
+    # timeout, then falls back to the rule teacher, so each worker holds its entries a while.
+    llm = socket.socket()
+    llm.bind(("127.0.0.1", 0))
+    llm.listen(1024)
+    up = Up(
+        tmp_path / "data",
+        tmp_path / "up.log",
+        TELLDRIVE_TEACHER_BACKEND="openai",
+        TELLDRIVE_TEACHER_OPENAI_BASE_URL=f"http://127.0.0.1:{llm.getsockname()[1]}/v1",
+        TELLDRIVE_TEACHER_OPENAI_API_KEY="unused",
+        TELLDRIVE_TEACHER_MAX_RETRIES="0",
+        TELLDRIVE_TEACHER_TIMEOUT_S="0.4",
+        TELLDRIVE_TEACHER_CLAIM_IDLE_MS="1500",
+    )
+    r = redis.Redis(port=up.redis_port)
+    try:
+        wait_for(up.ready, 90, "telldrive up to be ready")
+        ready_at = time.monotonic()
+        workers = worker_pids(up)
+        assert len(workers) == TEACHER_WORKERS
+        time.sleep(max(0.0, WORKER_MIN_UPTIME_S - (time.monotonic() - ready_at)))
+        trainer = up.urls["trainer"]
+        body = {**TINY_RUN, "eval_episodes": 3}
+        run_id = httpx.post(f"{trainer}/runs", json=body, headers=AUTH).json()["id"]
+
+        def holding(pid: int) -> int:
+            """How many entries worker ``pid`` has read and not acknowledged."""
+            try:
+                consumers = r.xinfo_consumers(queues.REQUESTS, queues.GROUP)
+            except redis.ResponseError:  # no group before the first request
+                return 0
+            return sum(
+                int(c["pending"])
+                for c in consumers
+                if int(c["name"].decode().rsplit("-", 2)[1]) == pid
+            )
+
+        def kill_a_busy_worker() -> tuple[int, int] | None:
+            """SIGKILL a worker in the middle of a batch: (its pid, the entries it held)."""
+            for pid in workers:
+                if holding(pid) == 0:
+                    continue
+                os.kill(pid, signal.SIGSTOP)  # it cannot ack now: what it holds is final
+                held = holding(pid)
+                if held:
+                    os.kill(pid, signal.SIGKILL)
+                    return pid, held
+                os.kill(pid, signal.SIGCONT)  # it had just acked; try again
+            return None
+
+        victim, lost = wait_for(kill_a_busy_worker, 90, "a worker holding advice requests")
+
+        def done() -> dict[str, Any] | None:
+            body: dict[str, Any] = httpx.get(f"{trainer}/runs/{run_id}").json()
+            return body if body["status"] not in ("queued", "running") else None
+
+        run = wait_for(done, 180, "the training run")
+        assert run["status"] == "finished", run
+        assert run["progress"]["steps_done"] == TINY_RUN["steps"]
+
+        # Every advice request was answered, once: one stored result per request, none lost.
+        log = [json.loads(x) for x in (Path(run["out"]) / "log.jsonl").read_text().splitlines()]
+        train = [x for x in log if x["type"] == "train"]
+        assert train[0]["teacher_coverage"] == 1.0 and train[-1]["teacher_misses"] == 0
+        entries = r.xrange(queues.REQUESTS)
+        ids = [queues.decode_request(fields[b"body"]).request_id for _, fields in entries]
+        assert len(ids) == len(set(ids)) > 0
+        results = queues.fetch_results(r, ids)
+        assert all(x is not None and x.advice is not None for x in results)
+        stats = queues.stats(r)
+        assert stats["answered"] == len(ids), stats  # a result is stored once per request
+        assert stats["reclaimed"] >= lost, stats  # the survivor took over the dead one's entries
+        assert r.xpending(queues.REQUESTS, queues.GROUP)["pending"] == 0
+        assert r.xlen(queues.DEAD_LETTER) == 0
+        metrics = httpx.get(f"{up.urls['teacher']}/metrics").text
+        assert (
+            f'telldrive_teacher_queue_group_entries{{outcome="answered"}} {len(ids)}.0' in metrics
+        )
+
+        # up restarted the killed worker and kept everything else running.
+        assert up.proc.poll() is None
+        assert "teacher-worker-" in up.log.read_text() and "restarted" in up.log.read_text()
+        again = worker_pids(up)
+        assert len(again) == TEACHER_WORKERS and victim not in again
+
+        # The run's flagged evaluation episodes went to the teacher's /reflect: lessons in memory.
+        reflect = run["progress"]["reflect"]
+        assert reflect["reflect_failed"] == 0 and reflect["reflect_sent"] >= 1, reflect
+        lessons = httpx.get(f"{up.urls['memory']}/lessons", params={"scenario": "intersection"})
+        assert len(lessons.json()) == reflect["reflect_lessons"] > 0
+        for pid in up.stop():
+            assert not Path(f"/proc/{pid}").exists(), f"child {pid} still there"
+    finally:
+        r.close()
+        up.close()
+        llm.close()

@@ -8,6 +8,7 @@ from fastapi import APIRouter, Request, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from services.teacher.routers.deps import EngineDep, MetricsDep
+from telldrive import queues
 
 router = APIRouter(tags=["ops"])
 
@@ -27,5 +28,26 @@ def healthz(request: Request, engine: EngineDep) -> dict[str, Any]:
 
 
 @router.get("/metrics", summary="Prometheus text format")
-def metrics_text(metrics: MetricsDep) -> Response:
+async def metrics_text(request: Request, metrics: MetricsDep) -> Response:
+    redis = getattr(request.app.state, "redis", None)
+    if redis is not None:
+        await _group_metrics(redis, metrics)
     return Response(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
+
+
+async def _group_metrics(redis: Any, metrics: Any) -> None:
+    """The queue's shared counts (queues.STATS) and pending entries; skipped if Redis is down."""
+    from redis.exceptions import RedisError
+
+    try:
+        stats = await redis.hgetall(queues.STATS)
+        try:
+            pending = int((await redis.xpending(queues.REQUESTS, queues.GROUP))["pending"])
+        except RedisError:  # no group yet
+            pending = 0
+    except (RedisError, OSError):
+        return
+    for key, value in stats.items():
+        name = key.decode() if isinstance(key, bytes) else str(key)
+        metrics.group_entries.labels(outcome=name).set(int(value))
+    metrics.group_pending.set(pending)

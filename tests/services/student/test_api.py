@@ -265,3 +265,20 @@ def test_fast_path_and_fastapi_routes_answer_alike(make_client: Any, publish: An
             ja, jb = a.json(), b.json()
             ja.pop("server_time_ms", None), jb.pop("server_time_ms", None)
             assert ja == jb, (path, body)
+
+
+def test_an_unexpected_error_on_the_fast_path_is_a_logged_500(
+    make_client: Any, publish: Any, monkeypatch: Any, caplog: Any
+) -> None:
+    publish("intersection")
+    client = make_client()
+    assert client.app.fast_parts is not None  # the fast path answers /decide
+
+    def bug(*args: Any) -> bytes:
+        raise RuntimeError("a bug")
+
+    monkeypatch.setattr("services.student.fastpath.decide_json", bug)
+    r = client.post("/decide", json={"scenario": "intersection", "observation": obs()})
+    assert r.status_code == 500 and r.text == "Internal Server Error"
+    assert "unexpected error on /decide" in caplog.text
+    assert client.get("/healthz").status_code == 200  # the rest of the app is untouched

@@ -57,6 +57,7 @@ def test_entry_of_a_worker_killed_between_read_and_ack_is_answered_once(
     (result,) = queues.fetch_results(r, [rid])
     assert result is not None and result.advice is not None and result.advice.source == "rule"
     assert w.count("reclaimed") == 1 and w.count("answered") == 1
+    assert queues.stats(r) == {"reclaimed": 1, "answered": 1}  # shared by every process
 
 
 def test_a_stored_but_unacked_result_is_not_answered_again(redis_server: RedisServer) -> None:
@@ -73,6 +74,7 @@ def test_a_stored_but_unacked_result_is_not_answered_again(redis_server: RedisSe
     assert result is not None and result.advice is not None
     assert result.advice.reasoning == "the first answer"
     assert w.count("duplicate") == 1 and w.count("answered") == 0
+    assert queues.stats(r) == {"reclaimed": 1, "duplicate": 1}
 
 
 def test_a_restarted_consumer_answers_its_own_pending_entries_first(

@@ -7,6 +7,7 @@ otherwise: 10 steps per iteration, a few ms each, then exit 0.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 import time
@@ -16,6 +17,7 @@ args = dict(a[2:].split("=", 1) for a in sys.argv[1:] if a.startswith("--") and 
 out = Path(args["out"])
 out.mkdir(parents=True, exist_ok=True)
 (out / "argv.json").write_text(json.dumps(sys.argv[1:]))
+(out / "reflect_token").write_text(os.environ.get("TELLDRIVE_REFLECT_TOKEN", ""))
 steps, seed = int(args["steps"]), int(args["seed"])
 stopping = False
 

@@ -151,6 +151,27 @@ def test_options_reach_the_worker(tmp_path: Path) -> None:
     assert json.loads((out / "env_config.json").read_text()) == {"duration": 5}
 
 
+def test_remote_teacher_runs_reflect_on_the_teacher_service_with_its_token(
+    tmp_path: Path,
+) -> None:
+    s = settings(tmp_path, teacher_url="http://teacher:8002", api_token=TOKEN)
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    with TestClient(create_app(s)) as c:
+        remote = c.post(
+            "/runs", json={"scenario": "merge", "steps": 10, "teacher": "remote"}, headers=auth
+        ).json()
+        status_of(c, remote["id"], "finished")
+        rule = c.post("/runs", json={"scenario": "merge", "steps": 10}, headers=auth).json()
+        status_of(c, rule["id"], "finished")
+    remote_out, rule_out = Path(remote["out"]), Path(rule["out"])
+    assert "--reflect-url=http://teacher:8002" in json.loads((remote_out / "argv.json").read_text())
+    assert not any(
+        a.startswith("--reflect") for a in json.loads((rule_out / "argv.json").read_text())
+    )
+    assert (remote_out / "reflect_token").read_text() == TOKEN  # by environment, not argv
+    assert TOKEN not in (remote_out / "argv.json").read_text()
+
+
 def test_mutating_endpoints_need_the_token(tmp_path: Path) -> None:
     with TestClient(create_app(settings(tmp_path, api_token=TOKEN))) as c:
         body = {"scenario": "intersection", "steps": 10}

@@ -1,0 +1,72 @@
+"""Distillation alone: pi_hat_T's agreement with the rule teacher on held-out scenes.
+
+    python bench/distillation.py --scenario intersection --train-episodes 100,300,900
+
+Train states: the teacher drives seeds 0.. with 20% random actions; held-out: the teacher
+drives seeds 100000.. without noise. Writes bench/results/distillation-<scenario>.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from telldrive.rl import distill
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="intersection")
+    ap.add_argument("--train-episodes", default="100,300,900")
+    ap.add_argument("--test-episodes", type=int, default=100)
+    ap.add_argument("--epsilon", type=float, default=0.2)
+    ap.add_argument("--epochs", type=int, default=60)
+    ap.add_argument("--output", default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    sizes = [int(x) for x in args.train_episodes.split(",")]
+    t0 = time.perf_counter()
+    test = distill.collect(args.scenario, args.test_episodes, 100_000)
+    train_all = distill.collect(args.scenario, max(sizes), 0, epsilon=args.epsilon)
+    rows = []
+    for n in sizes:
+        # Episodes are collected in seed order, so the first states are the first episodes.
+        k = int(len(train_all) * n / max(sizes))
+        part = distill.Labelled(train_all.obs[:k], train_all.actions[:k], train_all.probs[:k])
+        policy = distill.fit(part, epochs=args.epochs)
+        rows.append(
+            (n, len(part), distill.agreement(policy, part), distill.agreement(policy, test))
+        )
+        print(rows[-1], flush=True)
+    out = Path(args.output or f"bench/results/distillation-{args.scenario}.md")
+    cmd = " ".join(["python", *sys.argv])
+    lines = [
+        f"# Distillation: pi_hat_T vs the rule teacher ({args.scenario})",
+        "",
+        f"Command: `{cmd}`",
+        f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC, {os.cpu_count()} cores,"
+        f" {time.perf_counter() - t0:.0f} s",
+        "",
+        f"Held-out: {len(test)} states from {args.test_episodes} episodes the teacher drives"
+        f" (seeds 100000..); always answering the most frequent label agrees on"
+        f" {test.majority_share():.1%}.",
+        f"Train: the teacher drives with {args.epsilon:.0%} random actions; f_T + pi_hat_T"
+        f" (MLP 128x128) trained with the distillation loss alone, {args.epochs} epochs.",
+        "",
+        "| train episodes | labelled states | train agreement | held-out agreement |",
+        "|---|---|---|---|",
+        *[f"| {n} | {m} | {a:.1%} | {b:.1%} |" for n, m, a, b in rows],
+        "",
+    ]
+    out.write_text("\n".join(lines))
+    print(out)
+
+
+if __name__ == "__main__":
+    main()

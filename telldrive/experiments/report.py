@@ -1,0 +1,299 @@
+"""The grid's outputs: the comparison table (md, csv), learning curves, teacher vs student.
+
+Mean ± sample standard deviation over seeds; learning curves show the mean and a 95%
+confidence band for the mean (Student's t with n-1 degrees of freedom) over seeds.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from telldrive.experiments.config import Cell, ExperimentConfig, MethodName
+
+LABELS: dict[str, str] = {
+    "la-ppo": "LA-PPO (ours)",
+    "a-ppo": "A-PPO",
+    "v-ppo": "V-PPO",
+    "dqn": "DQN",
+    "a2c": "A2C",
+    "recurrent-ppo": "RecurrentPPO",
+    "teacher-only": "Teacher only",
+}
+#: (result key, table header, format) in the order of the paper's Table.
+COLUMNS = (
+    ("success_rate", "Success Rate (%)", "pct"),
+    ("mean_return", "Eval Reward", "{:.2f}"),
+    ("mean_speed", "Avg. Speed (m/s)", "{:.2f}"),
+    ("mean_delta_ttcp", "ΔTTCP (s)", "{:.2f}"),
+    ("decision_ms", "Time per decision (ms)", "{:.3f}"),
+)
+EXTRA = ("crash_rate", "timeout_rate")
+_T95 = {
+    1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306,
+    9: 2.262, 10: 2.228, 12: 2.179, 15: 2.131, 20: 2.086, 30: 2.042,
+}  # fmt: skip
+
+
+def t95(n: int) -> float:
+    """Two-sided 95% Student t quantile for the mean of n samples (conservative between rows)."""
+    df = n - 1
+    if df < 1:
+        return 0.0
+    for k in sorted(_T95):
+        if df <= k:
+            return _T95[k]
+    return 1.96
+
+
+def label(method: str, cfg: ExperimentConfig) -> str:
+    if method == "teacher-only":
+        return f"Teacher only ({cfg.teacher.label})"
+    return LABELS[method]
+
+
+def load_results(exp_dir: Path, plan: list[Cell]) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for c in plan:
+        path = cell_dir(exp_dir, c) / "result.json"
+        if path.exists():
+            out[c.key] = json.loads(path.read_text())
+    return out
+
+
+def cell_dir(exp_dir: Path, c: Cell) -> Path:
+    return exp_dir / "cells" / c.scenario / c.method / f"seed{c.seed}"
+
+
+def _stats(values: list[float | None]) -> tuple[float | None, float | None]:
+    xs = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    if not xs:
+        return None, None
+    std = float(np.std(xs, ddof=1)) if len(xs) > 1 else 0.0
+    return float(np.mean(xs)), std
+
+
+def rows(
+    cfg: ExperimentConfig, plan: list[Cell], results: dict[str, dict[str, Any]]
+) -> list[dict[str, Any]]:
+    """One row per (scenario, method) in config order, with mean and std of every metric."""
+    out = []
+    for scenario in cfg.scenarios:
+        for method in cfg.methods:
+            planned = [c for c in plan if c.scenario == scenario and c.method == method]
+            got = [results[c.key] for c in planned if c.key in results]
+            row: dict[str, Any] = {
+                "scenario": scenario,
+                "method": method,
+                "label": label(method, cfg),
+                "seeds": len(got),
+                "seeds_planned": len(planned),
+                "steps": cfg.steps if method != "teacher-only" else 0,
+                "episodes": cfg.eval.episodes,
+            }
+            for key in [k for k, _, _ in COLUMNS] + list(EXTRA):
+                row[f"{key}_mean"], row[f"{key}_std"] = _stats([r["final"][key] for r in got])
+            row["train_s_mean"], _ = _stats([r.get("train_s") for r in got])
+            fallback = sum(
+                r.get("teacher_stats", {}).get("sources", {}).get("fallback", 0) for r in got
+            )
+            asked = sum(sum(r.get("teacher_stats", {}).get("sources", {}).values()) for r in got)
+            row["teacher_fallback_share"] = fallback / asked if asked else None
+            out.append(row)
+    return out
+
+
+def _fmt(mean: float | None, std: float | None, fmt: str, n: int) -> str:
+    if mean is None:
+        return "-"
+    if fmt == "pct":
+        text = f"{100 * mean:.0f}"
+        return text if n < 2 or std is None else f"{text} ± {100 * std:.0f}"
+    text = fmt.format(mean)
+    return text if n < 2 or std is None else f"{text} ± {fmt.format(std)}"
+
+
+def table_md(cfg: ExperimentConfig, table: list[dict[str, Any]]) -> str:
+    head = ["Scenario", "Model", "Seeds", *(h for _, h, _ in COLUMNS)]
+    lines = [
+        f"# {cfg.name}: comparison of methods",
+        "",
+        f"Budget: {cfg.steps} env steps per trained cell ({cfg.num_envs} env(s) per cell); "
+        f"seeds {', '.join(map(str, cfg.seeds))}. Final evaluation: {cfg.eval.episodes} "
+        f"episodes (seeds {cfg.eval.seed}+k, the same for every method), greedy policy. "
+        "Cells: mean ± std over seeds. The teacher acting alone with the rule backend is "
+        "deterministic: one seed. Time per decision is the policy's own time per step "
+        "(the paper's Consumption Time, there in seconds).",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
+    last = None
+    for r in table:
+        shown = r["scenario"] if r["scenario"] != last else ""
+        last = r["scenario"]
+        n = r["seeds"]
+        seeds = str(n) if n == r["seeds_planned"] else f"{n} of {r['seeds_planned']}"
+        cells = [
+            _fmt(r[f"{k}_mean"], r[f"{k}_std"], f, n) if n else "unfinished" for k, _, f in COLUMNS
+        ]
+        model = r["label"]
+        if r["teacher_fallback_share"]:
+            model += f" [{r['teacher_fallback_share']:.0%} rule fallbacks]"
+        lines.append("| " + " | ".join([shown, model, seeds, *cells]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def table_csv(path: Path, table: list[dict[str, Any]]) -> None:
+    keys = list(table[0]) if table else []
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        for r in table:
+            w.writerow({k: ("" if v is None else v) for k, v in r.items()})
+
+
+# -- figures ------------------------------------------------------------------------------------
+
+
+def band(curves: list[list[dict[str, Any]]], key: str) -> tuple[np.ndarray, ...] | None:
+    """Mean and 95% CI half-width of a metric over seeds, on the steps all seeds cover."""
+    usable = [
+        [(p["step"], p[key]) for p in c if p.get(key) is not None] for c in curves if len(c) > 0
+    ]
+    usable = [c for c in usable if c]
+    if not usable:
+        return None
+    lo = max(c[0][0] for c in usable)
+    hi = min(c[-1][0] for c in usable)
+    grid = np.array(sorted({s for c in usable for s, _ in c if lo <= s <= hi}), float)
+    if grid.size == 0:
+        return None
+    m = np.stack([np.interp(grid, [s for s, _ in c], [v for _, v in c]) for c in usable])
+    mean = m.mean(0)
+    n = len(usable)
+    half = t95(n) * m.std(0, ddof=1) / math.sqrt(n) if n > 1 else np.zeros_like(mean)
+    return grid, mean, half
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def curves_png(
+    cfg: ExperimentConfig,
+    scenario: str,
+    plan: list[Cell],
+    results: dict[str, dict[str, Any]],
+    path: Path,
+) -> None:
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    panels = (("mean_return", "eval reward"), ("success_rate", "success rate"))
+    for method in cfg.methods:
+        got = [
+            results[c.key]
+            for c in plan
+            if c.scenario == scenario and c.method == method and c.key in results
+        ]
+        if not got:
+            continue
+        for ax, (key, name) in zip(axes, panels, strict=True):
+            if method == "teacher-only":
+                mean, _ = _stats([r["final"][key] for r in got])
+                if mean is not None:
+                    ax.axhline(mean, ls="--", color="k", lw=1, label=label(method, cfg))
+                continue
+            b = band([r["curve"] for r in got], key)
+            if b is None:
+                continue
+            grid, m, half = b
+            (line,) = ax.plot(
+                grid, m, marker="o", ms=2.5, label=f"{label(method, cfg)} (n={len(got)})"
+            )
+            ax.fill_between(grid, m - half, m + half, alpha=0.2, color=line.get_color())
+            ax.set_xlabel("env steps")
+            ax.set_ylabel(name)
+    axes[1].set_ylim(-0.05, 1.05)
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend(fontsize=8, loc="best")
+    else:
+        axes[0].text(0.5, 0.5, "no finished cells yet", ha="center", transform=axes[0].transAxes)
+    fig.suptitle(f"{scenario}: mean and 95% CI over seeds ({cfg.eval.curve_episodes} episodes)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def teacher_student_png(
+    cfg: ExperimentConfig, table: list[dict[str, Any]], path: Path
+) -> list[MethodName]:
+    """Test success of the teacher acting alone vs the student(s); returns the students shown."""
+    students: list[MethodName] = ["la-ppo"] if "la-ppo" in cfg.methods else []
+    if not students:
+        students = [m for m in cfg.methods if m != "teacher-only"]
+    shown: list[MethodName] = ["teacher-only", *students]
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.6 + 2.2 * len(cfg.scenarios)), 4))
+    width = 0.8 / len(shown)
+    x = np.arange(len(cfg.scenarios))
+    for i, method in enumerate(shown):
+        by = {r["scenario"]: r for r in table if r["method"] == method}
+        means = [100 * (by[s]["success_rate_mean"] or 0.0) for s in cfg.scenarios]
+        errs = [100 * (by[s]["success_rate_std"] or 0.0) for s in cfg.scenarios]
+        bars = ax.bar(x + (i - (len(shown) - 1) / 2) * width, means, width, yerr=errs, capsize=3)
+        bars.set_label(label(method, cfg))
+        for rect, v in zip(bars, means, strict=True):
+            ax.annotate(f"{v:.0f}", (rect.get_x() + rect.get_width() / 2, v), ha="center",
+                        va="bottom", fontsize=8)  # fmt: skip
+    ax.set_xticks(x, cfg.scenarios)
+    ax.set_ylabel("test success rate (%)")
+    ax.set_ylim(0, 110)
+    ax.legend(fontsize=8)
+    ax.set_title(f"Teacher vs student: {cfg.eval.episodes} test episodes", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return students
+
+
+def write_report(cfg: ExperimentConfig, exp_dir: Path, plan: list[Cell]) -> dict[str, Path]:
+    """table.md, table.csv, curves-<scenario>.png, teacher-vs-student.png from finished cells."""
+    results = load_results(exp_dir, plan)
+    table = rows(cfg, plan, results)
+    written: dict[str, Path] = {}
+    md = table_md(cfg, table)
+    trained = [m for m in cfg.methods if m != "teacher-only"]
+    if trained:
+        for scenario in cfg.scenarios:
+            p = exp_dir / f"curves-{scenario}.png"
+            curves_png(cfg, scenario, plan, results, p)
+            written[f"curves-{scenario}"] = p
+    if "teacher-only" in cfg.methods and trained:
+        p = exp_dir / "teacher-vs-student.png"
+        students = teacher_student_png(cfg, table, p)
+        written["teacher-vs-student"] = p
+        md += f"\nTeacher vs student ({', '.join(students)}): `teacher-vs-student.png`.\n"
+    if trained:
+        md += "Learning curves: " + ", ".join(f"`curves-{s}.png`" for s in cfg.scenarios) + "\n"
+    missing = [c.key for c in plan if c.key not in results]
+    if missing:
+        md += f"\nNot finished ({len(missing)}): " + ", ".join(missing) + "\n"
+    commits = {str(r.get("versions", {}).get("git_commit")) for r in results.values()}
+    if len(commits) > 1:
+        md += f"\nCells come from different commits: {', '.join(sorted(commits))}\n"
+    (exp_dir / "table.md").write_text(md)
+    table_csv(exp_dir / "table.csv", table)
+    written["table.md"] = exp_dir / "table.md"
+    written["table.csv"] = exp_dir / "table.csv"
+    return written

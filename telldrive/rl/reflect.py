@@ -1,0 +1,169 @@
+"""Flagged evaluation episodes go to the teacher service's Reflective Evaluator (POST /reflect).
+
+The trainer hands every evaluation episode (its Scenes, actions, rewards and infractions) to
+``Reflector.offer``. An episode is flagged when it crashed or its max Omega reaches ``delta``
+(Omega = max(1 / tau_min, beta * 1{infraction}), as the teacher computes it; the request carries
+the same ``delta`` and ``beta``, so both sides agree). At most ``per_eval`` flagged episodes are
+sent per evaluation, and an episode the policy already drove the same way in this run (same seed,
+same actions) is not sent again: evaluation reuses its seeds, and the teacher would write the
+same lessons twice.
+
+Requests go out from one background thread with a bounded queue and a per-request timeout, so a
+slow or absent teacher never blocks or stops training: what cannot be sent is counted
+(``reflect_failed``, or ``reflect_skipped`` when the queue is full) and dropped.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+from typing import Any
+
+from telldrive.driving.risk import DEFAULT_BETA, omega
+from telldrive.evaluation import EpisodeTrace
+from telldrive.schemas import MAX_EPISODE_STEPS, ReflectRequest, ReflectResponse
+
+COUNTERS = (
+    "reflect_flagged",  # evaluation episodes flagged here (crash, or max Omega >= delta)
+    "reflect_skipped",  # flagged, not sent: seen before, over the per-evaluation budget, queue full
+    "reflect_sent",  # answered by the teacher (200)
+    "reflect_failed",  # not answered: connection error, timeout, or an error status
+    "reflect_lessons",  # lessons the teacher wrote for the episodes sent
+)
+
+
+def max_omega(trace: EpisodeTrace, beta: float = DEFAULT_BETA) -> float:
+    values = [
+        omega(math.inf if s.tau_min is None else s.tau_min, bad, beta)
+        for s, bad in zip(trace.scenes, trace.infractions, strict=True)
+    ]
+    return max(values, default=0.0)
+
+
+def is_flagged(trace: EpisodeTrace, delta: float, beta: float = DEFAULT_BETA) -> bool:
+    return bool(trace.scenes) and (trace.crashed or max_omega(trace, beta) >= delta)
+
+
+class Reflector:
+    """Sends flagged episodes to ``{url}/reflect`` from a background thread; see the module."""
+
+    def __init__(
+        self,
+        url: str,
+        token: str | None = None,
+        per_eval: int = 2,
+        delta: float = 1.0,
+        beta: float = DEFAULT_BETA,
+        timeout_s: float = 10.0,
+        max_queued: int = 8,
+    ) -> None:
+        self.url = url.rstrip("/")
+        self.token = token
+        self.per_eval = per_eval
+        self.delta = delta
+        self.beta = beta
+        self.timeout_s = timeout_s
+        self._queue: queue.Queue[ReflectRequest | None] = queue.Queue(max_queued)
+        self._lock = threading.Lock()
+        self._counts = dict.fromkeys(COUNTERS, 0)
+        self._seen: set[tuple[int, tuple[str, ...]]] = set()
+        self._budget = per_eval
+        self._thread: threading.Thread | None = None
+        self.last_error: str | None = None
+
+    def counts(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._counts)
+
+    def _count(self, key: str, n: int = 1) -> None:
+        with self._lock:
+            self._counts[key] += n
+
+    def begin_evaluation(self) -> None:
+        """A new evaluation: its own budget of ``per_eval`` episodes."""
+        self._budget = self.per_eval
+
+    def offer(self, trace: EpisodeTrace) -> bool:
+        """Queue ``trace`` for reflection if it is flagged and within budget; never blocks."""
+        if not is_flagged(trace, self.delta, self.beta):
+            return False
+        self._count("reflect_flagged")
+        key = (trace.seed, tuple(trace.actions))
+        if key in self._seen or self._budget <= 0:
+            self._count("reflect_skipped")
+            return False
+        n = min(len(trace.scenes), MAX_EPISODE_STEPS)
+        request = ReflectRequest(
+            scenario=trace.scenario,  # type: ignore[arg-type]
+            scenes=trace.scenes[:n],
+            actions=trace.actions[:n],
+            rewards=trace.rewards[:n],
+            infractions=trace.infractions[:n],
+            seed=trace.seed,
+            beta=self.beta,
+            delta=self.delta,
+        )
+        self._start()
+        try:
+            self._queue.put_nowait(request)
+        except queue.Full:
+            self._count("reflect_skipped")
+            return False
+        self._seen.add(key)
+        self._budget -= 1
+        return True
+
+    def _start(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="reflector", daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
+        import httpx
+
+        headers = {"Authorization": f"Bearer {self.token}"} if self.token else {}
+        with httpx.Client(timeout=self.timeout_s, headers=headers) as http:
+            while True:
+                request = self._queue.get()
+                if request is None:
+                    return
+                self._send(http, request)
+
+    def _send(self, http: Any, request: ReflectRequest) -> None:
+        import httpx
+
+        try:
+            r = http.post(
+                f"{self.url}/reflect",
+                content=request.model_dump_json(),
+                headers={"content-type": "application/json"},
+            )
+        except httpx.HTTPError as exc:
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            self._count("reflect_failed")
+            return
+        if r.status_code != 200:
+            self.last_error = f"{r.status_code}: {r.text[:200]}"
+            self._count("reflect_failed")
+            return
+        try:
+            answer = ReflectResponse.model_validate_json(r.content)
+        except ValueError as exc:
+            self.last_error = f"unreadable answer: {exc}"
+            self._count("reflect_failed")
+            return
+        self._count("reflect_sent")
+        self._count("reflect_lessons", len(answer.lessons))
+
+    def close(self, wait_s: float) -> None:
+        """Send what is queued for at most ``wait_s`` seconds, then leave the rest."""
+        if self._thread is None:
+            return
+        deadline = time.monotonic() + wait_s
+        try:
+            self._queue.put(None, timeout=wait_s)
+        except queue.Full:
+            return
+        self._thread.join(max(0.0, deadline - time.monotonic()))

@@ -1,0 +1,278 @@
+"""The rollout: one function that both training backends run (telldrive.rl.trainer, ray_backend).
+
+A rollout is a pure function of the policy's weights and a ``RolloutTask``: the reset seed of
+each env, the seed of each env's own sampling generator, the length, and the teacher phase. Each
+env draws its actions from its own generator, and the policy sees observations in blocks of
+``ROW_BLOCK`` rows (padded), so what env i does does not depend on which other envs share its
+process: W Ray workers with E envs each collect exactly the rollout of one process with W * E
+envs (same machine and libraries), and a failed worker's rollout can be redone bit for bit.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from telldrive.rl.buffer import Rollout
+from telldrive.schemas import Advice, Scene
+
+#: Rows per block of a rollout forward pass. A CPU GEMM computes the rows of a partial block
+#: with other kernels than those of full blocks, so a row's result would depend on how many rows
+#: share the batch; padded to whole blocks, it depends on the row alone.
+ROW_BLOCK = 8
+
+#: Step-wise teacher labelling: a column of scenes (JSON, None for no scene) to one teacher
+#: probability vector per env (in env-action order), None where the teacher did not answer.
+Labeler = Callable[[list[str | None]], list[np.ndarray | None]]
+
+
+def derive_seed(*parts: int) -> int:
+    return int(np.random.SeedSequence(list(parts)).generate_state(1)[0])
+
+
+def reset_seeds(seed: int, iteration: int, envs: Sequence[int]) -> list[int]:
+    """The reset seed of each env (by its index in the run) at an iteration."""
+    return [derive_seed(seed, iteration, 3, i) % (2**31) for i in envs]
+
+
+def sampler_seeds(seed: int, iteration: int, envs: Sequence[int]) -> list[int]:
+    """The seed of each env's action-sampling generator at an iteration."""
+    return [derive_seed(seed, iteration, 4, i) for i in envs]
+
+
+@dataclass(frozen=True)
+class RolloutTask:
+    """All a rollout depends on besides the weights (and the envs' construction)."""
+
+    steps: int  # T: steps per env
+    reset_seeds: list[int]  # one per env
+    sampler_seeds: list[int]  # one per env
+    guided: bool  # the teacher phase: envs return their Scenes
+    guide_prob: float  # act on the teacher's advice with this probability (labels step-wise)
+    gamma: float  # bootstraps time-limit truncations
+
+    def part(self, start: int, stop: int) -> RolloutTask:
+        """The task of envs [start, stop)."""
+        return RolloutTask(
+            self.steps,
+            self.reset_seeds[start:stop],
+            self.sampler_seeds[start:stop],
+            self.guided,
+            self.guide_prob,
+            self.gamma,
+        )
+
+
+@dataclass
+class RolloutShard:
+    """A rollout of some envs, [T, E]; shards of disjoint envs merge along the env axis."""
+
+    rollout: Rollout
+    last_values: np.ndarray  # [E] V(s_T)
+    #: [T][E] scene JSON of each state, for labelling after the rollout (teacher phase without
+    #: step-wise guidance); empty otherwise.
+    scenes: list[list[str | None]]
+    advice_mask: np.ndarray  # [T, E] the teacher labelled this state
+    teacher_probs: np.ndarray  # [T, E, A]
+    ep_return: np.ndarray  # [T, E] return of the episode that ended at (t, e), else NaN
+    ep_success: np.ndarray  # [T, E] its success (0/1), else NaN
+    #: Teacher requests and misses of a remote worker's step-wise labelling (the local backend
+    #: counts its own).
+    teacher_requests: int = 0
+    teacher_misses: int = 0
+    #: Seconds the worker spent (set by remote workers; the bench reads them).
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def num_envs(self) -> int:
+        return int(self.rollout.actions.shape[1])
+
+    def episodes(self) -> tuple[list[float], list[float]]:
+        """Returns and successes of the episodes that ended, in (step, env) order."""
+        done = ~np.isnan(self.ep_return)
+        return self.ep_return[done].tolist(), self.ep_success[done].tolist()
+
+
+def merge_shards(shards: Sequence[RolloutShard]) -> RolloutShard:
+    """The shards of consecutive env ranges as one rollout (the envs in the shards' order), in
+    new arrays (a shard from Ray's object store is read-only)."""
+
+    def cat(get: Callable[[RolloutShard], np.ndarray]) -> np.ndarray:
+        return np.concatenate([get(s) for s in shards], axis=1)
+
+    def field_of(name: str) -> Callable[[RolloutShard], np.ndarray]:
+        return lambda s: getattr(s.rollout, name)
+
+    rollout = Rollout(**{k: cat(field_of(k)) for k in Rollout.__dataclass_fields__})
+    steps = rollout.actions.shape[0]
+    scenes: list[list[str | None]] = []
+    if any(s.scenes for s in shards):
+        scenes = [
+            [x for s in shards for x in (s.scenes[t] if s.scenes else [None] * s.num_envs)]
+            for t in range(steps)
+        ]
+    return RolloutShard(
+        rollout=rollout,
+        last_values=np.concatenate([s.last_values for s in shards]),
+        scenes=scenes,
+        advice_mask=cat(lambda s: s.advice_mask),
+        teacher_probs=cat(lambda s: s.teacher_probs),
+        ep_return=cat(lambda s: s.ep_return),
+        ep_success=cat(lambda s: s.ep_success),
+        teacher_requests=sum(s.teacher_requests for s in shards),
+        teacher_misses=sum(s.teacher_misses for s in shards),
+    )
+
+
+def forward(policy: torch.nn.Module, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Log-probabilities [N, A] and values [N] of the policy, computed in whole ``ROW_BLOCK``
+    blocks so that each row's numbers do not depend on the other rows."""
+    n = obs.shape[0]
+    x = torch.as_tensor(obs, dtype=torch.float32)
+    pad = -n % ROW_BLOCK
+    if pad:
+        x = torch.cat([x, x.new_zeros((pad, *x.shape[1:]))])
+    with torch.inference_mode():
+        out = policy(x)
+        log_probs = out.logits - out.logits.logsumexp(dim=-1, keepdim=True)
+    return log_probs[:n].numpy(), out.value[:n].numpy()
+
+
+def sample(log_probs: np.ndarray, u: float) -> int:
+    """The action of one row of log-probabilities for a uniform draw u (inverse CDF)."""
+    cdf = np.cumsum(np.exp(log_probs.astype(np.float64)))
+    return int(min(np.searchsorted(cdf, u * cdf[-1], side="right"), len(cdf) - 1))
+
+
+def advise_within(teacher: Any, scenes: list[Scene], deadline_s: float) -> list[Advice | None]:
+    """The teacher's advice for a batch within the deadline; a missing answer is None."""
+    pool = cf.ThreadPoolExecutor(max_workers=1)
+    try:
+        fut = pool.submit(teacher.advise, scenes)
+        result: list[Advice | None] = list(fut.result(timeout=deadline_s))
+    except (cf.TimeoutError, Exception):
+        result = [None] * len(scenes)
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+    return (result + [None] * len(scenes))[: len(scenes)]
+
+
+def advice_vectors(
+    column: list[str | None],
+    advise: Callable[[list[Scene]], list[Advice | None]],
+    perm: Sequence[int],
+) -> list[np.ndarray | None]:
+    """Teacher probability vectors (env-action order, ``perm`` maps them) for a scene column."""
+    cells = [e for e, s in enumerate(column) if s is not None]
+    advice = advise([Scene.model_validate_json(column[e] or "") for e in cells]) if cells else []
+    out: list[np.ndarray | None] = [None] * len(column)
+    for e, a in zip(cells, advice, strict=True):
+        if a is not None:
+            out[e] = np.asarray(a.probability_vector(), np.float32)[list(perm)]
+    return out
+
+
+def scene_column(info: dict[str, Any], n: int) -> list[str | None]:
+    if "scene" not in info:
+        return [None] * n
+    mask = info.get("_scene", np.ones(n, bool))
+    return [str(info["scene"][e]) if mask[e] else None for e in range(n)]
+
+
+def collect_rollout(
+    policy: torch.nn.Module,
+    envs: Any,
+    task: RolloutTask,
+    n_actions: int,
+    label: Labeler | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> RolloutShard | None:
+    """Run ``task`` on ``envs`` (a vector env of ``len(task.reset_seeds)`` SceneInfo envs).
+
+    During the teacher phase (``task.guided``) the envs return their Scenes: with
+    ``task.guide_prob > 0`` each step's states are labelled at once by ``label`` and an env acts
+    on the teacher's action with that probability; otherwise the scenes come back in the shard
+    for labelling after the rollout. None when ``should_stop()`` turned true mid-rollout.
+    """
+    n, T = len(task.reset_seeds), task.steps
+    step_labels = task.guided and task.guide_prob > 0
+    if step_labels and label is None:
+        raise ValueError("step-wise teacher guidance needs a labeller")
+    envs.call("set_scenes", task.guided)
+    obs, info = envs.reset(seed=list(task.reset_seeds))
+    gens = [np.random.default_rng(s) for s in task.sampler_seeds]
+    ro = Rollout.empty(T, n, tuple(obs.shape[1:]))
+    scenes: list[list[str | None]] = []
+    advice_mask = np.zeros((T, n), bool)
+    teacher_probs = np.zeros((T, n, n_actions), np.float32)
+    ep_return = np.full((T, n), np.nan)
+    ep_success = np.full((T, n), np.nan)
+    running = np.zeros(n)
+    for t in range(T):
+        if should_stop is not None and should_stop():
+            return None
+        column: list[str | None] = scene_column(info, n) if task.guided else [None] * n
+        if task.guided and not step_labels:
+            scenes.append(column)
+        log_probs, values = forward(policy, obs)
+        draws = [g.random(2) for g in gens]  # [action, guide coin]: two per env and step
+        act = np.array([sample(log_probs[e], draws[e][0]) for e in range(n)], np.int64)
+        if step_labels:
+            assert label is not None
+            for e, vec in enumerate(label(column)):
+                if vec is None:
+                    continue
+                teacher_probs[t, e], advice_mask[t, e] = vec, True
+                if draws[e][1] < task.guide_prob:
+                    act[e] = int(np.argmax(vec))
+        ro.obs[t], ro.actions[t] = obs, act
+        ro.logp[t] = log_probs[np.arange(n), act]
+        ro.values[t] = values
+        obs, reward, terminated, truncated, info = envs.step(act)
+        reward = reward.astype(np.float32)
+        running += reward
+        done = terminated | truncated
+        if np.any(truncated):  # bootstrap time-limit truncations with V(final_obs)
+            idx = np.flatnonzero(truncated)
+            _, v_final = forward(policy, np.stack([info["final_obs"][e] for e in idx]))
+            reward[idx] += task.gamma * v_final * (~terminated[idx])
+        ro.rewards[t], ro.dones[t] = reward, done
+        for k in np.flatnonzero(done):
+            ep_return[t, k] = running[k]
+            ep_success[t, k] = float(info["final_info"]["success"][k])
+            running[k] = 0.0
+    _, last_values = forward(policy, obs)
+    return RolloutShard(
+        rollout=ro,
+        last_values=last_values,
+        scenes=scenes,
+        advice_mask=advice_mask,
+        teacher_probs=teacher_probs,
+        ep_return=ep_return,
+        ep_success=ep_success,
+    )
+
+
+class LocalRollouts:
+    """The local backend: ``collect_rollout`` on a vector env in this process."""
+
+    def __init__(self, envs: Any, n_actions: int) -> None:
+        self.envs = envs
+        self.n_actions = n_actions
+
+    def collect(
+        self,
+        policy: torch.nn.Module,
+        task: RolloutTask,
+        label: Labeler | None = None,
+        should_stop: Callable[[], bool] | None = None,
+    ) -> RolloutShard | None:
+        return collect_rollout(policy, self.envs, task, self.n_actions, label, should_stop)
+
+    def close(self) -> None:
+        self.envs.close()

@@ -1,0 +1,278 @@
+"""A light vector env for the trainer: gymnasium's AsyncVectorEnv semantics with less overhead.
+
+It behaves like ``gym.vector.AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)``:
+
+- ``reset(seed=[s_0, ...])`` resets env i with ``seed=s_i`` (an int seeds env i with
+  ``seed + i``, None leaves them unseeded);
+- ``step(actions)``: an env whose episode ends (terminated or truncated) is reset, unseeded, in
+  the same step; the returned observation is the reset one, and ``info["final_obs"][i]`` /
+  ``info["final_info"]`` hold the ended episode's last observation and info;
+- infos are stacked exactly like gymnasium's (an array per key with a ``_key`` mask, dicts
+  recursively), rewards are float64, terminations and truncations bool.
+
+What it leaves out: shared memory (observations are small and travel pickled with the rest of
+the step, one message each way per env), space checks, the async state machine, rendering.
+The first ``local`` envs live in the main process and are stepped there while the workers step
+theirs, so one env per vector env costs no process, pipe or pickling at all.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import multiprocessing.connection
+import signal
+import traceback
+from collections import deque
+from collections.abc import Callable, Sequence
+from multiprocessing.connection import Connection
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+__all__ = ["VecEnvError", "VectorEnv"]
+
+
+class VecEnvError(RuntimeError):
+    """An env raised in a worker; the message carries the worker's traceback."""
+
+
+def _step(env: gym.Env, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+    obs, reward, terminated, truncated, info = env.step(action)
+    if terminated or truncated:  # same-step autoreset, as gymnasium's AutoresetMode.SAME_STEP
+        final_obs, final_info = obs, info
+        obs, reset_info = env.reset()
+        info = {"final_info": final_info, "final_obs": final_obs, **reset_info}
+    return obs, reward, terminated, truncated, info
+
+
+def _call(env: gym.Env, name: str, args: Sequence[Any], kwargs: dict[str, Any]) -> Any:
+    attr = env.get_wrapper_attr(name)
+    return attr(*args, **kwargs) if callable(attr) else attr
+
+
+def _worker(index: int, fn: Callable[[], gym.Env], conn: Connection, parent: Connection) -> None:
+    # Ctrl-C and SIGTERM are the main process's to handle: it stops and then closes us. A worker
+    # whose main process died reads EOF and ends.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    parent.close()
+    env = None
+    try:
+        env = fn()
+        conn.send((True, None))
+        while True:
+            cmd, data = conn.recv()
+            if cmd == "step":
+                conn.send((True, _step(env, data)))
+            elif cmd == "reset":
+                conn.send((True, env.reset(**data)))
+            elif cmd == "call":
+                conn.send((True, _call(env, *data)))
+            elif cmd == "close":
+                conn.send((True, None))
+                break
+            else:
+                raise ValueError(f"unknown command {cmd!r}")
+    except (EOFError, BrokenPipeError, KeyboardInterrupt):
+        pass  # the main process went away
+    except Exception as exc:
+        with contextlib.suppress(BrokenPipeError, OSError):
+            conn.send((False, f"env {index}: {exc!r}\n{traceback.format_exc()}"))
+    finally:
+        if env is not None:
+            env.close()
+        conn.close()
+
+
+class VectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` copies of an env: the first ``local`` in this process, the rest in workers."""
+
+    def __init__(
+        self,
+        env_fns: Sequence[Callable[[], gym.Env]],
+        local: int = 1,
+        context: str = "fork",
+    ) -> None:
+        if not env_fns:
+            raise ValueError("VectorEnv needs at least one env")
+        self.num_envs = len(env_fns)
+        self.local = max(0, min(local, self.num_envs))
+        self._envs: list[gym.Env] = [fn() for fn in env_fns[: self.local]]
+        self._pending: set[int] = set()  # envs with a step started by send()
+        self._local_actions: deque[tuple[int, Any]] = deque()
+        self._conns: list[Connection] = []
+        self._procs: list[Any] = []
+        ctx: Any = mp.get_context(context)
+        try:
+            for i, fn in enumerate(env_fns[self.local :], start=self.local):
+                parent, child = ctx.Pipe()
+                proc = ctx.Process(
+                    target=_worker, args=(i, fn, child, parent), name=f"telldrive-env-{i}"
+                )
+                proc.daemon = True
+                proc.start()
+                child.close()
+                self._conns.append(parent)
+                self._procs.append(proc)
+            self._recv_all()  # each worker has built its env
+            if self._envs:
+                self.single_observation_space = self._envs[0].observation_space
+                self.single_action_space = self._envs[0].action_space
+            else:
+                self.single_observation_space, self.single_action_space = self._remote_spaces()
+        except BaseException:
+            self.close()
+            raise
+        self.observation_space = gym.vector.utils.batch_space(
+            self.single_observation_space, self.num_envs
+        )
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self.metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+        self.closed = False
+
+    def _remote_spaces(self) -> tuple[gym.Space, gym.Space]:
+        self._conns[0].send(("call", ("observation_space", (), {})))
+        obs_space = self._recv(0)
+        self._conns[0].send(("call", ("action_space", (), {})))
+        return obs_space, self._recv(0)
+
+    def _recv(self, k: int) -> Any:
+        """The answer of worker k (env ``local + k``); a worker's error is raised here."""
+        try:
+            ok, payload = self._conns[k].recv()
+        except EOFError:
+            raise VecEnvError(f"env {self.local + k}: the worker process died") from None
+        if not ok:
+            raise VecEnvError(payload)
+        return payload
+
+    def _recv_all(self) -> list[Any]:
+        out, error = [], None
+        for k in range(len(self._conns)):
+            try:
+                out.append(self._recv(k))
+            except VecEnvError as exc:  # read every pipe, so none is left out of step
+                error = error or exc
+        if error is not None:
+            raise error
+        return out
+
+    def _broadcast(
+        self, cmd: str, data: Sequence[Any], local: Callable[[gym.Env, Any], Any]
+    ) -> list[Any]:
+        if self._pending:
+            raise RuntimeError(f"envs {sorted(self._pending)} have steps in flight (ready())")
+        for conn, d in zip(self._conns, data[self.local :], strict=True):
+            conn.send((cmd, d))
+        here = [local(env, d) for env, d in zip(self._envs, data[: self.local], strict=True)]
+        return here + self._recv_all()
+
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        if seed is None:
+            seeds: list[int | None] = [None] * self.num_envs
+        elif isinstance(seed, int):
+            seeds = [seed + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"{len(seeds)} seeds for {self.num_envs} envs")
+        kwargs = [{"seed": s, "options": options} for s in seeds]
+        results = self._broadcast("reset", kwargs, lambda env, kw: env.reset(**kw))
+        infos: dict[str, Any] = {}
+        for i, (_, info) in enumerate(results):
+            infos = self._add_info(infos, info, i)
+        return np.stack([obs for obs, _ in results]), infos
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        results = self._broadcast("step", list(actions), _step)
+        infos: dict[str, Any] = {}
+        for i, r in enumerate(results):
+            infos = self._add_info(infos, r[4], i)
+        return (
+            np.stack([r[0] for r in results]),
+            np.array([r[1] for r in results], dtype=np.float64),
+            np.array([r[2] for r in results], dtype=np.bool_),
+            np.array([r[3] for r in results], dtype=np.bool_),
+            infos,
+        )
+
+    # -- one env at a time: each env steps at its own pace, no barrier at every step -------
+
+    def send(self, env: int, action: Any) -> None:
+        """Start a step of env ``env``; ``ready()`` returns its result. A local env steps in
+        the ``ready()`` call that returns it."""
+        if env in self._pending:
+            raise RuntimeError(f"env {env} already has a step in flight")
+        self._pending.add(env)
+        if env < self.local:
+            self._local_actions.append((env, action))
+        else:
+            self._conns[env - self.local].send(("step", action))
+
+    def ready(self) -> list[tuple[int, tuple[Any, Any, bool, bool, dict[str, Any]]]]:
+        """The results of at least one step started with ``send``, as ``(env, (obs, reward,
+        terminated, truncated, info))`` with that env's own info (same-step autoreset, as
+        ``step``). Steps one local env if one is waiting, else blocks until a worker answers."""
+        if not self._pending:
+            raise RuntimeError("no step in flight")
+        out = []
+        if self._local_actions:
+            env, action = self._local_actions.popleft()
+            out.append((env, _step(self._envs[env], action)))
+        remote = [self._conns[e - self.local] for e in self._pending if e >= self.local]
+        if remote:
+            timeout = 0.0 if out else None
+            for conn in mp.connection.wait(remote, timeout):
+                k = self._conns.index(conn)  # type: ignore[arg-type]
+                out.append((self.local + k, self._recv(k)))
+        for env, _ in out:
+            self._pending.discard(env)
+        return out
+
+    @property
+    def in_flight(self) -> int:
+        """How many steps started with ``send`` have not come back from ``ready`` yet."""
+        return len(self._pending)
+
+    def drain(self) -> None:
+        """Forget the steps in flight: a local env's is not taken, a worker's is awaited."""
+        self._local_actions.clear()
+        self._pending = {e for e in self._pending if e >= self.local}
+        while self._pending:
+            self.ready()
+
+    def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
+        data = [(name, args, kwargs)] * self.num_envs
+        return tuple(self._broadcast("call", data, lambda env, d: _call(env, *d)))
+
+    def close(self, **kwargs: Any) -> None:
+        if getattr(self, "closed", False):
+            return
+        self.closed = True
+        for conn in self._conns:
+            with contextlib.suppress(BrokenPipeError, OSError):
+                conn.send(("close", None))
+        for conn in self._conns:
+            try:
+                if conn.poll(5):
+                    conn.recv()
+            except (EOFError, OSError):
+                pass
+            conn.close()
+        for proc in self._procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(timeout=1)
+        for env in self._envs:
+            env.close()
+        self._envs, self._conns, self._procs = [], [], []

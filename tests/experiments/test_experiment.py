@@ -1,0 +1,326 @@
+"""`telldrive experiment`: config errors name the field; a tiny real grid runs end to end,
+skips its finished cells when run again, and resumes interrupted cells from their checkpoints."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from telldrive.cli import app
+from telldrive.experiments import ExperimentConfigError, cells, parse_config
+from telldrive.experiments.methods import Stop, run_ours, run_teacher
+from telldrive.experiments.teachers import preflight
+
+BASE: dict[str, Any] = {
+    "name": "t",
+    "methods": ["v-ppo", "a2c", "teacher-only"],
+    "scenarios": ["intersection"],
+    "seeds": [0],
+    "steps": 100,
+}
+LLM = {"backend": "openai", "model": "m"}
+#: Short episodes: the grid tests spend their time in env steps.
+FAST_ENV = {"duration": 6}
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"methods": ["ppo"]}, "methods[0]"),
+        ({"scenarios": ["roundabout"]}, "scenarios[0]"),
+        ({"stepz": 1}, "stepz"),
+        ({"steps": 0}, "steps"),
+        ({"seeds": []}, "seeds"),
+        ({"seeds": [1, 1]}, "seeds"),
+        ({"eval": {"episodes": 0}}, "eval.episodes"),
+        ({"eval": {"episdes": 3}}, "eval.episdes"),
+        ({"num_envs": 0}, "num_envs"),
+        ({"name": "../x"}, "name"),
+        ({"overrides": {"a2c": {"lr": 1e-3}}}, "overrides.a2c.lr"),
+        ({"overrides": {"dqnn": {}}}, "overrides.dqnn"),
+        ({"overrides": {"v-ppo": {"steps": 5}}}, "overrides.v-ppo.steps"),
+        ({"overrides": {"v-ppo": {"bogus": 0}}}, "overrides.v-ppo.bogus"),
+        ({"overrides": {"v-ppo": {"batch_size": 0}}}, "overrides.v-ppo.batch_size"),
+        # budgets no method can train on: one rollout, or DQN's warm-up, exceeds the steps
+        ({"methods": ["recurrent-ppo"]}, "overrides.recurrent-ppo.n_steps"),
+        ({"methods": ["dqn"]}, "overrides.dqn.learning_starts"),
+        ({"overrides": {"a2c": {"n_steps": 101}}}, "overrides.a2c.n_steps"),
+        ({"env_config": {"durationn": 3}}, "env_config.durationn"),
+        ({"scenario_env_config": {"merge": {"duration": 3}}}, "scenario_env_config.merge"),
+        ({"teacher": {"backend": "gpt"}}, "teacher.backend"),
+        ({"teacher": {"backend": "openai", "model": "m"}}, "teacher.base_url"),
+        ({"teacher": {**LLM, "base_url": "ftp://x"}}, "teacher.base_url"),
+    ],
+)
+def test_config_errors_name_the_field(change: dict[str, Any], field: str) -> None:
+    with pytest.raises(ExperimentConfigError) as info:
+        parse_config({**BASE, **change})
+    assert info.value.field == field
+    assert str(info.value).startswith(f"{field}: ")
+
+
+def test_valid_config_and_grid() -> None:
+    cfg = parse_config({**BASE, "seeds": [0, 1], "overrides": {"a2c": {"n_steps": 10}}})
+    grid = cells(cfg)
+    # the rule teacher is deterministic: one teacher-only cell, not one per seed
+    assert [c.key for c in grid] == [
+        "intersection/v-ppo/seed0",
+        "intersection/v-ppo/seed1",
+        "intersection/a2c/seed0",
+        "intersection/a2c/seed1",
+        "intersection/teacher-only/seed0",
+    ]
+    assert grid[2].spec["params"]["n_steps"] == 10
+    assert grid[2].spec["params"]["net_arch"] == [128, 128]
+    assert grid[0].spec["train_config"]["hidden"] == 128
+
+
+def _write(path: Path, data: dict[str, Any]) -> Path:
+    """The YAML without a name: it defaults to the file's stem."""
+    path.write_text(yaml.safe_dump({k: v for k, v in data.items() if k != "name"}))
+    return path
+
+
+def _closed_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"eval": {"episodes": 0}}, "eval.episodes"),
+        ({"methods": ["v-ppo", "sac"]}, "methods[1]"),
+        (
+            {"teacher": {**LLM, "base_url": "http://127.0.0.1:{port}/v1"}},
+            "teacher.base_url",
+        ),
+        (
+            {
+                "teacher": {
+                    "backend": "openai",
+                    "base_url": "http://127.0.0.1:{port}/v1",
+                    "model": "m",
+                    "api_key_env": "TELLDRIVE_TEST_NO_SUCH_KEY",
+                }
+            },
+            "teacher.api_key_env",
+        ),
+    ],
+)
+def test_cli_rejects_before_running(change: dict[str, Any], field: str, tmp_path: Path) -> None:
+    text = json.dumps(change).replace("{port}", str(_closed_port()))
+    config = _write(tmp_path / "bad.yaml", {**BASE, **json.loads(text)})
+    result = CliRunner().invoke(app, ["experiment", str(config), "--out", str(tmp_path / "r")])
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and f": {field}: " in lines[0], result.stderr
+    assert not (tmp_path / "r").exists()  # nothing ran
+
+
+# -- the LLM teacher, against a fake OpenAI-compatible server -----------------------------------
+
+
+class _FakeLLM(BaseHTTPRequestHandler):
+    chats = 0
+
+    def log_message(self, *args: Any) -> None:
+        pass
+
+    def _send(self, body: dict[str, Any]) -> None:
+        data = json.dumps(body).encode()
+        self.send_response(200)
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(data)))
+        self.end_headers()
+        self.wfile.write(data)
+
+    def do_GET(self) -> None:
+        self._send({"object": "list", "data": [{"id": "fake"}]})
+
+    def do_POST(self) -> None:
+        self.rfile.read(int(self.headers["Content-Length"]))
+        type(self).chats += 1
+        reply = "Collision severity is low; keeping the speed is safe.\nDecision: slow_down"
+        self._send({"choices": [{"message": {"role": "assistant", "content": reply}}]})
+
+
+@pytest.fixture()
+def fake_llm() -> Any:
+    server = ThreadingHTTPServer(("127.0.0.1", 0), _FakeLLM)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    _FakeLLM.chats = 0
+    yield f"http://127.0.0.1:{server.server_address[1]}/v1"
+    server.shutdown()
+
+
+def test_llm_teacher_acts_alone_and_guides_la_ppo(fake_llm: str, tmp_path: Path) -> None:
+    cfg = parse_config(
+        {
+            **BASE,
+            "methods": ["la-ppo", "teacher-only"],
+            "seeds": [0, 1],
+            "steps": 12,
+            "eval": {"episodes": 1, "curve_episodes": 1, "every": 12},
+            "env_config": {"duration": 4},
+            "teacher": {"backend": "openai", "base_url": fake_llm, "model": "fake"},
+            "overrides": {"la-ppo": {"rollout_steps": 12, "batch_size": 12, "epochs": 1}},
+        }
+    )
+    preflight(cfg.teacher)
+    grid = cells(cfg)
+    # an LLM may answer differently each time: one teacher-only cell per seed
+    assert [c.key for c in grid][-2:] == [
+        "intersection/teacher-only/seed0",
+        "intersection/teacher-only/seed1",
+    ]
+    alone = run_teacher(tmp_path / "t", grid[-1].spec, lambda s, p: None, Stop())
+    assert alone["teacher"] == "fake" and alone["final"]["episodes"] == 1
+    assert alone["teacher_stats"]["sources"].get("llm", 0) > 0
+    asked = _FakeLLM.chats
+    assert asked >= alone["teacher_stats"]["sources"]["llm"]
+    (tmp_path / "s").mkdir()
+    guided = run_ours(tmp_path / "s", grid[0].spec, lambda s, p: None, Stop())
+    assert guided["steps"] == 12 and guided["teacher"] == "fake"
+    assert guided["teacher_stats"]["sources"].get("llm", 0) > 0
+    assert _FakeLLM.chats > asked
+
+
+# -- a tiny real grid through the CLI --------------------------------------------------------------
+
+
+def _events(cell: Path) -> list[dict[str, Any]]:
+    return [json.loads(x) for x in (cell / "events.jsonl").read_text().splitlines()]
+
+
+@pytest.mark.slow
+def test_grid_end_to_end_then_skips_finished_cells(tmp_path: Path) -> None:
+    config = _write(
+        tmp_path / "tiny.yaml",
+        {
+            **BASE,
+            "methods": ["a2c", "teacher-only"],
+            "seeds": [0, 1],
+            "steps": 60,
+            "eval": {"episodes": 2, "every": 30, "curve_episodes": 1},
+            "env_config": FAST_ENV,
+            "overrides": {"a2c": {"n_steps": 5}},
+        },
+    )
+    out = tmp_path / "results"
+    args = ["experiment", str(config), "--out", str(out), "--jobs", "2", "--no-progress"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    exp = out / "tiny"
+    for name in ("table.md", "table.csv", "curves-intersection.png", "teacher-vs-student.png"):
+        assert (exp / name).stat().st_size > 0, name
+    table = (exp / "table.md").read_text()
+    assert "| intersection | A2C | 2 |" in table and "| Teacher only (rule) | 1 |" in table
+    assert "Success Rate (%)" in table and "ΔTTCP (s)" in table
+    rows = list(csv.DictReader((exp / "table.csv").open()))
+    assert [(r["method"], r["seeds"]) for r in rows] == [("a2c", "2"), ("teacher-only", "1")]
+    assert float(rows[0]["decision_ms_mean"]) > 0
+    record = json.loads((exp / "experiment.json").read_text())
+    assert record["config"]["steps"] == 60 and "a2c" in record["config_text"]
+    for key in ("python", "torch", "highway-env", "stable-baselines3", "sb3-contrib"):
+        assert record["versions"][key], key
+    assert "git_commit" in record["versions"]
+    assert set(record["cells"].values()) == {"finished"}
+    cell = exp / "cells" / "intersection" / "a2c" / "seed1"
+    res = json.loads((cell / "result.json").read_text())
+    assert res["steps"] == 60 and [p["step"] for p in res["curve"]] == [30, 60]
+    assert res["final"]["episodes"] == 2 and res["versions"]["sb3-contrib"] == "2.9.2"
+    mtimes = {p: p.stat().st_mtime_ns for p in exp.glob("cells/*/*/*/result.json")}
+    assert len(mtimes) == 3
+
+    again = CliRunner().invoke(app, args)
+    assert again.exit_code == 0, again.output
+    assert "3 finished earlier (skipped), 0 to run" in again.stderr
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
+    for p in mtimes:  # no worker started again
+        assert [e["event"] for e in _events(p.parent)] == ["start", "done"]
+
+    # the same name with another budget would mix numbers: refused, nothing runs
+    _write(config, {**yaml.safe_load(config.read_text()), "steps": 80})
+    changed = CliRunner().invoke(app, args)
+    assert changed.exit_code == 2
+    assert "was run with another config (steps: 60 -> 80)" in changed.stderr
+
+
+@pytest.mark.slow
+def test_interrupted_cells_resume_from_their_checkpoints(tmp_path: Path) -> None:
+    config = _write(
+        tmp_path / "stop.yaml",
+        {
+            **BASE,
+            "methods": ["v-ppo", "a2c"],
+            "steps": 160,
+            "eval": {"episodes": 1, "every": 20, "curve_episodes": 1},
+            "env_config": FAST_ENV,
+            "overrides": {
+                "v-ppo": {"rollout_steps": 20, "batch_size": 20, "epochs": 1},
+                "a2c": {"n_steps": 5},
+            },
+        },
+    )
+    out = tmp_path / "results"
+    cmd = ["experiment", str(config), "--out", str(out), "--jobs", "2", "--no-progress"]
+    cell = {m: out / "stop" / "cells" / "intersection" / m / "seed0" for m in ("v-ppo", "a2c")}
+    checkpoints = [
+        cell["v-ppo"] / "run" / "checkpoints" / "last" / "meta.json",
+        cell["a2c"] / "sb3" / "LATEST",
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "telldrive.cli", *cmd],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        # Each worker is stopped (as Ctrl-C or a SIGTERM to the grid would) right after its
+        # first checkpoint, long before its budget: the grid then ends with the cells unfinished.
+        pending = dict(zip(cell.values(), checkpoints, strict=True))
+        deadline = time.monotonic() + 120
+        while pending:
+            assert proc.poll() is None and time.monotonic() < deadline, "no checkpoints"
+            for c, ckpt in list(pending.items()):
+                if ckpt.exists():
+                    os.kill(_events(c)[0]["pid"], signal.SIGTERM)
+                    del pending[c]
+            time.sleep(0.1)
+        output = proc.communicate(timeout=90)[0].decode()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, output
+    assert "interrupted intersection/v-ppo/seed0" in output
+    for c in cell.values():
+        assert not (c / "result.json").exists()
+        assert [e["event"] for e in _events(c)] == ["start", "interrupted"]
+
+    result = CliRunner().invoke(app, cmd)
+    assert result.exit_code == 0, result.output
+    for method, c in cell.items():
+        res = json.loads((c / "result.json").read_text())
+        assert res["steps"] == 160
+        assert res["resumed_from"] and res["resumed_from"] > 0, method
+        steps = [p["step"] for p in res["curve"]]
+        assert steps == sorted(set(steps)) and steps[-1] == 160, (method, steps)
+        assert [e["event"] for e in _events(c)] == ["start", "interrupted", "start", "done"]
+    assert "resumed at step" in result.stderr
