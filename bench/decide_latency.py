@@ -314,7 +314,7 @@ def main() -> None:
         "are medians of the per-round ratios):",
         "",
         "| connections | server | p50 / p99 [us] | req/s | server time p50 / p99 [us] | "
-        "p50 / floor | p50 / floor+parse | req/s floor / server |",
+        "p50 / floor (rounds: min-max) | p50 / floor+parse | req/s floor / server |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for connections in (1, 16):
@@ -328,7 +328,7 @@ def main() -> None:
                 if "server_p50_us" in runs[0]
                 else "-"
             )
-            ratio = median([r["p50_us"] / f["p50_us"] for r, f in zip(runs, floor, strict=True)])
+            ratios = [r["p50_us"] / f["p50_us"] for r, f in zip(runs, floor, strict=True)]
             ratio_parse = median(
                 [r["p50_us"] / f["p50_us"] for r, f in zip(runs, parse_floor, strict=True)]
             )
@@ -336,8 +336,8 @@ def main() -> None:
             lines.append(
                 f"| {connections} | {kind} | {median([r['p50_us'] for r in runs]):.0f} / "
                 f"{median([r['p99_us'] for r in runs]):.0f} | "
-                f"{median([r['rps'] for r in runs]):,.0f} | {server} | {ratio:.2f}x | "
-                f"{ratio_parse:.2f}x | {rps_ratio:.2f}x |"
+                f"{median([r['rps'] for r in runs]):,.0f} | {server} | {median(ratios):.2f}x "
+                f"({min(ratios):.2f}-{max(ratios):.2f}) | {ratio_parse:.2f}x | {rps_ratio:.2f}x |"
             )
     table = "\n".join(lines)
     print(table)

@@ -146,6 +146,7 @@ def main() -> None:
         ray.init(address=args.ray_address, logging_level="WARNING", log_to_driver=False)
     else:
         ray.init(
+            address="local",  # a fresh instance with W CPUs
             num_cpus=max(counts),
             include_dashboard=False,
             logging_level="WARNING",

@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import functools
+import multiprocessing
 import os
 import platform
 import resource
@@ -45,6 +46,19 @@ def _cpu_s() -> tuple[float, float]:
     me = resource.getrusage(resource.RUSAGE_SELF)
     kids = resource.getrusage(resource.RUSAGE_CHILDREN)
     return me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime
+
+
+def _workers_cpu_s() -> float:
+    """CPU seconds so far of this process's live multiprocessing children (the env workers)."""
+    tick, total = os.sysconf("SC_CLK_TCK"), 0.0
+    for proc in multiprocessing.active_children():
+        try:
+            with open(f"/proc/{proc.pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+    return total
 
 
 def _row(steps: int, wall: float, learn: float, cpu0: tuple[float, float]) -> Row:
@@ -146,15 +160,17 @@ def run_ours(
             trainer._maybe_evaluate = lambda: None  # type: ignore[method-assign]
             iteration = trainer._iteration
 
-            def timed(envs: Any) -> Any:
+            def timed(rollouts: Any) -> dict[str, Any] | None:
                 st = trainer.state
                 guided = algo == "la-ppo" and st.global_step < cfg.teacher_steps
                 step0, learn0, s0 = st.global_step, st.learn_s, time.perf_counter()
-                record = iteration(envs)
+                cpu0 = time.process_time() + _workers_cpu_s()
+                record = iteration(rollouts)
                 iterations.append(
                     {
                         "steps": st.global_step - step0,
                         "s": time.perf_counter() - s0,
+                        "cpu_s": time.process_time() + _workers_cpu_s() - cpu0,
                         "learn_s": st.learn_s - learn0,
                         "guided": guided,
                     }
@@ -184,14 +200,19 @@ def phases(iterations: list[dict[str, Any]], wall_s: float, fraction: float) -> 
             continue
         steps = sum(i["steps"] for i in its)
         s = sum(i["s"] for i in its) + extra_per_step * steps
-        out[name] = {"sps": steps / s, "learn_share": sum(i["learn_s"] for i in its) / s}
+        out[name] = {
+            "sps": steps / s,
+            "learn_share": sum(i["learn_s"] for i in its) / s,
+            "cpu_ms": 1e3 * sum(i["cpu_s"] for i in its) / steps,  # within iterations
+        }
     if "guided" in out and "unguided" in out:
         g, u = out["guided"], out["unguided"]
         per_step = fraction / g["sps"] + (1 - fraction) / u["sps"]
         learn = (
             fraction * g["learn_share"] / g["sps"] + (1 - fraction) * u["learn_share"] / u["sps"]
         )
-        out["weighted"] = {"sps": 1 / per_step, "learn_share": learn / per_step}
+        cpu = fraction * g["cpu_ms"] + (1 - fraction) * u["cpu_ms"]
+        out["weighted"] = {"sps": 1 / per_step, "learn_share": learn / per_step, "cpu_ms": cpu}
     return out
 
 
@@ -224,6 +245,7 @@ def main() -> None:
     fraction = TrainConfig(scenario=a.scenario).teacher_fraction
     runs: dict[str, list[Row]] = {"sb3": [], "v": [], "la": [], "g": [], "u": [], "w": []}
     ratios: dict[str, list[float]] = {k: [] for k in ("v", "la", "g", "u", "w")}
+    cpu_ratios: dict[str, list[float]] = {k: [] for k in ratios}
     loads: list[float] = []
     order = ["sb3", "v", "la"]
     for r in range(a.rounds):
@@ -247,6 +269,7 @@ def main() -> None:
             runs[k].append(row)
             if k != "sb3":
                 ratios[k].append(row["sps"] / this["sb3"]["sps"])
+                cpu_ratios[k].append(row["cpu_ms"] / this["sb3"]["cpu_ms"])
     names = {
         "sb3": "sb3-ppo",
         "v": "v-ppo (ours)",
@@ -257,25 +280,34 @@ def main() -> None:
     }
     lines = [
         "| trainer | steps/s | ratio to SB3 | learning share of wall time "
-        "| CPU ms/step (main + workers) | wall s |",
-        "|---|---|---|---|---|---|",
+        "| CPU ms/step (main + workers) | CPU/step vs SB3 | wall s |",
+        "|---|---|---|---|---|---|---|",
     ]
     for k, name in names.items():
         if not runs[k]:
             continue
         m = median_rows(runs[k])
         ratio = 1.0 if k == "sb3" else statistics.median(ratios[k])
+        cpu_ratio = 1.0 if k == "sb3" else statistics.median(cpu_ratios[k])
         lines.append(
             f"| {name} | {m['sps']:.1f} | {ratio:.2f}x | {fmt(m['learn_share'], '.1%')} "
-            f"| {fmt(m.get('cpu_ms'), '.1f')} | {fmt(m.get('wall_s'), '.0f')} |"
+            f"| {fmt(m['cpu_ms'], '.1f')} | {cpu_ratio:.2f}x | {fmt(m.get('wall_s'), '.0f')} |"
         )
+    shown = ("sb3", "v", "g", "u", "w")
     per_round = [
-        "| round | sb3-ppo | v-ppo | la-ppo guided | la-ppo unguided | la-ppo 10% guided |",
-        "|---|---|---|---|---|---|",
+        "| round | 1-min load | "
+        + " | ".join(names[k].strip("*").removesuffix(" (ours)") for k in shown)
+        + " |",
+        "|---" * (len(shown) + 2) + "|",
     ]
     for r in range(a.rounds):
-        cells = [fmt(runs[k][r]["sps"] if r < len(runs[k]) else None, ".1f") for k in runs]
-        per_round.append(f"| {r + 1} | {cells[0]} | {cells[1]} | " + " | ".join(cells[3:]) + " |")
+        cells = [
+            f"{runs[k][r]['sps']:.1f} ({runs[k][r]['cpu_ms']:.1f})" if r < len(runs[k]) else "-"
+            for k in shown
+        ]
+        here = loads[4 * r : 4 * r + 4]  # before each of the 3 runs and at the round's end
+        load = f"{min(here):.1f}-{max(here):.1f}"
+        per_round.append(f"| {r + 1} | {load} | " + " | ".join(cells) + " |")
     table, rounds_table = "\n".join(lines), "\n".join(per_round)
     print(table)
     cmd = " ".join(["python", *sys.argv])
@@ -304,7 +336,7 @@ run, {fraction:.0%} of its steps guided, gets from them.
 
 {table}
 
-Steps/s per round:
+Steps/s (CPU ms/step) per round:
 
 {rounds_table}
 """

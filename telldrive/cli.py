@@ -248,6 +248,12 @@ def train_cmd(
         show_envvar=False,
         help="bearer token for /reflect (default: $TELLDRIVE_REFLECT_TOKEN, $TELLDRIVE_API_TOKEN)",
     ),
+    settings: list[str] = typer.Option(
+        [],
+        "--set",
+        help="any training setting as KEY=VALUE (repeatable; JSON values), e.g. "
+        "--set sigma_end=0.5 --set lagrange_lr=0.02; keys: the fields of TrainConfig",
+    ),
     backend: str = typer.Option(
         "local",
         "--backend",
@@ -309,6 +315,7 @@ def train_cmd(
                 eval_episodes=eval_episodes,
                 guide_prob=guide_prob,
                 reflect_url=reflect_url,
+                **_train_settings(settings),
             )
         except ConfigError as exc:
             fail(f"--env-config: {exc}")
@@ -330,6 +337,50 @@ def train_cmd(
         f"{trainer.cfg.algo} on {trainer.cfg.scenario}: {state.global_step} steps, "
         f"best eval success {max(state.best_success, 0):.0%}, run in {trainer.out}"
     )
+
+
+#: TrainConfig fields that ``telldrive train`` sets from options of their own.
+_OWN_OPTIONS = (
+    "scenario",
+    "algo",
+    "teacher",
+    "teacher_redis_url",
+    "steps",
+    "seed",
+    "num_envs",
+    "env_config",
+    "rollout_steps",
+    "batch_size",
+    "epochs",
+    "eval_every",
+    "eval_episodes",
+    "guide_prob",
+    "reflect_url",
+)
+
+
+def _train_settings(items: list[str]) -> dict[str, Any]:
+    """``--set KEY=VALUE`` pairs: VALUE is JSON (numbers, true/false, null), else a string."""
+    from telldrive.rl import TrainConfig
+
+    fields = TrainConfig.model_fields
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key:
+            fail(f"--set: expected KEY=VALUE, got {item!r}")
+        if key not in fields:
+            fail(
+                f"--set: unknown setting {key!r}; see `telldrive train --help` and docs/training.md"
+            )
+        if key in _OWN_OPTIONS:
+            fail(f"--set: {key!r} has an option of its own (see `telldrive train --help`)")
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key] = raw
+    return out
 
 
 def _set_backend(

@@ -1,14 +1,16 @@
 """Inference engines for the student policy, tuned for a network of a few 128-wide layers.
 
 For one observation the framework costs more than the arithmetic, and inside a server (between
-the HTTP parser, the event loop and the client on the same cores) every numpy call costs several
-times what it costs in a tight loop: caches and branch predictors are cold. Eager PyTorch spent
-about 40 us (v-ppo) to 185 us (la-ppo) in a tight loop here, mostly in dispatch; TorchScript
-31 / 86 us. So the default engine compiles ``StudentPolicy`` into as few numpy products as the
-maths allows, on buffers allocated once per model (bench/decide_latency.py):
+the HTTP parser, the event loop and the client on the same cores) every numpy call costs two to
+four times what it costs in a tight loop: caches and branch predictors are cold. Eager PyTorch
+spends tens (v-ppo) to hundreds (la-ppo) of microseconds, mostly in dispatch, TorchScript about
+half that. So the default engine compiles ``StudentPolicy`` into as few numpy calls as the maths
+allows, on buffers allocated once per model (bench/decide_latency.py):
 
 - biases ride in the products: the input buffer ends with a constant 1 and each weight matrix
-  with its bias row, so a layer is one ``matmul`` and one ``tanh``;
+  with its bias row, so a layer is one ``dot`` (two for la-ppo's second layer, one per encoder:
+  half the weights of one block-diagonal product, which measured slower in the server) and one
+  ``tanh``;
 - the first layer has one extra output column of zero weights: 0 for a finite observation, NaN
   when an entry is infinite (a number past float32), and the next layer's zero weights on it
   spread that NaN to every output. A non-finite input therefore shows as non-finite outputs, which
@@ -19,12 +21,12 @@ maths allows, on buffers allocated once per model (bench/decide_latency.py):
   the values, the output projection and both heads into [H, A + 1]: after the two encoders, one
   product of the two tokens with [A | C | W_head] gives h_S A_h, every token's C_h projection and
   h_S W_head; one more gives the scores, and the rest is a few dozen scalars, done in Python.
+  The folded matrices are computed in float64, stored in float32.
 
 ``values()`` is the served call (Python floats out); ``one()`` wraps it in arrays. Batches
 (``batch``) run the layers as written, on their own arrays. An engine is not thread-safe: the
 service calls it from its event loop only (a reload builds and checks a *new* engine in a worker
-thread).
-"""
+thread)."""
 
 from __future__ import annotations
 
@@ -141,12 +143,11 @@ class _Program:
         wo = _f64(sd, "attention.w_o.weight").T  # [heads * d, H]
         a = [wq[:, h, :] @ wk[:, h, :].T / math.sqrt(d) for h in range(heads)]
         c = [wv[:, h, :] @ wo[h * d : (h + 1) * d, :] @ head_w for h in range(heads)]
-        # h_S @ [A_1 .. A_heads] = [u_1 .. u_heads]; tokens @ [C_1 .. C_heads | W_head]: row 0
-        # (h_S) gives h_S C_h and h_S W_head, row 1 (h_T) gives h_T C_h (and unused columns)
-        wu = _stack(np.hstack(a))
-        u = np.zeros((1, heads * hid), dtype=np.float32)
-        wy = _stack(np.hstack([*c, head_w]))
-        y = np.zeros((2, wy.shape[1]), dtype=np.float32)
+        # tokens @ [A_1 .. A_heads | C_1 .. C_heads | W_head]: row 0 (h_S) gives u_h = h_S A_h,
+        # h_S C_h and h_S W_head; row 1 (h_T) gives h_T C_h (and unused columns).
+        wz = _stack(np.hstack([*a, *c, head_w]))
+        z = np.zeros((2, wz.shape[1]), dtype=np.float32)
+        u_t = z[0, : heads * hid].reshape(heads, hid).T  # [H, heads]
         scores = np.zeros((2, heads), dtype=np.float32)  # [token, head]
         self.steps = self._bind(
             (xa, w1, h1),
@@ -154,12 +155,11 @@ class _Program:
             (h1a[:, hid + 1 :], w2_s, hst[:, :hid]),
             (h1a[:, : hid + 1], w2_t, hst[:, hid:]),
             hst,
-            (hst[:, :hid], wu, u),
-            (tokens, wy, y),
-            (tokens, u.reshape(heads, hid).T, scores),
+            (tokens, wz, z),
+            (tokens, u_t, scores),
         )
         self.scores = scores.tolist
-        self.tail = y.tolist  # [2, heads * (A + 1) + A + 1]
+        self.tail = z[:, heads * hid :].tolist  # [2, heads * (A + 1) + A + 1]
         self.heads, self.n_out = heads, n_out
         self.const = (_f64(sd, "attention.w_o.bias") @ head_w + head_b).tolist()
 

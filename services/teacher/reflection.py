@@ -24,6 +24,7 @@ from telldrive.driving.text import describe_scene
 from telldrive.memory_client import MemoryServiceError
 from telldrive.schemas import (
     ActionName,
+    AdviceSource,
     Correction,
     LessonCreate,
     LessonKind,
@@ -77,7 +78,12 @@ def rule_reflection(engine: TeacherEngine, request: ReflectRequest, seg: Segment
     tau = scene.tau_min
     critical = [v for v in scene.vehicles if v.conflict is not None and v.conflict.ttcp is not None]
     critical.sort(key=lambda v: v.conflict.ttcp if v.conflict and v.conflict.ttcp else 0.0)
-    who = f"vehicle {critical[0].id} ({critical[0].conflict.kind})" if critical else "traffic"
+    first = critical[0] if critical else None
+    who = (
+        f"vehicle {first.id} ({first.conflict.kind})"
+        if first is not None and first.conflict is not None
+        else "traffic"
+    )
     crashed = request.infractions[seg.peak]
     what = "ended in an infraction" if crashed else "came close to a conflict"
     if tau is not None:
@@ -149,10 +155,10 @@ async def reflect(engine: TeacherEngine, request: ReflectRequest) -> ReflectResp
     delta = request.delta or s.delta
     values = omegas(request, beta)
     seg = flagged_segment(values, delta, s.reflect_window)
-    base = {"omega": values, "max_omega": max(values), "delta": delta}
+    max_omega = max(values)
     if seg is None:
         engine.metrics.reflections.labels(outcome="clean").inc()
-        return ReflectResponse(flagged=False, **base)
+        return ReflectResponse(flagged=False, omega=values, max_omega=max_omega, delta=delta)
     if engine.memory is None:
         raise ReflectionUnavailable("no memory service configured (TELLDRIVE_TEACHER_MEMORY_URL)")
     engine.metrics.reflections.labels(outcome="flagged").inc()
@@ -202,13 +208,15 @@ async def reflect(engine: TeacherEngine, request: ReflectRequest) -> ReflectResp
         lessons=lessons,
         memory_ids=[r.id for r in written.results] if written else [],
         prompt_version=engine.prompt_version,
-        **base,
+        omega=values,
+        max_omega=max_omega,
+        delta=delta,
     )
 
 
 async def _reflection(
     engine: TeacherEngine, request: ReflectRequest, seg: Segment, values: list[float]
-) -> tuple[Reflection, str, str | None]:
+) -> tuple[Reflection, AdviceSource, str | None]:
     if engine.llm is None:
         return rule_reflection(engine, request, seg), "rule", None
     t = engine.templates

@@ -25,7 +25,9 @@ class TrainConfig(BaseModel):
     )
     steps: int = Field(default=100_000, ge=1, description="total env steps (paper: >= 1e5)")
     seed: int = Field(default=0, description="seeds torch, numpy, envs")
-    num_envs: int = Field(default=2, ge=1, le=64, description="parallel envs (AsyncVectorEnv)")
+    num_envs: int = Field(
+        default=2, ge=1, le=64, description="parallel envs (telldrive.rl.vecenv.VectorEnv)"
+    )
     env_config: dict[str, Any] = Field(default_factory=dict, description="env overrides")
     # PPO (paper, Implementation Details)
     learning_rate: float = Field(default=5e-4, gt=0, description="Adam step size")

@@ -4,8 +4,9 @@ Each iteration resets every env with a seed derived from (run seed, iteration, e
 env's actions from its own generator seeded the same way, and reseeds torch and numpy likewise,
 so a run resumed from its last checkpoint gives the same numbers as one that was never
 interrupted. The rollout itself is ``telldrive.rl.rollout.collect_rollout``, which the local
-backend runs here and the ray backend on Ray actors (telldrive.rl.ray_backend). A rollout's last step is bootstrapped with V(s_T), so the
-reset at the iteration boundary is a time-limit truncation, not a termination.
+backend runs here and the ray backend on Ray actors (telldrive.rl.ray_backend). A rollout's
+last step is bootstrapped with V(s_T), so the reset at the iteration boundary is a time-limit
+truncation, not a termination.
 """
 
 from __future__ import annotations

@@ -20,10 +20,8 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
-import multiprocessing.connection
 import signal
 import traceback
-from collections import deque
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
 from typing import Any
@@ -99,9 +97,7 @@ class VectorEnv(gym.vector.VectorEnv):
             raise ValueError("VectorEnv needs at least one env")
         self.num_envs = len(env_fns)
         self.local = max(0, min(local, self.num_envs))
-        self._envs: list[gym.Env] = [fn() for fn in env_fns[: self.local]]
-        self._pending: set[int] = set()  # envs with a step started by send()
-        self._local_actions: deque[tuple[int, Any]] = deque()
+        self._envs: list[gym.Env] = []
         self._conns: list[Connection] = []
         self._procs: list[Any] = []
         ctx: Any = mp.get_context(context)
@@ -116,6 +112,8 @@ class VectorEnv(gym.vector.VectorEnv):
                 child.close()
                 self._conns.append(parent)
                 self._procs.append(proc)
+            # After the forks, so that no worker carries a copy of the local envs.
+            self._envs = [fn() for fn in env_fns[: self.local]]
             self._recv_all()  # each worker has built its env
             if self._envs:
                 self.single_observation_space = self._envs[0].observation_space
@@ -162,8 +160,6 @@ class VectorEnv(gym.vector.VectorEnv):
     def _broadcast(
         self, cmd: str, data: Sequence[Any], local: Callable[[gym.Env, Any], Any]
     ) -> list[Any]:
-        if self._pending:
-            raise RuntimeError(f"envs {sorted(self._pending)} have steps in flight (ready())")
         for conn, d in zip(self._conns, data[self.local :], strict=True):
             conn.send((cmd, d))
         here = [local(env, d) for env, d in zip(self._envs, data[: self.local], strict=True)]
@@ -204,51 +200,6 @@ class VectorEnv(gym.vector.VectorEnv):
             np.array([r[3] for r in results], dtype=np.bool_),
             infos,
         )
-
-    # -- one env at a time: each env steps at its own pace, no barrier at every step -------
-
-    def send(self, env: int, action: Any) -> None:
-        """Start a step of env ``env``; ``ready()`` returns its result. A local env steps in
-        the ``ready()`` call that returns it."""
-        if env in self._pending:
-            raise RuntimeError(f"env {env} already has a step in flight")
-        self._pending.add(env)
-        if env < self.local:
-            self._local_actions.append((env, action))
-        else:
-            self._conns[env - self.local].send(("step", action))
-
-    def ready(self) -> list[tuple[int, tuple[Any, Any, bool, bool, dict[str, Any]]]]:
-        """The results of at least one step started with ``send``, as ``(env, (obs, reward,
-        terminated, truncated, info))`` with that env's own info (same-step autoreset, as
-        ``step``). Steps one local env if one is waiting, else blocks until a worker answers."""
-        if not self._pending:
-            raise RuntimeError("no step in flight")
-        out = []
-        if self._local_actions:
-            env, action = self._local_actions.popleft()
-            out.append((env, _step(self._envs[env], action)))
-        remote = [self._conns[e - self.local] for e in self._pending if e >= self.local]
-        if remote:
-            timeout = 0.0 if out else None
-            for conn in mp.connection.wait(remote, timeout):
-                k = self._conns.index(conn)  # type: ignore[arg-type]
-                out.append((self.local + k, self._recv(k)))
-        for env, _ in out:
-            self._pending.discard(env)
-        return out
-
-    @property
-    def in_flight(self) -> int:
-        """How many steps started with ``send`` have not come back from ``ready`` yet."""
-        return len(self._pending)
-
-    def drain(self) -> None:
-        """Forget the steps in flight: a local env's is not taken, a worker's is awaited."""
-        self._local_actions.clear()
-        self._pending = {e for e in self._pending if e >= self.local}
-        while self._pending:
-            self.ready()
 
     def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
         data = [(name, args, kwargs)] * self.num_envs

@@ -42,7 +42,14 @@ RAY_ONLY = {"workers_replaced", "ray_overhead_s"}
 
 @pytest.fixture(scope="module", autouse=True)
 def local_ray() -> Any:
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
+    # address="local": a fresh instance, whatever `ray start` left on this machine
+    ray.init(
+        address="local",
+        num_cpus=2,
+        include_dashboard=False,
+        log_to_driver=False,
+        logging_level="WARNING",
+    )
     yield
     ray.shutdown()
 

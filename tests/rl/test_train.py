@@ -112,6 +112,10 @@ def test_checkpoint_for_another_scenario_or_shape_is_refused(tmp_path: Path) -> 
         (["--steps", "0"], "--steps must be >= 1"),
         (["--teacher", "remote"], "--teacher remote needs --redis-url"),
         (["--resume", "/nonexistent-run"], "--resume: no checkpoint"),
+        (["--set", "sigma_endd=1"], "--set: unknown setting 'sigma_endd'"),
+        (["--set", "sigma_end=-1"], "--sigma-end: Input should be greater than 0"),
+        (["--set", "steps=5"], "--set: 'steps' has an option of its own"),
+        (["--set", "novalue"], "--set: expected KEY=VALUE"),
     ],
 )
 def test_train_bad_input(args: list[str], message: str) -> None:
@@ -169,3 +173,18 @@ def test_new_best_checkpoint_is_published_to_the_registry(tmp_path: Path) -> Non
     pointer = current(tmp_path / "registry", "intersection")
     assert pointer is not None and pointer.version == 1
     assert any(r["type"] == "publish" for r in records(tmp_path / "run"))
+
+
+def test_set_reaches_the_run_config(tmp_path: Path) -> None:
+    result = CliRunner().invoke(
+        app,
+        [
+            "train", "--scenario", "intersection", "--algo", "la-ppo", "--steps", "20",
+            "--num-envs", "1", "--rollout-steps", "20", "--batch-size", "10", "--epochs", "1",
+            "--eval-episodes", "1", "--no-progress", "--out", str(tmp_path),
+            "--set", "sigma_end=0.4", "--set", "lagrange_lr=0.02", "--set", "relax_until=0.8",
+        ],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    assert (cfg["sigma_end"], cfg["lagrange_lr"], cfg["relax_until"]) == (0.4, 0.02, 0.8)

@@ -84,34 +84,3 @@ def test_worker_error_is_raised_with_its_env_and_close_still_works() -> None:
         envs.step(np.array([1, 1]))
     envs.close()
     assert envs.closed
-
-
-def test_send_and_ready_step_each_env_on_its_own() -> None:
-    lock = VectorEnv([make, make, make], local=1)
-    each = VectorEnv([make, make, make], local=1)
-    try:
-        lock.reset(seed=[1, 2, 3])
-        each.reset(seed=[1, 2, 3])
-        actions = np.random.default_rng(1).integers(0, 3, size=(6, 3))
-        for act in actions:
-            want = lock.step(act)
-            for e in range(3):
-                each.send(e, act[e])
-            got: dict[int, Any] = {}
-            while each.in_flight:
-                got.update(each.ready())
-            for e in range(3):
-                obs, reward, terminated, truncated, info = got[e]
-                assert np.array_equal(obs, want[0][e]) and reward == want[1][e]
-                assert (terminated, truncated) == (want[2][e], want[3][e])
-                assert info["success"] == want[4]["success"][e]
-        each.send(2, 1)
-        with pytest.raises(RuntimeError, match="in flight"):
-            each.step(np.array([1, 1, 1]))
-        with pytest.raises(RuntimeError, match="already"):
-            each.send(2, 1)
-        each.drain()
-        assert each.in_flight == 0
-    finally:
-        lock.close()
-        each.close()

@@ -43,10 +43,8 @@ def _stack(trainer: Handler | None = None) -> tuple[Handler, dict[str, Any]]:
             return trainer(request)
         if host == "student":
             # traffic arrives between scrapes
-            req, lat = stu.decision("decide", "intersection", "1")
             for _ in range(10):
-                req.inc()
-                lat.observe(0.0002)
+                stu.decisions.record("decide", "intersection", "1", 1, 0.0002)
             stu.version.labels(scenario="intersection").set(1)
         if path == "/healthz":
             return httpx.Response(503 if host == "student" else 200, json={"status": "x"})
@@ -96,9 +94,7 @@ def test_histogram_quantiles_follow_promql() -> None:
 def test_samples_read_real_service_metrics() -> None:
     stu = StudentMetrics()
     for scenario, version in (("intersection", "1"), ("merge", "2")):
-        req, lat = stu.decision("decide", scenario, version)
-        req.inc(3)
-        lat.observe(0.0004)
+        stu.decisions.record("decide", scenario, version, 3, 0.0004)
     s = Samples.parse(generate_latest(stu.registry).decode())
     assert s.by("telldrive_student_decisions_total", "scenario") == {
         "intersection": 3.0,
