@@ -116,7 +116,14 @@ router = APIRouter()
 
 @router.post("/runs", status_code=201, dependencies=AUTH, summary="Start (or queue) a run")
 def create_run(body: RunRequest, request: Request) -> RunView:
-    return _manager(request).submit(body)
+    manager = _manager(request)
+    if body.algo == "la-ppo" and body.teacher == "remote" and not manager.settings.redis_url:
+        raise StarletteHTTPException(
+            422,
+            "teacher: 'remote' asks the teacher service over Redis, and this trainer service has "
+            "no redis_url (set TELLDRIVE_TRAINER_REDIS_URL)",
+        )
+    return manager.submit(body)
 
 
 @router.get("/runs", summary="All runs, oldest first, with their progress")

@@ -71,6 +71,7 @@ def status_of(client: TestClient, run_id: str, wanted: str) -> dict[str, Any]:
         ({"scenario": "intersection", "env_config": {"no_such_key": 1}}, "no_such_key"),
         ({"scenario": "intersection", "bogus": 1}, "bogus"),
         ({"scenario": "intersection", "rollout_steps": 1}, "rollout_steps"),
+        ({"scenario": "intersection", "teacher": "remote"}, "no redis_url"),
     ],
 )
 def test_bad_requests_get_422_with_a_message(
@@ -154,7 +155,9 @@ def test_options_reach_the_worker(tmp_path: Path) -> None:
 def test_remote_teacher_runs_reflect_on_the_teacher_service_with_its_token(
     tmp_path: Path,
 ) -> None:
-    s = settings(tmp_path, teacher_url="http://teacher:8002", api_token=TOKEN)
+    s = settings(
+        tmp_path, teacher_url="http://teacher:8002", api_token=TOKEN, redis_url="redis://x:1/0"
+    )
     auth = {"Authorization": f"Bearer {TOKEN}"}
     with TestClient(create_app(s)) as c:
         remote = c.post(
