@@ -106,7 +106,12 @@ def main() -> int:
         ev = progress["latest_eval"] or {}
         print(
             f"   finished: eval success {ev.get('success_rate')}, return "
-            f"{ev.get('mean_return')}, published version {progress['published_version']}"
+            f"{ev.get('mean_return')}, "
+            + (
+                f"published version {progress['published_version']}"
+                if progress["published_version"] is not None
+                else "not published (the served version scored at least as well)"
+            )
         )
 
         body = {"scenario": "intersection", "observation": observation()}
