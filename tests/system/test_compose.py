@@ -32,12 +32,16 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-@pytest.fixture(scope="module")
-def config() -> dict[str, Any]:
+def compose_config(*args: str) -> dict[str, Any]:
+    """``docker-compose config`` of the project's file (``args``: e.g. a profile), parsed."""
     assert COMPOSE is not None
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("COMPOSE_", "DOCKER_"))}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if not k.startswith(("COMPOSE_", "DOCKER_", "TELLDRIVE_TRAIN", "TELLDRIVE_RAY"))
+    }
     r = subprocess.run(
-        [COMPOSE, "-f", str(ROOT / "docker-compose.yml"), "config"],
+        [COMPOSE, "-f", str(ROOT / "docker-compose.yml"), *args, "config"],
         cwd=ROOT,
         env=env,
         capture_output=True,
@@ -47,6 +51,11 @@ def config() -> dict[str, Any]:
     assert r.returncode == 0, r.stderr
     data: dict[str, Any] = yaml.safe_load(r.stdout)
     return data
+
+
+@pytest.fixture(scope="module")
+def config() -> dict[str, Any]:
+    return compose_config()
 
 
 def test_every_service_runs_the_command_telldrive_up_runs(config: dict[str, Any]) -> None:

@@ -3,41 +3,14 @@ pointed at the head (``docker-compose --profile ray config``; no Docker engine n
 
 from __future__ import annotations
 
-import os
-import shutil
-import subprocess
-from pathlib import Path
-from typing import Any
-
 import pytest
-import yaml
 
-ROOT = Path(__file__).resolve().parents[2]
-COMPOSE = shutil.which("docker-compose") or (
-    "/usr/bin/docker-compose" if Path("/usr/bin/docker-compose").exists() else None
-)
+from tests.system.test_compose import COMPOSE, ROOT, compose_config
 
 pytestmark = pytest.mark.skipif(
     COMPOSE is None,
     reason="docker-compose is not installed (Debian: apt-get install docker-compose)",
 )
-
-
-def compose_config(*args: str) -> dict[str, Any]:
-    assert COMPOSE is not None
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("COMPOSE_", "DOCKER_"))}
-    env = {k: v for k, v in env.items() if not k.startswith(("TELLDRIVE_TRAIN", "TELLDRIVE_RAY"))}
-    r = subprocess.run(
-        [COMPOSE, "-f", str(ROOT / "docker-compose.yml"), *args, "config"],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert r.returncode == 0, r.stderr
-    data: dict[str, Any] = yaml.safe_load(r.stdout)
-    return data
 
 
 def test_ray_profile_has_a_head_and_scalable_workers() -> None:
