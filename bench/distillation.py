@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import json
 import os
 import sys
 import time
@@ -28,12 +29,32 @@ def main() -> None:
     ap.add_argument("--epsilon", type=float, default=0.2)
     ap.add_argument("--epochs", type=int, default=60)
     ap.add_argument("--output", default=None)
+    ap.add_argument("--save", default=None, help="also write the labelled states (npz)")
+    ap.add_argument(
+        "--env-config", default="{}", help="env overrides as JSON, e.g. '{\"ego_state\": true}'"
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     sizes = [int(x) for x in args.train_episodes.split(",")]
     t0 = time.perf_counter()
-    test = distill.collect(args.scenario, args.test_episodes, 100_000)
-    train_all = distill.collect(args.scenario, max(sizes), 0, epsilon=args.epsilon)
+    env_config = json.loads(args.env_config)
+    test = distill.collect(args.scenario, args.test_episodes, 100_000, env_config=env_config)
+    train_all = distill.collect(
+        args.scenario, max(sizes), 0, epsilon=args.epsilon, env_config=env_config
+    )
+    if args.save:
+        distill.save(
+            Path(args.save),
+            train_all,
+            test,
+            {
+                "scenario": args.scenario,
+                "env_config": env_config,
+                "train": {"episodes": max(sizes), "seed": 0, "epsilon": args.epsilon},
+                "test": {"episodes": args.test_episodes, "seed": 100_000, "epsilon": 0.0},
+                "command": " ".join(["python", *sys.argv]),
+            },
+        )
     rows = []
     for n in sizes:
         # Episodes are collected in seed order, so the first states are the first episodes.
@@ -44,7 +65,8 @@ def main() -> None:
             (n, len(part), distill.agreement(policy, part), distill.agreement(policy, test))
         )
         print(rows[-1], flush=True)
-    out = Path(args.output or f"bench/results/distillation-{args.scenario}.md")
+    suffix = "-ego" if env_config.get("ego_state") else ""
+    out = Path(args.output or f"bench/results/distillation-{args.scenario}{suffix}.md")
     cmd = " ".join(["python", *sys.argv])
     lines = [
         f"# Distillation: pi_hat_T vs the rule teacher ({args.scenario})",
@@ -56,6 +78,9 @@ def main() -> None:
         f"Held-out: {len(test)} states from {args.test_episodes} episodes the teacher drives"
         f" (seeds 100000..); always answering the most frequent label agrees on"
         f" {test.majority_share():.1%}.",
+        f"Observation: {test.obs.shape[1]} features"
+        f" ({'Kinematics + ego-state rows' if suffix else 'Kinematics'}); env overrides"
+        f" `{args.env_config}`.",
         f"Train: the teacher drives with {args.epsilon:.0%} random actions; f_T + pi_hat_T"
         f" (MLP 128x128) trained with the distillation loss alone, {args.epochs} epochs.",
         "",

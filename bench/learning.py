@@ -61,6 +61,11 @@ def train(root: Path, scenario: str, algo: str, seed: int, steps: int, args: Any
             "--out",
             str(out),
         ]
+        if args.env_config != "{}":
+            env_file = out.parent / "env-config.json"
+            env_file.parent.mkdir(parents=True, exist_ok=True)
+            env_file.write_text(args.env_config)
+            cmd += ["--env-config", str(env_file)]
     subprocess.run(cmd, check=True)
     return out
 
@@ -95,6 +100,9 @@ def main() -> None:
     ap.add_argument("--report-only", action="store_true", help="report the finished runs only")
     ap.add_argument("--root", default="runs/learning")
     ap.add_argument("--out", default="bench/results")
+    ap.add_argument("--algos", default=",".join(ALGOS))
+    ap.add_argument("--env-config", default="{}", help="env overrides (JSON) for every run")
+    ap.add_argument("--name", default="learning", help="results: <out>/<name>.md, <name>-*.png")
     a = ap.parse_args()
     import matplotlib
 
@@ -104,7 +112,8 @@ def main() -> None:
     root = Path(a.root)
     seeds = [int(s) for s in a.seeds.split(",")]
     # Seed-major order: an interrupted benchmark has every algo for its first seeds.
-    cells = [(s, al, k) for s in a.scenarios.split(",") for k in seeds for al in ALGOS]
+    algos = a.algos.split(",")
+    cells = [(s, al, k) for s in a.scenarios.split(",") for k in seeds for al in algos]
     with ThreadPoolExecutor(a.jobs) as pool:
         list(pool.map(lambda c: train(root, c[0], c[1], c[2], a.steps, a), cells))
     rows = []
@@ -112,12 +121,12 @@ def main() -> None:
         done = [
             k
             for k in seeds
-            if all(finished(run_dir(root, scenario, al, k), a.steps) for al in ALGOS)
+            if all(finished(run_dir(root, scenario, al, k), a.steps) for al in algos)
         ]
         if not done:
             continue
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-        for algo in ALGOS:
+        for algo in algos:
             cs = [curve(run_dir(root, scenario, algo, k)) for k in done]
             steps = cs[0][0][: min(len(c[0]) for c in cs)]
             for ax, idx, label in ((axes[0], 1, "success rate"), (axes[1], 2, "eval return")):
@@ -141,7 +150,7 @@ def main() -> None:
         axes[0].legend()
         fig.suptitle(f"{scenario}: mean and 95% CI over seeds {done}")
         fig.tight_layout()
-        fig.savefig(Path(a.out) / f"learning-{scenario}.png", dpi=100)
+        fig.savefig(Path(a.out) / f"{a.name}-{scenario}.png", dpi=100)
     table = [
         "| scenario | algo | seeds | final success | final return | steps to 70% success |",
         "|---|---|---|---|---|---|",
@@ -154,11 +163,12 @@ def main() -> None:
     text = (
         "# Learning: la-ppo vs a-ppo vs v-ppo\n\n"
         f"Command: `python {' '.join(sys.argv)}`\n"
-        f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC, {os.cpu_count()} cores\n\n"
+        f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC, {os.cpu_count()} cores\n"
+        f"Env overrides: `{a.env_config}`\n\n"
         + "\n".join(table)
         + "\n"
     )
-    (Path(a.out) / "learning.md").write_text(text)
+    (Path(a.out) / f"{a.name}.md").write_text(text)
     print(text)
 
 

@@ -152,8 +152,16 @@ def _evaluate_checkpoint(
     from telldrive.driving import make_env
     from telldrive.evaluation import run_episodes, summarize
     from telldrive.rl import CheckpointError, load_checkpoint
+    from telldrive.rl.checkpoint import read_meta
     from telldrive.rl.trainer import policy_chooser
 
+    try:
+        trained = read_meta(Path(path)).get("config", {}).get("env_config", {})
+    except CheckpointError as exc:
+        fail(f"--checkpoint: {exc}")
+    if isinstance(trained, dict) and "ego_state" in trained and "ego_state" not in overrides:
+        # The observation layout is part of the model: evaluate it on the one it was trained on.
+        overrides = {**overrides, "ego_state": trained["ego_state"]}
     space = make_env(scenario, overrides).observation_space
     try:
         policy, cfg, _, _, _ = load_checkpoint(Path(path), scenario, space.shape)

@@ -64,7 +64,7 @@ def decide_json(models: ModelSet, metrics: StudentMetrics, raw: bytes, t0: float
         obs: Any = body.observation
     else:
         assert body.scene is not None  # the request validator guarantees one of them
-        obs = scene_to_observation(body.scene)
+        obs = scene_to_observation(body.scene, model.ego_state)
     decision = models.decide_one(model, obs, body.deterministic)
     elapsed = time.perf_counter() - t0
     # DecideResponse's fields from a per-model template (test_api checks the reply against the

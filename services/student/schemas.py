@@ -19,7 +19,8 @@ Observation = Annotated[
         max_length=MAX_ROWS,
         description="highway-env Kinematics observation, the training layout: 10 rows "
         "(row 0 the ego vehicle, then the nearest vehicles) of presence, x, y, vx, vy, cos_h, "
-        "sin_h, normalized to [-1, 1]; absent vehicles are rows of zeros",
+        "sin_h, normalized to [-1, 1]; absent vehicles are rows of zeros; a model trained "
+        "with ego_state takes 8 more rows (the ego state, docs/scenarios.md)",
     ),
 ]
 
@@ -107,6 +108,12 @@ class ModelPublic(_Model):
     algo: str | None
     engine: str | None
     action_names: list[str]
+    observation_shape: list[int] | None = Field(
+        default=None, description="[rows, features] the served model takes"
+    )
+    ego_state: bool | None = Field(
+        default=None, description="trained with the ego-state rows (docs/scenarios.md)"
+    )
     loaded_at: float | None = Field(description="unix time of the swap")
     registry_current: int | None = Field(description="the registry pointer now")
     registry_versions: list[int] = Field(description="versions published")

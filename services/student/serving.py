@@ -25,6 +25,7 @@ import numpy as np
 from services.student.engine import Engine, build_engine, softmax
 from services.student.settings import Settings
 from telldrive import registry
+from telldrive.driving.observation import observation_shape
 from telldrive.rl.checkpoint import CheckpointError, load_checkpoint
 
 log = logging.getLogger("telldrive.student")
@@ -58,6 +59,8 @@ class LoadedModel:
     engine: Engine
     path: str
     loaded_at: float  # unix time
+    #: trained with the env option ``ego_state``: scenes get the ego-state rows too
+    ego_state: bool = False
     version_label: str = field(init=False)
     #: the /decide reply (DecideResponse) as a %-format of action, action name (JSON),
     #: probabilities, value, deterministic (JSON) and server time; see ``decide_reply``
@@ -151,11 +154,24 @@ class ModelSet:
     def load_version(self, scenario: str, version: int) -> LoadedModel:
         """Build and validate a version: shapes, the golden input, finite outputs."""
         path = registry.version_dir(self.root, scenario, version)
-        shape = tuple(self.settings.obs_shape)
         try:
-            policy, cfg, spec, _, _ = load_checkpoint(path, scenario, shape)
+            policy, cfg, spec, _, _ = load_checkpoint(path, scenario)
         except CheckpointError as exc:
             raise ModelRefused(str(exc)) from None
+        ego_state = bool(cfg.env_config.get("ego_state", False))
+        # The shape the scenario's observation layout gives (with the ego-state rows if the
+        # model was trained with them), unless the operator pinned one.
+        shape: tuple[int, ...] = (
+            tuple(self.settings.obs_shape)
+            if self.settings.obs_shape is not None
+            else observation_shape(scenario, ego_state)
+        )
+        if spec.shape != shape:
+            raise ModelRefused(
+                f"checkpoint {str(path)!r} expects observations of shape {spec.shape}, "
+                f"this service takes {shape} for {scenario!r}"
+                + (" (with the ego-state rows)" if ego_state else "")
+            )
         if len(spec.action_names) != policy.n_actions or len(set(spec.action_names)) != len(
             spec.action_names
         ):
@@ -201,6 +217,7 @@ class ModelSet:
             engine=engine,
             path=str(path),
             loaded_at=time.time(),
+            ego_state=ego_state,
         )
 
     def _swap(self, scenario: str, version: int) -> ReloadResult:

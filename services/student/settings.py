@@ -39,8 +39,10 @@ class Settings(ServiceSettings):
         description="numpy: the policy compiled to preallocated numpy ops (fastest measured); "
         "torch: eager PyTorch",
     )
-    obs_shape: tuple[int, int] = Field(
-        default=(10, 7), description="observation shape every served model must take"
+    obs_shape: tuple[int, int] | None = Field(
+        default=None,
+        description="observation shape every served model must take; null: the shape of the "
+        "model's scenario layout ([10, 7]; [18, 7] for a model trained with ego_state)",
     )
     fast_path: bool = Field(
         default=True,

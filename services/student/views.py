@@ -24,6 +24,8 @@ def model_views(models: ModelSet) -> list[ModelPublic]:
                 algo=m.algo if m else None,
                 engine=m.engine.name if m else None,
                 action_names=list(m.action_names) if m else [],
+                observation_shape=list(m.shape) if m else None,
+                ego_state=m.ego_state if m else None,
                 loaded_at=m.loaded_at if m else None,
                 registry_current=current,
                 registry_versions=registry.versions(models.root, scenario),

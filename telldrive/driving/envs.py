@@ -16,8 +16,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 from highway_env import utils
-from highway_env.envs.common.observation import KinematicObservation
+from highway_env.envs.common.observation import KinematicObservation, ObservationType
 from highway_env.envs.highway_env import HighwayEnv
 from highway_env.envs.intersection_env import IntersectionEnv
 from highway_env.envs.merge_env import MergeEnv
@@ -25,6 +26,7 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle
 
 from telldrive.driving import fast
+from telldrive.driving.observation import EGO_ROWS, ego_rows
 from telldrive.driving.vehicles import ProfiledIDMVehicle, TrafficConfig
 
 
@@ -65,6 +67,26 @@ def _five_actions(target_speeds: list[float]) -> dict[str, Any]:
     }
 
 
+class EgoStateObservation(ObservationType):
+    """The Kinematics rows, then the ego-state rows computed from this step's Scene."""
+
+    def __init__(self, env: Any, kinematics: Any) -> None:
+        super().__init__(env)
+        self.kinematics = kinematics
+        self.last_scene: Any = None  # the Scene of the last observation (read by SceneInfo)
+
+    def space(self) -> spaces.Space:
+        rows, cols = self.kinematics.space().shape
+        return spaces.Box(-1.0, 1.0, (rows + len(EGO_ROWS), cols), dtype=np.float32)
+
+    def observe(self) -> np.ndarray:
+        from telldrive.driving.scene import scene_from_env
+
+        kin = np.asarray(self.kinematics.observe(), dtype=np.float32)
+        self.last_scene = scene_from_env(self.env)
+        return np.concatenate([kin, ego_rows(self.last_scene)])
+
+
 class TellDriveMixin:
     """What the three scenarios share: traffic profiles, an IDM ego option, success in info."""
 
@@ -84,6 +106,9 @@ class TellDriveMixin:
             "traffic": {},
             # "fast": telldrive.driving.fast (same trajectories, ~3x faster); "stock": upstream.
             "simulation": "fast",
+            # Append the ego vehicle's state and its conflicts (TTCP, gaps) to the Kinematics
+            # observation: telldrive.driving.observation.EGO_ROWS more rows of 7 features.
+            "ego_state": False,
         }
 
     def _fast(self) -> bool:
@@ -102,6 +127,9 @@ class TellDriveMixin:
         if self._fast() and type(obs_type) is KinematicObservation:
             config = self.config["observation"]
             self.observation_type = fast.FastKinematicObservation(self, **config)
+        if self.config.get("ego_state", False):
+            self.observation_type = EgoStateObservation(self, self.observation_type)
+            self.observation_space = self.observation_type.space()
 
     def _install_traffic(self) -> None:
         self.road.traffic = TrafficConfig(**self.config["traffic"])

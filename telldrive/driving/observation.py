@@ -16,6 +16,12 @@ A Scene carries the same quantities, with three known differences (tests measure
   With normalization ranges of 100-150 m such far vehicles are clipped to +-1 anyway.
 - obstacles are not in a Scene: the merge scenario's one static obstacle (the end of the
   acceleration lane) is added from the road's fixed geometry, as highway-env does.
+
+With the env option ``ego_state`` (``--env-config``: ``{"ego_state": true}``) the observation
+also carries the paper's second part of o_t, the state of the ego vehicle, as ``EGO_ROWS`` more
+rows of 7 features below the Kinematics rows (``ego_rows``): its speed set-point and route
+progress, and its conflicts as the teacher's risk module sees them (TTCP, gaps). The env and
+``scene_to_observation`` compute them with the same function from the same Scene.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from telldrive.schemas import Scene
+from telldrive.schemas import LaneGap, Scene
 
 FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")
 #: Stock MergeEnv: an Obstacle ends the acceleration lane b>c:2 at this point [m].
@@ -48,12 +54,22 @@ def _layout(scenario: str) -> tuple[int, tuple[tuple[float, float] | None, ...]]
     )
 
 
-def observation_shape(scenario: str) -> tuple[int, int]:
-    return _layout(scenario)[0], len(FEATURES)
+def observation_shape(scenario: str, ego_state: bool = False) -> tuple[int, int]:
+    return _layout(scenario)[0] + (len(EGO_ROWS) if ego_state else 0), len(FEATURES)
 
 
-def scene_to_observation(scene: Scene) -> np.ndarray:
-    """The float32 [vehicles_count, 7] observation a policy trained on the scenario expects."""
+def scene_to_observation(scene: Scene, ego_state: bool = False) -> np.ndarray:
+    """The float32 observation a policy trained on the scenario expects.
+
+    [vehicles_count, 7]; with ``ego_state`` [vehicles_count + len(EGO_ROWS), 7].
+    """
+    kinematics = _kinematics(scene)
+    if not ego_state:
+        return kinematics
+    return np.concatenate([kinematics, ego_rows(scene)])
+
+
+def _kinematics(scene: Scene) -> np.ndarray:
     rows, ranges = _layout(scene.scenario)
     ego = scene.ego
     obs = np.zeros((rows, len(FEATURES)), dtype=np.float64)
@@ -87,3 +103,113 @@ def scene_to_observation(scene: Scene) -> np.ndarray:
             lo, hi = span
             obs[:n, col] = np.clip(-1.0 + (obs[:n, col] - lo) * 2.0 / (hi - lo), -1.0, 1.0)
     return obs.astype(np.float32)
+
+
+#: The ego-state rows (``ego_state``), each of 7 features in [-1, 1]; absent items are zeros.
+#:
+#: - ``ego``: 1, speed set-point (lowest..highest reachable -> -1..1), (speed - set-point) / 5,
+#:   distance to the junction (intersection) or to the end of the acceleration lane (merge,
+#:   while on it) / 50 (1: none), on the main road (+1) or the ramp (-1), gap to the leader in
+#:   the current lane / 50 (1: free), (leader speed - speed) / 10.
+#: - ``crossing1..3``: crossing conflicts, lowest TTCP first: 1, ego and other path distance
+#:   to the conflict point / 50, other speed / 10 - 1, ego and other time to the point / 5 - 1
+#:   (never: 10 s), other length / 5 - 1.
+#: - ``following`` / ``behind``: the nearest leader / follower on the ego path: 1, ego and other
+#:   distance / 50, speed / 10 - 1, (speed - ego speed) / 10.
+#: - ``left_gap`` / ``right_gap``: the lane next to the ego vehicle, if there is one: 1, gap
+#:   ahead / 50 (1: free), (speed ahead - speed) / 10, gap behind / 50, (speed behind - speed)
+#:   / 10.
+EGO_ROWS = (
+    "ego",
+    "crossing1",
+    "crossing2",
+    "crossing3",
+    "following",
+    "behind",
+    "left_gap",
+    "right_gap",
+)
+_NEVER = 10.0  # [s] time to a conflict point that is never reached
+
+
+def _c(x: float) -> float:
+    return -1.0 if x < -1.0 else 1.0 if x > 1.0 else x
+
+
+def ego_rows(scene: Scene) -> np.ndarray:
+    """The float32 [len(EGO_ROWS), 7] ego-state rows of a Scene (see ``EGO_ROWS``)."""
+    out = np.zeros((len(EGO_ROWS), len(FEATURES)), dtype=np.float32)
+    e = scene.ego
+    speeds = e.target_speeds or [e.target_speed]
+    lo, hi = min(speeds), max(speeds)
+    set_point = (e.target_speed - lo) / (hi - lo) * 2.0 - 1.0 if hi > lo else 0.0
+    d = e.distance_to_junction if e.distance_to_junction is not None else e.distance_to_lane_end
+    gaps: dict[str, LaneGap] = {g.relation: g for g in scene.gaps}
+    cur = gaps.get("current")
+    ahead = cur.gap_ahead if cur is not None else None
+    lead_speed = cur.speed_ahead if cur is not None else None
+    out[0] = (
+        1.0,
+        _c(set_point),
+        _c((e.speed - e.target_speed) / 5.0),
+        1.0 if d is None else _c(d / 50.0),
+        1.0 if e.on_main_road else -1.0,
+        1.0 if ahead is None else _c(ahead / 50.0),
+        0.0 if lead_speed is None else _c((lead_speed - e.speed) / 10.0),
+    )
+    crossing = [
+        v for v in scene.vehicles if v.conflict is not None and v.conflict.kind == "crossing"
+    ]
+    crossing.sort(
+        key=lambda v: (
+            v.conflict.ttcp if v.conflict and v.conflict.ttcp is not None else math.inf,
+            v.conflict.ego_distance if v.conflict else math.inf,
+        )
+    )
+    for k, v in enumerate(crossing[:3], start=1):
+        c = v.conflict
+        assert c is not None
+        out[k] = (
+            1.0,
+            _c(c.ego_distance / 50.0),
+            _c(c.other_distance / 50.0),
+            _c(v.speed / 10.0 - 1.0),
+            _c((_NEVER if c.ttcp_ego is None else c.ttcp_ego) / 5.0 - 1.0),
+            _c((_NEVER if c.ttcp_other is None else c.ttcp_other) / 5.0 - 1.0),
+            _c(v.length / 5.0 - 1.0),
+        )
+    for k, kind in ((4, "following"), (5, "behind")):
+        near = [v for v in scene.vehicles if v.conflict is not None and v.conflict.kind == kind]
+        if near:
+            v = min(
+                near,
+                key=lambda v: (
+                    (v.conflict.ego_distance + v.conflict.other_distance)
+                    if v.conflict
+                    else math.inf
+                ),
+            )
+            c = v.conflict
+            assert c is not None
+            out[k] = (
+                1.0,
+                _c(c.ego_distance / 50.0),
+                _c(c.other_distance / 50.0),
+                _c(v.speed / 10.0 - 1.0),
+                _c((v.speed - e.speed) / 10.0),
+                0.0,
+                0.0,
+            )
+    for k, relation in ((6, "left"), (7, "right")):
+        g = gaps.get(relation)
+        if g is not None:
+            out[k] = (
+                1.0,
+                1.0 if g.gap_ahead is None else _c(g.gap_ahead / 50.0),
+                0.0 if g.speed_ahead is None else _c((g.speed_ahead - e.speed) / 10.0),
+                1.0 if g.gap_behind is None else _c(g.gap_behind / 50.0),
+                0.0 if g.speed_behind is None else _c((g.speed_behind - e.speed) / 10.0),
+                0.0,
+                0.0,
+            )
+    return out

@@ -9,7 +9,10 @@ on held-out episodes (other seeds, the teacher driving without noise).
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -35,11 +38,43 @@ class Labelled:
         return float(np.bincount(self.actions).max() / max(len(self), 1))
 
 
+def save(path: Path, train: Labelled, test: Labelled, meta: dict[str, Any]) -> None:
+    """A recorded dataset (npz): observations as float16 (values in [-1, 1]), labels, meta."""
+    np.savez_compressed(
+        path,
+        train_obs=train.obs.astype(np.float16),
+        train_actions=train.actions.astype(np.int8),
+        test_obs=test.obs.astype(np.float16),
+        test_actions=test.actions.astype(np.int8),
+        meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8),
+    )
+
+
+def load(path: Path) -> tuple[Labelled, Labelled, dict[str, Any]]:
+    """(train, test, meta) of a dataset written by ``save`` (no pickles: ``allow_pickle=False``)."""
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(z["meta"].tobytes())
+        parts = []
+        for k in ("train", "test"):
+            obs = z[f"{k}_obs"].astype(np.float32)
+            actions = z[f"{k}_actions"].astype(np.int64)
+            parts.append(Labelled(obs, actions, np.zeros((actions.size, 0), np.float32)))
+    return parts[0], parts[1], meta
+
+
 def collect(
-    scenario: str, episodes: int, seed: int, epsilon: float = 0.0, max_states: int | None = None
+    scenario: str,
+    episodes: int,
+    seed: int,
+    epsilon: float = 0.0,
+    max_states: int | None = None,
+    env_config: dict[str, Any] | None = None,
 ) -> Labelled:
-    """Teacher-labelled states from ``episodes`` episodes (seeds seed, seed+1, ...)."""
-    env = make_env(scenario, {})
+    """Teacher-labelled states from ``episodes`` episodes (seeds seed, seed+1, ...).
+
+    ``env_config``: env overrides, e.g. ``{"ego_state": True}`` for the ego-state rows.
+    """
+    env = make_env(scenario, env_config or {})
     teacher = RuleTeacher()
     perm = [ACTIONS.index(n) for n in action_names(env)]
     rng = np.random.default_rng(seed)
@@ -71,10 +106,11 @@ def fit(
     batch_size: int = 128,
     weight_decay: float = 1e-4,
     seed: int = 0,
+    n_actions: int = len(ACTIONS),
 ) -> StudentPolicy:
     """A fresh policy whose pi_hat_T is trained on ``data`` alone (distillation loss only)."""
     torch.manual_seed(seed)
-    policy = StudentPolicy(data.obs.shape[1], data.probs.shape[1], "la-ppo")
+    policy = StudentPolicy(data.obs.shape[1], n_actions, "la-ppo")
     assert policy.f_t is not None and policy.pi_hat_t is not None
     params = list(policy.f_t.parameters()) + list(policy.pi_hat_t.parameters())
     opt = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)

@@ -47,3 +47,40 @@ def test_first_state_of_an_intersection_episode_is_reproduced_exactly() -> None:
     env = make_env("intersection", seed=1)
     obs, _ = env.reset()
     assert np.allclose(scene_to_observation(scene_from_env(env)), obs, atol=1e-5)
+
+
+@pytest.mark.parametrize("scenario", ["intersection", "merge", "highway"])
+def test_ego_state_rows_are_the_same_from_the_env_and_from_a_scene(scenario: str) -> None:
+    from telldrive.driving.observation import EGO_ROWS, observation_shape
+
+    env = make_env(scenario, {"ego_state": True}, seed=4)
+    obs, _ = env.reset()
+    shape = observation_shape(scenario, ego_state=True)
+    assert env.observation_space.shape == obs.shape == shape == (10 + len(EGO_ROWS), 7)
+    teacher = RuleTeacher()
+    seen = set()
+    for _ in range(8):
+        scene = scene_from_env(env)
+        mine = scene_to_observation(scene, ego_state=True)
+        assert np.array_equal(mine[10:], obs[10:])  # the same function on the same Scene
+        assert np.all(np.abs(obs) <= 1.0)
+        seen |= {EGO_ROWS[k] for k in range(len(EGO_ROWS)) if obs[10 + k, 0] == 1.0}
+        obs, _, terminated, truncated, _ = env.step(
+            action_index(env, teacher.advise_one(scene).action)
+        )
+        if terminated or truncated:
+            break
+    assert "ego" in seen and len(seen) >= 2, seen  # some conflict or gap rows are filled
+
+
+def test_the_ego_row_carries_the_set_point_and_the_distance_to_the_junction() -> None:
+    env = make_env("intersection", {"ego_state": True}, seed=1)
+    obs, _ = env.reset()
+    scene = scene_from_env(env)
+    ego = obs[10]
+    speeds = scene.ego.target_speeds
+    expected = (scene.ego.target_speed - min(speeds)) / (max(speeds) - min(speeds)) * 2 - 1
+    assert ego[1] == pytest.approx(expected)
+    assert ego[3] == pytest.approx(min(scene.ego.distance_to_junction / 50.0, 1.0), abs=1e-6)
+    obs, *_ = env.step(action_index(env, "slow_down"))
+    assert obs[10, 1] < ego[1]  # a lower set-point after slowing down

@@ -73,8 +73,9 @@ def test_smoke_train_eval_for_every_algo(algo: str, tmp_path: Path) -> None:
     assert json.loads(result.output)[0]["policy"] == algo
 
 
-def test_resumed_run_matches_uninterrupted_run(tmp_path: Path) -> None:
-    cfg = TrainConfig(scenario="intersection", algo="la-ppo", seed=3, **TINY)
+@pytest.mark.parametrize("algo", ["la-ppo", "a-ppo", "v-ppo"])
+def test_resumed_run_matches_uninterrupted_run(algo: str, tmp_path: Path) -> None:
+    cfg = TrainConfig(scenario="intersection", algo=algo, seed=3, **TINY)  # type: ignore[arg-type]
     full = Trainer(cfg, tmp_path / "full", progress=False)
     full.train()
     Trainer(cfg, tmp_path / "part", progress=False).train(max_iterations=1)
@@ -87,6 +88,27 @@ def test_resumed_run_matches_uninterrupted_run(tmp_path: Path) -> None:
         full.policy.state_dict().items(), resumed.policy.state_dict().values(), strict=True
     ):
         assert torch.equal(va, vb), k
+
+
+def test_a_run_with_the_ego_state_observation_trains_and_evaluates(tmp_path: Path) -> None:
+    env_config = {"duration": 8, "ego_state": True}
+    cfg = TrainConfig(
+        scenario="intersection", algo="la-ppo", seed=2, **{**TINY, "env_config": env_config}
+    )
+    state = Trainer(cfg, tmp_path, progress=False).train()
+    assert state.global_step == 60
+    train = [r for r in records(tmp_path) if r["type"] == "train"]
+    assert train[0]["teacher_coverage"] == 1.0
+    ckpt = tmp_path / "checkpoints" / "last"
+    _, _, spec, _, _ = load_checkpoint(ckpt)
+    assert spec.shape == (18, 7)
+    with pytest.raises(CheckpointError, match=r"shape \(18, 7\)"):
+        load_checkpoint(ckpt, obs_shape=(10, 7))
+    # eval picks the layout up from the checkpoint
+    args = ["eval", "--checkpoint", str(ckpt), "--scenario", "intersection", "--episodes", "1"]
+    result = CliRunner().invoke(app, [*args, "--json", "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)[0]["episodes"] == 1
 
 
 def test_checkpoint_for_another_scenario_or_shape_is_refused(tmp_path: Path) -> None:

@@ -7,6 +7,7 @@ import subprocess
 import time
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -29,11 +30,18 @@ def make_checkpoint(
     seed: int = 0,
     shape: tuple[int, int] = (10, 7),
     hidden: int = 128,
+    env_config: dict[str, Any] | None = None,
 ) -> Path:
     torch.manual_seed(seed)
     names = env_action_names(scenario)
     policy = StudentPolicy(shape[0] * shape[1], len(names), algo, hidden)  # type: ignore[arg-type]
-    cfg = TrainConfig(scenario=scenario, algo=algo, steps=1, hidden=hidden)  # type: ignore[arg-type]
+    cfg = TrainConfig(
+        scenario=scenario,  # type: ignore[arg-type]
+        algo=algo,  # type: ignore[arg-type]
+        steps=1,
+        hidden=hidden,
+        env_config=env_config or {},
+    )
     return save_checkpoint(path, policy, cfg, ObservationSpec(shape, names), {"global_step": 0})
 
 

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 import torch
 
 from services.student.schemas import BatchResponse, DecideResponse
@@ -79,6 +80,39 @@ def test_decide_from_a_scene_matches_deciding_from_its_observation(
     observation = scene_to_observation(scene).tolist()
     by_obs = client.post("/decide", json={"scenario": "highway", "observation": observation})
     assert by_scene.json()["probabilities"] == by_obs.json()["probabilities"]
+
+
+def test_a_model_trained_with_the_ego_state_takes_its_rows_from_a_scene(
+    make_client: Any, publish: Any, reg: Path, tmp_path: Path
+) -> None:
+    from telldrive.driving import make_env, scene_from_env
+    from telldrive.driving.observation import EGO_ROWS, scene_to_observation
+
+    publish("intersection", shape=(10 + len(EGO_ROWS), 7), env_config={"ego_state": True})
+    client = make_client()
+    (info,) = [m for m in client.get("/models").json()["models"] if m["scenario"] == "intersection"]
+    assert info["observation_shape"] == [18, 7] and info["ego_state"] is True
+    env = make_env("intersection", {"ego_state": True}, seed=1)
+    env_obs, _ = env.reset()
+    scene = scene_from_env(env)
+    assert np.allclose(scene_to_observation(scene, ego_state=True), env_obs, atol=1e-5)
+    by_scene = client.post(
+        "/decide", json={"scenario": "intersection", "scene": scene.model_dump(mode="json")}
+    )
+    by_obs = client.post(
+        "/decide", json={"scenario": "intersection", "observation": env_obs.tolist()}
+    )
+    assert by_scene.status_code == by_obs.status_code == 200, by_scene.text
+    assert by_scene.json()["probabilities"] == pytest.approx(by_obs.json()["probabilities"])
+    short = client.post("/decide", json={"scenario": "intersection", "observation": obs()})
+    assert short.status_code == 422 and "[18, 7]" in short.json()["message"]
+    # a checkpoint that says ego_state but has the plain shape is refused; v1 keeps serving
+    bad = make_checkpoint(tmp_path / "bad", "intersection", env_config={"ego_state": True})
+    registry.publish(bad, reg, "intersection")
+    r = client.post("/models/reload")
+    assert r.status_code == 409 and "(18, 7)" in r.json()["message"], r.text
+    assert client.post("/decide", json={"scenario": "intersection", "scene": scene.model_dump(
+        mode="json")}).json()["model_version"] == 1  # fmt: skip
 
 
 def test_sampling_follows_the_policy(make_client: Any, publish: Any) -> None:
