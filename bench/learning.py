@@ -164,9 +164,7 @@ def main() -> None:
         "# Learning: la-ppo vs a-ppo vs v-ppo\n\n"
         f"Command: `python {' '.join(sys.argv)}`\n"
         f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC, {os.cpu_count()} cores\n"
-        f"Env overrides: `{a.env_config}`\n\n"
-        + "\n".join(table)
-        + "\n"
+        f"Env overrides: `{a.env_config}`\n\n" + "\n".join(table) + "\n"
     )
     (Path(a.out) / f"{a.name}.md").write_text(text)
     print(text)
