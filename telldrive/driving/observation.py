@@ -31,7 +31,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from telldrive.schemas import LaneGap, Scene
+from telldrive.schemas import Conflict, LaneGap, Scene, VehicleState
 
 FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")
 #: Stock MergeEnv: an Obstacle ends the acceleration lane b>c:2 at this point [m].
@@ -157,49 +157,31 @@ def ego_rows(scene: Scene) -> np.ndarray:
         1.0 if ahead is None else _c(ahead / 50.0),
         0.0 if lead_speed is None else _c((lead_speed - e.speed) / 10.0),
     )
-    crossing = [
-        v for v in scene.vehicles if v.conflict is not None and v.conflict.kind == "crossing"
-    ]
-    crossing.sort(
-        key=lambda v: (
-            v.conflict.ttcp if v.conflict and v.conflict.ttcp is not None else math.inf,
-            v.conflict.ego_distance if v.conflict else math.inf,
-        )
+
+    def conflicts(kind: str) -> list[tuple[VehicleState, Conflict]]:
+        return [(v, v.conflict) for v in scene.vehicles if v.conflict and v.conflict.kind == kind]
+
+    def row(v: VehicleState, c: Conflict, *tail: float) -> tuple[float, ...]:
+        near = (1.0, _c(c.ego_distance / 50.0), _c(c.other_distance / 50.0))
+        return (*near, _c(v.speed / 10.0 - 1.0), *tail)
+
+    crossing = sorted(
+        conflicts("crossing"),
+        key=lambda vc: (math.inf if vc[1].ttcp is None else vc[1].ttcp, vc[1].ego_distance),
     )
-    for k, v in enumerate(crossing[:3], start=1):
-        c = v.conflict
-        assert c is not None
-        out[k] = (
-            1.0,
-            _c(c.ego_distance / 50.0),
-            _c(c.other_distance / 50.0),
-            _c(v.speed / 10.0 - 1.0),
+    for k, (v, c) in enumerate(crossing[:3], start=1):
+        out[k] = row(
+            v,
+            c,
             _c((_NEVER if c.ttcp_ego is None else c.ttcp_ego) / 5.0 - 1.0),
             _c((_NEVER if c.ttcp_other is None else c.ttcp_other) / 5.0 - 1.0),
             _c(v.length / 5.0 - 1.0),
         )
     for k, kind in ((4, "following"), (5, "behind")):
-        near = [v for v in scene.vehicles if v.conflict is not None and v.conflict.kind == kind]
+        near = conflicts(kind)
         if near:
-            v = min(
-                near,
-                key=lambda v: (
-                    (v.conflict.ego_distance + v.conflict.other_distance)
-                    if v.conflict
-                    else math.inf
-                ),
-            )
-            c = v.conflict
-            assert c is not None
-            out[k] = (
-                1.0,
-                _c(c.ego_distance / 50.0),
-                _c(c.other_distance / 50.0),
-                _c(v.speed / 10.0 - 1.0),
-                _c((v.speed - e.speed) / 10.0),
-                0.0,
-                0.0,
-            )
+            v, c = min(near, key=lambda vc: vc[1].ego_distance + vc[1].other_distance)
+            out[k] = row(v, c, _c((v.speed - e.speed) / 10.0), 0.0, 0.0)
     for k, relation in ((6, "left"), (7, "right")):
         g = gaps.get(relation)
         if g is not None:
