@@ -12,6 +12,7 @@ import argparse
 import datetime as dt
 import json
 import os
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -52,7 +53,7 @@ def main() -> None:
                 "env_config": env_config,
                 "train": {"episodes": max(sizes), "seed": 0, "epsilon": args.epsilon},
                 "test": {"episodes": args.test_episodes, "seed": 100_000, "epsilon": 0.0},
-                "command": " ".join(["python", *sys.argv]),
+                "command": shlex.join(["python", *sys.argv]),
             },
         )
     rows = []
@@ -67,7 +68,7 @@ def main() -> None:
         print(rows[-1], flush=True)
     suffix = "-ego" if env_config.get("ego_state") else ""
     out = Path(args.output or f"bench/results/distillation-{args.scenario}{suffix}.md")
-    cmd = " ".join(["python", *sys.argv])
+    cmd = shlex.join(["python", *sys.argv])
     lines = [
         f"# Distillation: pi_hat_T vs the rule teacher ({args.scenario})",
         "",

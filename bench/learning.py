@@ -14,6 +14,7 @@ import argparse
 import datetime as dt
 import json
 import os
+import shlex
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -162,7 +163,7 @@ def main() -> None:
     ]
     text = (
         "# Learning: la-ppo vs a-ppo vs v-ppo\n\n"
-        f"Command: `python {' '.join(sys.argv)}`\n"
+        f"Command: `python {shlex.join(sys.argv)}`\n"
         f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC, {os.cpu_count()} cores\n"
         f"Env overrides: `{a.env_config}`\n\n" + "\n".join(table) + "\n"
     )
