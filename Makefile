@@ -6,7 +6,8 @@ PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.installed
 
 .PHONY: demo test setup system-deps lint typecheck unit clean \
-	bench-teachers bench-env bench-memory bench-teacher bench-train bench-learning
+	bench-teachers bench-env bench-memory bench-teacher bench-train bench-learning \
+	bench-learning-ego bench-distill
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -68,6 +69,15 @@ bench-train: setup
 
 bench-learning: setup
 	$(PY) bench/learning.py --scenarios intersection,merge --steps 30000 --seeds 0,1,2
+
+bench-learning-ego: setup
+	$(PY) bench/learning.py --scenarios intersection --steps 30000 --seeds 0,1,2 \
+		--algos la-ppo,v-ppo --env-config '{"ego_state": true}' --root runs/learning-ego \
+		--name learning-ego
+
+bench-distill: setup
+	$(PY) bench/distillation.py --scenario intersection --train-episodes 200,400,800 \
+		--test-episodes 100 --env-config '{"ego_state": true}'
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
