@@ -73,18 +73,20 @@ class EgoStateObservation(ObservationType):
     def __init__(self, env: Any, kinematics: Any) -> None:
         super().__init__(env)
         self.kinematics = kinematics
-        self.last_scene: Any = None  # the Scene of the last observation (read by SceneInfo)
+        #: (scene_key, Scene) of the last observation, reused by ``scene_from_env``
+        self.last_scene: tuple[Any, Any] | None = None
 
     def space(self) -> spaces.Space:
         rows, cols = self.kinematics.space().shape
         return spaces.Box(-1.0, 1.0, (rows + len(EGO_ROWS), cols), dtype=np.float32)
 
     def observe(self) -> np.ndarray:
-        from telldrive.driving.scene import scene_from_env
+        from telldrive.driving.scene import build_scene, scene_key
 
         kin = np.asarray(self.kinematics.observe(), dtype=np.float32)
-        self.last_scene = scene_from_env(self.env)
-        return np.concatenate([kin, ego_rows(self.last_scene)])
+        scene = build_scene(self.env)
+        self.last_scene = (scene_key(self.env), scene)
+        return np.concatenate([kin, ego_rows(scene)])
 
 
 class TellDriveMixin:

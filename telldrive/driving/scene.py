@@ -273,7 +273,25 @@ def _geometry(env: Any, ego: Any, zones: list[ConflictZone]) -> RoadGeometry:
 
 
 def scene_from_env(env: Any) -> Scene:
-    """A JSON-serializable snapshot of the env's current decision step."""
+    """A JSON-serializable snapshot of the env's current decision step.
+
+    With the ego-state observation the env built this step's Scene for its observation
+    already (``EgoStateObservation.last_scene``): that one is returned (Scenes are frozen).
+    """
+    base = env.unwrapped
+    cached = getattr(getattr(base, "observation_type", None), "last_scene", None)
+    if cached is not None and cached[0] == scene_key(base):
+        return cached[1]
+    return build_scene(base)
+
+
+def scene_key(base: Any) -> tuple[int, float, int]:
+    """Identifies a decision step: the road (new at every reset), the time and the step."""
+    return (id(base.road), float(base.time), int(base.steps))
+
+
+def build_scene(env: Any) -> Scene:
+    """The Scene of the env's current state, always built anew."""
     base = env.unwrapped
     road, ego = base.road, base.vehicle
     net = road.network

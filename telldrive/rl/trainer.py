@@ -66,10 +66,7 @@ class SceneInfo(gym.Wrapper):
     def _info(self, info: dict[str, Any]) -> dict[str, Any]:
         out = {k: info[k] for k in INFO_KEYS if k in info}
         if self.scenes:
-            # With the ego-state observation the env built this state's Scene already.
-            obs_type = getattr(self.env.unwrapped, "observation_type", None)
-            scene = getattr(obs_type, "last_scene", None)
-            out["scene"] = (scene or scene_from_env(self.env)).model_dump_json()
+            out["scene"] = scene_from_env(self.env).model_dump_json()
         return out
 
     def reset(self, **kwargs: Any) -> Any:

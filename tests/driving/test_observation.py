@@ -84,3 +84,18 @@ def test_the_ego_row_carries_the_set_point_and_the_distance_to_the_junction() ->
     assert ego[3] == pytest.approx(min(scene.ego.distance_to_junction / 50.0, 1.0), abs=1e-6)
     obs, *_ = env.step(action_index(env, "slow_down"))
     assert obs[10, 1] < ego[1]  # a lower set-point after slowing down
+
+
+def test_with_the_ego_state_the_observation_scene_is_reused_and_never_stale() -> None:
+    from telldrive.driving.scene import build_scene
+
+    env = make_env("intersection", {"ego_state": True}, seed=5)
+    env.reset()
+    first = scene_from_env(env)
+    assert scene_from_env(env) is first  # built once, for the observation
+    assert first == build_scene(env)
+    env.step(action_index(env, "cruise"))
+    after = scene_from_env(env)
+    assert after is not first and after == build_scene(env) and after.time > first.time
+    env.reset(seed=6)
+    assert scene_from_env(env).time == 0.0 and scene_from_env(env) == build_scene(env)
