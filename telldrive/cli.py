@@ -217,7 +217,9 @@ def scene_cmd(
 
 @app.command("train")
 def train_cmd(
-    scenario: str = typer.Option(..., help="intersection, merge or highway"),
+    scenario: str | None = typer.Option(
+        None, help="intersection, merge or highway (required unless --resume)"
+    ),
     algo: str = typer.Option("la-ppo", help="la-ppo (teacher-guided, ours), a-ppo, v-ppo"),
     teacher: str = typer.Option(
         "rule", help="la-ppo teacher: rule (in-process) or remote (the teacher service's queue)"
@@ -294,6 +296,10 @@ def train_cmd(
             trainer = Trainer.resume(Path(resume), progress=progress)
         except CheckpointError as exc:
             fail(f"--resume: {exc}")
+        if scenario is not None and scenario != trainer.cfg.scenario:
+            fail(f"--scenario {scenario!r}: the run in --resume is for {trainer.cfg.scenario!r}")
+    elif scenario is None:
+        fail("--scenario is required for a new run (or --resume DIR to continue one)")
     else:
         (name,) = _scenarios(scenario)[:1]
         if algo not in ALGOS:

@@ -210,3 +210,17 @@ def test_set_reaches_the_run_config(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     cfg = json.loads((tmp_path / "config.json").read_text())
     assert (cfg["sigma_end"], cfg["lagrange_lr"], cfg["relax_until"]) == (0.4, 0.02, 0.8)
+
+
+def test_cli_resume_needs_no_scenario_and_refuses_another(tmp_path: Path) -> None:
+    cfg = TrainConfig(scenario="intersection", algo="v-ppo", seed=4, **TINY)
+    Trainer(cfg, tmp_path, progress=False).train(max_iterations=1)
+    run = CliRunner()
+    wrong = run.invoke(app, ["train", "--resume", str(tmp_path), "--scenario", "merge"])
+    assert wrong.exit_code == 2 and "is for 'intersection'" in wrong.output
+    result = run.invoke(app, ["train", "--resume", str(tmp_path), "--no-progress"])
+    assert result.exit_code == 0, result.output
+    _, _, _, state, _ = load_checkpoint(tmp_path / "checkpoints" / "last")
+    assert state["global_step"] == 60
+    missing = run.invoke(app, ["train", "--algo", "v-ppo"])
+    assert missing.exit_code == 2 and "--scenario is required" in missing.output
