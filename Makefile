@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test setup system-deps lint typecheck unit clean \
 	bench-teachers bench-env bench-memory bench-teacher bench-train bench-learning \
-	bench-learning-ego bench-distill
+	bench-learning-kinematics bench-distill
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -67,13 +67,15 @@ bench-teacher: setup
 bench-train: setup
 	$(PY) bench/train_throughput.py --scenario intersection --steps 3200 --num-envs 2
 
+# The default observation (ego_state on): bench/results/learning-ego.md
 bench-learning: setup
-	$(PY) bench/learning.py --scenarios intersection,merge --steps 30000 --seeds 0,1,2
+	$(PY) bench/learning.py --scenarios intersection,merge --steps 30000 --seeds 0,1,2 \
+		--env-config '{"ego_state": true}' --root runs/learning-ego --name learning-ego
 
-bench-learning-ego: setup
-	$(PY) bench/learning.py --scenarios intersection --steps 30000 --seeds 0,1,2 \
-		--algos la-ppo,v-ppo --env-config '{"ego_state": true}' --root runs/learning-ego \
-		--name learning-ego
+# The Kinematics matrix alone: bench/results/learning.md
+bench-learning-kinematics: setup
+	$(PY) bench/learning.py --scenarios intersection,merge --steps 30000 --seeds 0,1,2 \
+		--env-config '{"ego_state": false}' --root runs/learning --name learning
 
 bench-distill: setup
 	$(PY) bench/distillation.py --scenario intersection --train-episodes 200,400,800 \

@@ -54,6 +54,7 @@ from services.student.metrics import StudentMetrics  # noqa: E402
 from services.student.serving import ModelSet  # noqa: E402
 from services.student.settings import Settings  # noqa: E402
 from telldrive import registry  # noqa: E402
+from telldrive.driving.observation import observation_shape  # noqa: E402
 from tests.services.student.helpers import make_checkpoint  # noqa: E402
 
 SERVER = textwrap.dedent(
@@ -100,11 +101,12 @@ def forward_bench(policy_dir: Path, n: int) -> dict[str, tuple[float, float]]:
     from telldrive.rl import load_checkpoint
 
     torch.set_num_threads(1)
-    policy = load_checkpoint(policy_dir)[0]
-    obs = registry.golden_observation((10, 7))
+    policy, _, spec, _, _ = load_checkpoint(policy_dir)
+    shape = spec.shape  # the default layout: [18, 7]
+    obs = registry.golden_observation(shape)
     out: dict[str, tuple[float, float]] = {}
     out["torchscript"] = torchscript_bench(policy, obs, n)
-    for engine in (NumpyEngine(policy, (10, 7)), TorchEngine(policy, (10, 7))):
+    for engine in (NumpyEngine(policy, shape), TorchEngine(policy, shape)):
         engine.input[0] = obs
         call = engine.values  # what the service calls per decision
         for _ in range(300):
@@ -254,7 +256,8 @@ def main() -> None:
         ckpt = tmp / algo if (tmp / algo).exists() else make_checkpoint(tmp / algo, algo=algo)
         args_of[kind] = str(tmp / f"registry-{algo}")
         registry.publish(ckpt, Path(args_of[kind]), "intersection")
-    obs = [[round(float(v), 4) for v in row] for row in registry.golden_observation((10, 7))]
+    shape = observation_shape("intersection")  # what the helper's checkpoints take
+    obs = [[round(float(v), 4) for v in row] for row in registry.golden_observation(shape)]
     body = json.dumps({"scenario": "intersection", "observation": obs}).encode()
     # the floors answer with a real reply of the first student, as a constant
     models = ModelSet(Settings(registry=args_of[students[0]], scenarios=["intersection"]))

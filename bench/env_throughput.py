@@ -42,7 +42,9 @@ MODES = ("stock", "fast")
 
 
 def _make(scenario: str, mode: str) -> gym.Env:
-    return make_env(scenario, {"simulation": mode})
+    # The simulation alone: the ego-state rows (on by default) are the same telldrive code on
+    # both sides and would only dilute the ratio; bench/ego_state_cost.py measures them.
+    return make_env(scenario, {"simulation": mode, "ego_state": False})
 
 
 def run_single(env: gym.Env, steps: int, seed: int) -> float:
@@ -167,7 +169,8 @@ def report(args: argparse.Namespace, results: dict[str, Any], profiles: dict[str
         f"AsyncVectorEnv, 2 workers, {args.async_steps} vector steps in "
         f"{min(args.rounds, 2)} interleaved rounds (env steps/s, both "
         "workers together). Random actions from a seeded generator; the same scenario config "
-        "(project defaults) for both variants, which differ only in `simulation`.",
+        "(project defaults, without the ego-state rows) for both variants, which differ only in "
+        "`simulation`.",
         "",
         "| scenario | stock steps/s | fast steps/s | speedup | stock async (2 workers) "
         "| fast async (2 workers) | async speedup |",

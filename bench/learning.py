@@ -1,6 +1,8 @@
 """Learning curves: la-ppo vs a-ppo vs v-ppo, several seeds, 95% confidence bands.
 
     python bench/learning.py --scenarios intersection,merge --steps 30000 --seeds 0,1,2 --jobs 2
+    (make bench-learning: the default observation; make bench-learning-kinematics: without the
+    ego-state rows)
 
 Evaluation: 20 episodes after every rollout (the policy changes once per rollout).
 
@@ -35,9 +37,24 @@ def finished(out: Path, steps: int) -> bool:
     return meta.exists() and json.loads(meta.read_text())["state"]["global_step"] >= steps
 
 
+def check_env(out: Path, env_config: dict[str, Any]) -> None:
+    """Refuse to reuse a run made with other env overrides (the ego_state default included)."""
+    from telldrive.driving.observation import EGO_STATE_DEFAULT
+    from telldrive.rl.checkpoint import read_meta
+
+    last = out / "checkpoints" / "last"
+    if not (last / "meta.json").exists():
+        return
+    had = {"ego_state": EGO_STATE_DEFAULT, **read_meta(last)["config"]["env_config"]}
+    want = {"ego_state": EGO_STATE_DEFAULT, **env_config}
+    if had != want:
+        raise SystemExit(f"{out} was run with env overrides {had}, not {want}: use another --root")
+
+
 def train(root: Path, scenario: str, algo: str, seed: int, steps: int, args: Any) -> Path:
     out = run_dir(root, scenario, algo, seed)
     meta = out / "checkpoints" / "last" / "meta.json"
+    check_env(out, json.loads(args.env_config))
     if finished(out, steps) or args.report_only:
         return out
     cmd = [sys.executable, "-m", "telldrive.cli", "train", "--no-progress"]
@@ -118,6 +135,7 @@ def main() -> None:
     with ThreadPoolExecutor(a.jobs) as pool:
         list(pool.map(lambda c: train(root, c[0], c[1], c[2], a.steps, a), cells))
     rows = []
+    per_seed: list[str] = []
     for scenario in a.scenarios.split(","):
         done = [
             k
@@ -148,6 +166,20 @@ def main() -> None:
                     reach,
                 )
             )
+        per_seed += [
+            "",
+            f"{scenario}, per seed (final success; first evaluation at or above 70%; peak):",
+            "",
+            "| algo | " + " | ".join(f"seed {k}" for k in done) + " |",
+            "|---|" + "---|" * len(done),
+        ]
+        for algo in algos:
+            cells_ = []
+            for k in done:
+                st, sr, _ = curve(run_dir(root, scenario, algo, k))
+                first = int(st[np.argmax(sr >= 0.7)]) if np.any(sr >= 0.7) else "never"
+                cells_.append(f"{sr[-1]:.0%}; {first}; {sr.max():.0%}")
+            per_seed.append(f"| {algo} | " + " | ".join(cells_) + " |")
         axes[0].legend()
         fig.suptitle(f"{scenario}: mean and 95% CI over seeds {done}")
         fig.tight_layout()
@@ -165,7 +197,11 @@ def main() -> None:
         "# Learning: la-ppo vs a-ppo vs v-ppo\n\n"
         f"Command: `python {shlex.join(sys.argv)}`\n"
         f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC, {os.cpu_count()} cores\n"
-        f"Env overrides: `{a.env_config}`\n\n" + "\n".join(table) + "\n"
+        f"Env overrides: `{a.env_config}`\n\n"
+        + "\n".join(table)
+        + "\n"
+        + "\n".join(per_seed)
+        + "\n"
     )
     (Path(a.out) / f"{a.name}.md").write_text(text)
     print(text)

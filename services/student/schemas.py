@@ -17,14 +17,15 @@ Observation = Annotated[
     list[Row],
     Field(
         max_length=MAX_ROWS,
-        description="highway-env Kinematics observation, the training layout: 10 rows "
-        "(row 0 the ego vehicle, then the nearest vehicles) of presence, x, y, vx, vy, cos_h, "
-        "sin_h, normalized to [-1, 1]; absent vehicles are rows of zeros; a model trained "
-        "with ego_state takes 8 more rows (the ego state, docs/scenarios.md)",
+        description="the training layout: 18 rows of 7 features in [-1, 1], the 10 rows of "
+        "highway-env's Kinematics observation (row 0 the ego vehicle, then the nearest "
+        "vehicles: presence, x, y, vx, vy, cos_h, sin_h; absent vehicles are rows of zeros) "
+        "and the 8 ego-state rows (docs/scenarios.md); a model trained with ego_state false "
+        "takes the 10 Kinematics rows alone (GET /models says each model's shape)",
     ),
 ]
 
-_EXAMPLE_OBS: list[Any] = [[round(float(v), 3) for v in row] for row in golden_observation((10, 7))]
+_EXAMPLE_OBS: list[Any] = [[round(float(v), 3) for v in row] for row in golden_observation((18, 7))]
 
 
 class _Model(BaseModel):
@@ -112,7 +113,8 @@ class ModelPublic(_Model):
         default=None, description="[rows, features] the served model takes"
     )
     ego_state: bool | None = Field(
-        default=None, description="trained with the ego-state rows (docs/scenarios.md)"
+        default=None,
+        description="trained with the ego-state rows (docs/scenarios.md); false: 10 rows",
     )
     loaded_at: float | None = Field(description="unix time of the swap")
     registry_current: int | None = Field(description="the registry pointer now")

@@ -25,7 +25,7 @@ import numpy as np
 from services.student.engine import Engine, build_engine, softmax
 from services.student.settings import Settings
 from telldrive import registry
-from telldrive.driving.observation import observation_shape
+from telldrive.driving.observation import EGO_STATE_DEFAULT, observation_shape
 from telldrive.rl.checkpoint import CheckpointError, load_checkpoint
 
 log = logging.getLogger("telldrive.student")
@@ -60,7 +60,7 @@ class LoadedModel:
     path: str
     loaded_at: float  # unix time
     #: trained with the env option ``ego_state``: scenes get the ego-state rows too
-    ego_state: bool = False
+    ego_state: bool = EGO_STATE_DEFAULT
     version_label: str = field(init=False)
     #: the /decide reply (DecideResponse) as a %-format of action, action name (JSON),
     #: probabilities, value, deterministic (JSON) and server time; see ``decide_reply``
@@ -158,7 +158,7 @@ class ModelSet:
             policy, cfg, spec, _, _ = load_checkpoint(path, scenario)
         except CheckpointError as exc:
             raise ModelRefused(str(exc)) from None
-        ego_state = bool(cfg.env_config.get("ego_state", False))
+        ego_state = bool(cfg.env_config.get("ego_state", EGO_STATE_DEFAULT))
         # The shape the scenario's observation layout gives (with the ego-state rows if the
         # model was trained with them), unless the operator pinned one.
         shape: tuple[int, ...] = (

@@ -42,7 +42,7 @@ class Settings(ServiceSettings):
     obs_shape: tuple[int, int] | None = Field(
         default=None,
         description="observation shape every served model must take; null: the shape of the "
-        "model's scenario layout ([10, 7]; [18, 7] for a model trained with ego_state)",
+        "model's scenario layout ([18, 7]; [10, 7] for a model trained with ego_state false)",
     )
     fast_path: bool = Field(
         default=True,

@@ -26,7 +26,7 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle
 
 from telldrive.driving import fast
-from telldrive.driving.observation import EGO_ROWS, ego_rows
+from telldrive.driving.observation import EGO_ROWS, EGO_STATE_DEFAULT, ego_rows
 from telldrive.driving.vehicles import ProfiledIDMVehicle, TrafficConfig
 
 
@@ -109,8 +109,9 @@ class TellDriveMixin:
             # "fast": telldrive.driving.fast (same trajectories, ~3x faster); "stock": upstream.
             "simulation": "fast",
             # Append the ego vehicle's state and its conflicts (TTCP, gaps) to the Kinematics
-            # observation: telldrive.driving.observation.EGO_ROWS more rows of 7 features.
-            "ego_state": False,
+            # observation: telldrive.driving.observation.EGO_ROWS more rows of 7 features
+            # (the paper's o_t); false: the Kinematics matrix alone.
+            "ego_state": EGO_STATE_DEFAULT,
         }
 
     def _fast(self) -> bool:
@@ -129,7 +130,7 @@ class TellDriveMixin:
         if self._fast() and type(obs_type) is KinematicObservation:
             config = self.config["observation"]
             self.observation_type = fast.FastKinematicObservation(self, **config)
-        if self.config.get("ego_state", False):
+        if self.config.get("ego_state", EGO_STATE_DEFAULT):
             self.observation_type = EgoStateObservation(self, self.observation_type)
             self.observation_space = self.observation_type.space()
 

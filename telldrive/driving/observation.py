@@ -17,11 +17,12 @@ A Scene carries the same quantities, with three known differences (tests measure
 - obstacles are not in a Scene: the merge scenario's one static obstacle (the end of the
   acceleration lane) is added from the road's fixed geometry, as highway-env does.
 
-With the env option ``ego_state`` (``--env-config``: ``{"ego_state": true}``) the observation
-also carries the paper's second part of o_t, the state of the ego vehicle, as ``EGO_ROWS`` more
-rows of 7 features below the Kinematics rows (``ego_rows``): its speed set-point and route
-progress, and its conflicts as the teacher's risk module sees them (TTCP, gaps). The env and
-``scene_to_observation`` compute them with the same function from the same Scene.
+With the env option ``ego_state`` (on by default, ``EGO_STATE_DEFAULT``; ``--env-config``
+``{"ego_state": false}`` for the Kinematics rows alone) the observation also carries the paper's
+second part of o_t, the state of the ego vehicle, as ``EGO_ROWS`` more rows of 7 features below
+the Kinematics rows (``ego_rows``): its speed set-point and route progress, and its conflicts as
+the teacher's risk module sees them (TTCP, gaps). The env and ``scene_to_observation`` compute
+them with the same function from the same Scene.
 """
 
 from __future__ import annotations
@@ -34,6 +35,10 @@ import numpy as np
 from telldrive.schemas import Conflict, LaneGap, Scene, VehicleState
 
 FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")
+#: The env option ``ego_state`` when a config does not set it: the paper's o_t (M_t and the ego
+#: state). Checkpoints from before it was the default carry their shape, which says which they
+#: had (``telldrive.rl.checkpoint.read_meta``).
+EGO_STATE_DEFAULT = True
 #: Stock MergeEnv: an Obstacle ends the acceleration lane b>c:2 at this point [m].
 MERGE_OBSTACLE = (310.0, 8.0)
 #: highway-env observes objects ahead of -2 vehicle lengths only (``Road.close_objects_to``).
@@ -54,11 +59,11 @@ def _layout(scenario: str) -> tuple[int, tuple[tuple[float, float] | None, ...]]
     )
 
 
-def observation_shape(scenario: str, ego_state: bool = False) -> tuple[int, int]:
+def observation_shape(scenario: str, ego_state: bool = EGO_STATE_DEFAULT) -> tuple[int, int]:
     return _layout(scenario)[0] + (len(EGO_ROWS) if ego_state else 0), len(FEATURES)
 
 
-def scene_to_observation(scene: Scene, ego_state: bool = False) -> np.ndarray:
+def scene_to_observation(scene: Scene, ego_state: bool = EGO_STATE_DEFAULT) -> np.ndarray:
     """The float32 observation a policy trained on the scenario expects.
 
     [vehicles_count, 7]; with ``ego_state`` [vehicles_count + len(EGO_ROWS), 7].

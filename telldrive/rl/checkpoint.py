@@ -71,7 +71,36 @@ def read_meta(directory: Path) -> dict[str, Any]:
         raise CheckpointError(f"unreadable checkpoint {str(meta_path)!r}: {exc}") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(f"{str(meta_path)!r} is not a {FORMAT} checkpoint")
+    _settle_ego_state(meta)
     return meta
+
+
+def _settle_ego_state(meta: dict[str, Any]) -> None:
+    """Write the env option ``ego_state`` into a config that leaves it to a default it did not have.
+
+    The default changed (Kinematics rows alone before, ``EGO_STATE_DEFAULT`` now); the saved
+    observation shape says which layout the policy was trained on: the scenario's Kinematics
+    rows, or those plus the ego-state rows. A config that had the default stays as saved; any
+    other shape is left to the shape checks.
+    """
+    from telldrive.driving.observation import EGO_ROWS, EGO_STATE_DEFAULT, observation_shape
+
+    cfg, obs = meta.get("config"), meta.get("observation")
+    if not isinstance(cfg, dict) or not isinstance(obs, dict):
+        return
+    env, shape = cfg.get("env_config", {}), obs.get("shape")
+    if not isinstance(env, dict) or "ego_state" in env or not isinstance(shape, list) or not shape:
+        return
+    try:
+        observed = env.get("observation", {}).get("vehicles_count")
+        rows = (
+            int(observed) if observed is not None else observation_shape(cfg["scenario"], False)[0]
+        )
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return
+    ego_state = {rows: False, rows + len(EGO_ROWS): True}.get(shape[0])
+    if ego_state is not None and ego_state != EGO_STATE_DEFAULT:
+        cfg["env_config"] = {**env, "ego_state": ego_state}
 
 
 def load_checkpoint(

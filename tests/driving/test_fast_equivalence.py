@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from telldrive.driving import make_env
+from telldrive.driving.envs import EgoStateObservation
 from telldrive.driving.fast import FastKinematicObservation, FastRoad, FastRoadNetwork
 from telldrive.driving.fast.check import compare, record
 
@@ -56,7 +57,9 @@ def test_fast_is_the_default() -> None:
     unwrapped: Any = env.unwrapped
     assert isinstance(unwrapped.road, FastRoad)
     assert isinstance(unwrapped.road.network, FastRoadNetwork)
-    assert isinstance(unwrapped.observation_type, FastKinematicObservation)
+    # the Kinematics rows under the ego-state rows (on by default)
+    assert isinstance(unwrapped.observation_type, EgoStateObservation)
+    assert isinstance(unwrapped.observation_type.kinematics, FastKinematicObservation)
     env.close()
 
 
@@ -66,7 +69,7 @@ def test_stock_is_upstream() -> None:
     unwrapped: Any = env.unwrapped
     assert type(unwrapped.road).__module__ == "highway_env.road.road"
     assert type(unwrapped.road.network).__module__ == "highway_env.road.road"
-    assert type(unwrapped.observation_type).__module__.startswith("highway_env")
+    assert type(unwrapped.observation_type.kinematics).__module__.startswith("highway_env")
     env.close()
 
 

@@ -124,9 +124,13 @@ def test_driver_profiles_and_abnormal_share() -> None:
 def test_observation_shape_and_normalization() -> None:
     env = make_env("intersection")
     obs, _ = env.reset(seed=0)
-    assert obs.shape == (10, 7)
+    assert obs.shape == (18, 7)  # 10 Kinematics rows, then the 8 ego-state rows
     assert np.all(np.abs(obs) <= 1.0)
-    env = make_env("intersection", {"observation": {"vehicles_count": 5}})
+    assert env.observation_space.shape == (18, 7)
+    plain = make_env("intersection", {"ego_state": False})
+    plain_obs, _ = plain.reset(seed=0)
+    assert plain_obs.shape == (10, 7) and np.allclose(plain_obs, obs[:10])
+    env = make_env("intersection", {"observation": {"vehicles_count": 5}, "ego_state": False})
     obs, _ = env.reset(seed=0)
     assert obs.shape == (5, 7)  # a partial override keeps the other observation keys
 

@@ -53,7 +53,7 @@ def _task(guided: bool) -> RolloutTask:
 @pytest.mark.parametrize("guided", [True, False])
 def test_a_rollout_split_across_env_groups_equals_the_whole(guided: bool) -> None:
     torch.manual_seed(1)
-    policy = StudentPolicy(70, 5, "la-ppo", 128, 2)
+    policy = StudentPolicy(18 * 7, 5, "la-ppo", 128, 2)  # the default layout, [18, 7]
     task = _task(guided)
     whole_envs = make_vector_env(CFG, local=CFG.num_envs)
     try:

@@ -54,7 +54,7 @@ def test_smoke_train_eval_for_every_algo(algo: str, tmp_path: Path) -> None:
         assert "kl_to_teacher" in train[-1] and "lagrange_multiplier" in train[-1]
     assert {"success_rate", "mean_return", "mean_speed", "decision_ms"} <= set(evals[-1])
     _, loaded_cfg, spec, _, _ = load_checkpoint(tmp_path / "checkpoints" / "last")
-    assert loaded_cfg == cfg and spec.shape == (10, 7)
+    assert loaded_cfg == cfg and spec.shape == (18, 7)  # Kinematics + ego-state rows
     result = CliRunner().invoke(
         app,
         [
@@ -90,8 +90,8 @@ def test_resumed_run_matches_uninterrupted_run(algo: str, tmp_path: Path) -> Non
         assert torch.equal(va, vb), k
 
 
-def test_a_run_with_the_ego_state_observation_trains_and_evaluates(tmp_path: Path) -> None:
-    env_config = {"duration": 8, "ego_state": True}
+def test_a_run_without_the_ego_state_trains_evaluates_and_resumes(tmp_path: Path) -> None:
+    env_config = {"duration": 8, "ego_state": False}
     cfg = TrainConfig(
         scenario="intersection", algo="la-ppo", seed=2, **{**TINY, "env_config": env_config}
     )
@@ -101,14 +101,39 @@ def test_a_run_with_the_ego_state_observation_trains_and_evaluates(tmp_path: Pat
     assert train[0]["teacher_coverage"] == 1.0
     ckpt = tmp_path / "checkpoints" / "last"
     _, _, spec, _, _ = load_checkpoint(ckpt)
-    assert spec.shape == (18, 7)
-    with pytest.raises(CheckpointError, match=r"shape \(18, 7\)"):
-        load_checkpoint(ckpt, obs_shape=(10, 7))
-    # eval picks the layout up from the checkpoint
+    assert spec.shape == (10, 7)  # the Kinematics rows alone
+    with pytest.raises(CheckpointError, match=r"shape \(10, 7\)"):
+        load_checkpoint(ckpt, obs_shape=(18, 7))
+    # eval picks the layout up from the checkpoint (the default env would give 18 rows)
     args = ["eval", "--checkpoint", str(ckpt), "--scenario", "intersection", "--episodes", "1"]
     result = CliRunner().invoke(app, [*args, "--json", "--no-progress"])
     assert result.exit_code == 0, result.output
     assert json.loads(result.output)[0]["episodes"] == 1
+
+
+def test_a_checkpoint_from_before_the_ego_state_default_loads_evaluates_and_resumes(
+    tmp_path: Path,
+) -> None:
+    cfg = TrainConfig(
+        scenario="intersection",
+        algo="v-ppo",
+        **{**TINY, "env_config": {"duration": 8, "ego_state": False}},
+    )
+    Trainer(cfg, tmp_path, progress=False).train(max_iterations=1)
+    ckpt = tmp_path / "checkpoints" / "last"
+    # what a checkpoint written before ego_state was the default says: no key, 10 rows
+    meta = json.loads((ckpt / "meta.json").read_text())
+    meta["config"]["env_config"] = {"duration": 8}
+    (ckpt / "meta.json").write_text(json.dumps(meta))
+    _, loaded, spec, _, _ = load_checkpoint(ckpt)
+    assert spec.shape == (10, 7) and loaded.env_config == {"duration": 8, "ego_state": False}
+    args = ["eval", "--checkpoint", str(ckpt), "--scenario", "intersection", "--episodes", "1"]
+    result = CliRunner().invoke(app, [*args, "--json", "--no-progress"])
+    assert result.exit_code == 0, result.output
+    resumed = CliRunner().invoke(app, ["train", "--resume", str(tmp_path), "--no-progress"])
+    assert resumed.exit_code == 0, resumed.output
+    _, _, spec, state, _ = load_checkpoint(ckpt)
+    assert spec.shape == (10, 7) and state["global_step"] == 60
 
 
 def test_checkpoint_for_another_scenario_or_shape_is_refused(tmp_path: Path) -> None:

@@ -25,13 +25,13 @@ import httpx
 import pytest
 
 from telldrive import registry
-from tests.services.student.helpers import free_port, make_checkpoint
+from tests.services.student.helpers import example_observation, free_port, make_checkpoint
 from tests.services.teacher.helpers import load_scene
 
 ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
-OBS = [[1.0, 0.1, 0.2, 0.0, 0.0, 1.0, 0.0]] * 3 + [[0.0] * 7] * 7
+OBS = example_observation()
 CHARTS = [
     "chart-return",
     "chart-success",

@@ -21,11 +21,16 @@ import httpx
 import pytest
 
 from telldrive import registry
-from tests.services.student.helpers import free_port, make_checkpoint, start_redis
+from tests.services.student.helpers import (
+    example_observation,
+    free_port,
+    make_checkpoint,
+    start_redis,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 TOKEN = "system-token"
-OBS = [[1.0, 0.1, 0.2, 0.0, 0.0, 1.0, 0.0]] * 3 + [[0.0] * 7] * 7
+OBS = example_observation()
 
 
 @pytest.fixture

@@ -25,11 +25,12 @@ import pytest
 from telldrive import queues
 from telldrive.cli_up import SERVICES, TEACHER_WORKERS, WORKER_MIN_UPTIME_S, free_port_block, ports
 from telldrive.rl import load_checkpoint
+from tests.services.student.helpers import example_observation
 
 ROOT = Path(__file__).resolve().parents[2]
 TOKEN = "up-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-OBS = [[1.0, 0.1, 0.2, 0.0, 0.0, 1.0, 0.0]] * 3 + [[0.0] * 7] * 7
+OBS = example_observation()
 TINY_RUN = {
     "scenario": "intersection",
     "algo": "la-ppo",

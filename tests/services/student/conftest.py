@@ -10,7 +10,7 @@ import pytest
 from services.student.app import create_app
 from services.student.settings import Settings
 from telldrive import registry
-from tests.services.student.helpers import make_checkpoint
+from tests.services.student.helpers import example_observation, make_checkpoint
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # starlette's notice about httpx; the client works
@@ -53,6 +53,4 @@ def make_client(reg: Path) -> Iterator[Any]:
         c.__exit__(None, None, None)
 
 
-def obs(value: float = 0.1) -> list[list[float]]:
-    rows = [[1.0] + [value] * 6 for _ in range(3)]
-    return rows + [[0.0] * 7 for _ in range(7)]
+obs = example_observation

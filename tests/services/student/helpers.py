@@ -23,15 +23,25 @@ def env_action_names(scenario: str) -> tuple[str, ...]:
     return tuple(action_names(make_env(scenario)))
 
 
+def example_observation(value: float = 0.1) -> list[list[float]]:
+    """An observation in the default layout: 10 Kinematics rows (3 vehicles), 8 ego-state rows."""
+    rows = [[1.0] + [value] * 6 for _ in range(3)]
+    return rows + [[0.0] * 7 for _ in range(7)] + [[1.0] + [-value] * 6 for _ in range(8)]
+
+
 def make_checkpoint(
     path: Path,
     scenario: str = "intersection",
     algo: str = "v-ppo",
     seed: int = 0,
-    shape: tuple[int, int] = (10, 7),
+    shape: tuple[int, int] | None = None,
     hidden: int = 128,
     env_config: dict[str, Any] | None = None,
 ) -> Path:
+    """A checkpoint as the trainer writes it; shape: the scenario's default layout [18, 7]."""
+    from telldrive.driving.observation import observation_shape
+
+    shape = shape or observation_shape(scenario)
     torch.manual_seed(seed)
     names = env_action_names(scenario)
     policy = StudentPolicy(shape[0] * shape[1], len(names), algo, hidden)  # type: ignore[arg-type]

@@ -71,31 +71,40 @@ def test_decide_from_a_scene_matches_deciding_from_its_observation(
     publish("highway")
     client = make_client()
     env = make_env("highway", seed=0)
-    env.reset()
+    env_obs, _ = env.reset()
     scene = scene_from_env(env)
     by_scene = client.post(
         "/decide", json={"scenario": "highway", "scene": scene.model_dump(mode="json")}
     )
     assert by_scene.status_code == 200, by_scene.text
-    observation = scene_to_observation(scene).tolist()
-    by_obs = client.post("/decide", json={"scenario": "highway", "observation": observation})
+    observation = scene_to_observation(scene)
+    assert observation.shape == (18, 7)  # the default layout: Kinematics + ego-state rows
+    assert np.allclose(observation[10:], env_obs[10:], atol=1e-5)  # the ego-state rows
+    by_obs = client.post(
+        "/decide", json={"scenario": "highway", "observation": observation.tolist()}
+    )
     assert by_scene.json()["probabilities"] == by_obs.json()["probabilities"]
 
 
-def test_a_model_trained_with_the_ego_state_takes_its_rows_from_a_scene(
+def test_a_model_trained_without_the_ego_state_takes_the_kinematics_rows(
     make_client: Any, publish: Any, reg: Path, tmp_path: Path
 ) -> None:
     from telldrive.driving import make_env, scene_from_env
-    from telldrive.driving.observation import EGO_ROWS, scene_to_observation
+    from telldrive.driving.observation import scene_to_observation
 
-    publish("intersection", shape=(10 + len(EGO_ROWS), 7), env_config={"ego_state": True})
+    publish("intersection", shape=(10, 7), env_config={"ego_state": False})
+    # written before ego_state was the default: no key, the Kinematics shape
+    publish("merge", shape=(10, 7), env_config={})
     client = make_client()
-    (info,) = [m for m in client.get("/models").json()["models"] if m["scenario"] == "intersection"]
-    assert info["observation_shape"] == [18, 7] and info["ego_state"] is True
-    env = make_env("intersection", {"ego_state": True}, seed=1)
+    models = {m["scenario"]: m for m in client.get("/models").json()["models"]}
+    assert models["intersection"]["observation_shape"] == [10, 7]
+    assert models["intersection"]["ego_state"] is False
+    assert models["merge"]["observation_shape"] == [10, 7] and models["merge"]["ego_state"] is False
+    env = make_env("intersection", {"ego_state": False}, seed=1)
     env_obs, _ = env.reset()
+    assert env_obs.shape == (10, 7)
     scene = scene_from_env(env)
-    assert np.allclose(scene_to_observation(scene, ego_state=True), env_obs, atol=1e-5)
+    assert np.allclose(scene_to_observation(scene, ego_state=False), env_obs, atol=1e-5)
     by_scene = client.post(
         "/decide", json={"scenario": "intersection", "scene": scene.model_dump(mode="json")}
     )
@@ -104,13 +113,13 @@ def test_a_model_trained_with_the_ego_state_takes_its_rows_from_a_scene(
     )
     assert by_scene.status_code == by_obs.status_code == 200, by_scene.text
     assert by_scene.json()["probabilities"] == pytest.approx(by_obs.json()["probabilities"])
-    short = client.post("/decide", json={"scenario": "intersection", "observation": obs()})
-    assert short.status_code == 422 and "[18, 7]" in short.json()["message"]
-    # a checkpoint that says ego_state but has the plain shape is refused; v1 keeps serving
-    bad = make_checkpoint(tmp_path / "bad", "intersection", env_config={"ego_state": True})
+    default_layout = client.post("/decide", json={"scenario": "intersection", "observation": obs()})
+    assert default_layout.status_code == 422 and "[10, 7]" in default_layout.json()["message"]
+    # a checkpoint that says ego_state false but has the ego-state rows is refused; v1 serves on
+    bad = make_checkpoint(tmp_path / "bad", "intersection", env_config={"ego_state": False})
     registry.publish(bad, reg, "intersection")
     r = client.post("/models/reload")
-    assert r.status_code == 409 and "(18, 7)" in r.json()["message"], r.text
+    assert r.status_code == 409 and "(10, 7)" in r.json()["message"], r.text
     assert client.post("/decide", json={"scenario": "intersection", "scene": scene.model_dump(
         mode="json")}).json()["model_version"] == 1  # fmt: skip
 
@@ -137,13 +146,13 @@ def test_bad_input_is_a_422_with_a_message_and_counted_by_cause(
         r = client.post("/decide", json=body)
         assert r.status_code == 422, (cause, r.text)
         assert r.json()["message"]
-    wide = [[1.0] * 8 for _ in range(10)]
+    wide = [[1.0] * 8 for _ in range(18)]
     r = client.post("/decide", json={"scenario": "intersection", "observation": wide})
-    assert r.status_code == 422 and "[10, 7]" in r.json()["message"]
+    assert r.status_code == 422 and "[18, 7]" in r.json()["message"]
     for raw in (b'{"scenario": "intersection", "observation": [[NaN]]}', b"{", b""):
         r = client.post("/decide", content=raw, headers={"content-type": "application/json"})
         assert r.status_code == 422, raw
-    too_big = [[1e39] * 7 for _ in range(10)]  # finite in JSON, infinite as float32
+    too_big = [[1e39] * 7 for _ in range(18)]  # finite in JSON, infinite as float32
     r = client.post("/decide", json={"scenario": "intersection", "observation": too_big})
     assert r.status_code == 422 and "infinity" in r.json()["message"]
     r = client.post(
@@ -256,11 +265,11 @@ def test_numpy_engine_matches_torch_for_every_algorithm(tmp_path: Path) -> None:
     from services.student.engine import NumpyEngine, TorchEngine
 
     rng = np.random.default_rng(0)
-    x = rng.uniform(-1, 1, size=(8, 10, 7)).astype(np.float32)
+    x = rng.uniform(-1, 1, size=(8, 18, 7)).astype(np.float32)
     for algo in ("v-ppo", "a-ppo", "la-ppo"):
         ckpt = make_checkpoint(tmp_path / algo, algo=algo, seed=3)
         policy = load_checkpoint(ckpt)[0]
-        fast, ref = NumpyEngine(policy, (10, 7)), TorchEngine(policy, (10, 7))
+        fast, ref = NumpyEngine(policy, (18, 7)), TorchEngine(policy, (18, 7))
         a, b = fast.batch(x), ref.batch(x)
         assert np.allclose(a.logits, b.logits, atol=1e-5), algo
         assert np.allclose(a.value, b.value, atol=1e-5), algo
@@ -273,7 +282,7 @@ def test_openapi_documents_the_decide_body_with_an_example(make_client: Any) -> 
     body = spec["paths"]["/decide"]["post"]["requestBody"]["content"]["application/json"]
     schema = spec["components"]["schemas"][body["schema"]["$ref"].rsplit("/", 1)[1]]
     example = schema["examples"][0]
-    assert len(example["observation"]) == 10 and len(example["observation"][0]) == 7
+    assert len(example["observation"]) == 18 and len(example["observation"][0]) == 7
 
 
 def test_fast_path_and_fastapi_routes_answer_alike(make_client: Any, publish: Any) -> None:

@@ -19,14 +19,15 @@ from telldrive.rl.networks import StudentPolicy
 from .helpers import make_checkpoint
 
 ALGOS = ("v-ppo", "a-ppo", "la-ppo")
+SHAPE = (18, 7)  # the default layout: 10 Kinematics rows, 8 ego-state rows
 
 
 def observations(n: int, seed: int = 0) -> np.ndarray:
     """Observations like the env's: in [-1, 1], some vehicles absent (rows of zeros)."""
     rng = np.random.default_rng(seed)
-    x = rng.uniform(-1, 1, size=(n, 10, 7)).astype(np.float32)
+    x = rng.uniform(-1, 1, size=(n, *SHAPE)).astype(np.float32)
     for k in range(n):
-        x[k, 1 + k % 9 :] = 0.0
+        x[k, 1 + k % 9 : 10] = 0.0
     return x
 
 
@@ -64,10 +65,10 @@ def test_numpy_engine_is_exact_for_other_widths_and_head_counts(
     algo: str, heads: int, hidden: int
 ) -> None:
     torch.manual_seed(0)
-    policy = StudentPolicy(70, 5, algo, hidden, heads)  # type: ignore[arg-type]
+    policy = StudentPolicy(SHAPE[0] * SHAPE[1], 5, algo, hidden, heads)  # type: ignore[arg-type]
     for p in policy.parameters():  # trained-like weights, biases included
         p.data.normal_(0.0, 0.3)
-    engine = NumpyEngine(policy, (10, 7))
+    engine = NumpyEngine(policy, SHAPE)
     x = observations(8, seed=1)
     with torch.inference_mode():
         out = policy.eval()(torch.from_numpy(x))
@@ -81,8 +82,8 @@ def test_numpy_engine_is_exact_for_other_widths_and_head_counts(
 @pytest.mark.parametrize("algo", ALGOS)
 def test_an_infinite_entry_makes_every_output_nan(tmp_path: Path, algo: str) -> None:
     policy = load_checkpoint(make_checkpoint(tmp_path / algo, algo=algo, seed=4))[0]
-    for engine in (NumpyEngine(policy, (10, 7)), TorchEngine(policy, (10, 7))):
-        for where in [(0, 0), (3, 2), (9, 6)]:
+    for engine in (NumpyEngine(policy, SHAPE), TorchEngine(policy, SHAPE)):
+        for where in [(0, 0), (3, 2), (9, 6), (17, 6)]:
             for bad in (np.inf, -np.inf):
                 engine.input[0] = observations(1)[0]
                 engine.input[0][where] = bad
@@ -90,7 +91,7 @@ def test_an_infinite_entry_makes_every_output_nan(tmp_path: Path, algo: str) -> 
                     assert all(np.isnan(engine.values())), (engine.name, where, bad)
             engine.input[0] = observations(1)[0]
             assert all(np.isfinite(engine.values()))  # and nothing stays behind
-    assert NumpyEngine(policy, (10, 7)).checks_input is False  # this BLAS spreads the NaN
+    assert NumpyEngine(policy, SHAPE).checks_input is False  # this BLAS spreads the NaN
 
 
 def test_a_number_past_float32_is_refused_with_its_index(tmp_path: Path) -> None:
@@ -115,7 +116,7 @@ def test_the_reply_template_writes_what_json_dumps_writes() -> None:
         version=12,
         algo="la-ppo",
         action_names=names,
-        shape=(10, 7),
+        shape=SHAPE,
         engine=None,  # type: ignore[arg-type]
         path="-",
         loaded_at=0.0,

@@ -60,9 +60,9 @@ def from_schema(schema: dict[str, Any], components: dict[str, Any], depth: int =
 
 
 def observation_like() -> Any:
-    """10 x 7 observations, the one shape that reaches the model; floats include NaN and inf."""
+    """18 x 7 observations, the one shape that reaches the model; floats include NaN and inf."""
     row = st.lists(st.floats(width=64), min_size=7, max_size=7)
-    return st.lists(row, min_size=9, max_size=11)
+    return st.lists(row, min_size=17, max_size=19)
 
 
 def _check(client: Any, path: str, body: Any) -> None:
