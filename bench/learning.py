@@ -37,24 +37,34 @@ def finished(out: Path, steps: int) -> bool:
     return meta.exists() and json.loads(meta.read_text())["state"]["global_step"] >= steps
 
 
-def check_env(out: Path, env_config: dict[str, Any]) -> None:
-    """Refuse to reuse a run made with other env overrides (the ego_state default included)."""
+def check_reuse(out: Path, env_config: dict[str, Any], sets: list[str]) -> None:
+    """Refuse to reuse a run made with other env overrides (the ego_state default included) or
+    other ``--set`` values."""
     from telldrive.driving.observation import EGO_STATE_DEFAULT
     from telldrive.rl.checkpoint import read_meta
 
     last = out / "checkpoints" / "last"
     if not (last / "meta.json").exists():
         return
-    had = {"ego_state": EGO_STATE_DEFAULT, **read_meta(last)["config"]["env_config"]}
+    cfg = read_meta(last)["config"]
+    had = {"ego_state": EGO_STATE_DEFAULT, **cfg["env_config"]}
     want = {"ego_state": EGO_STATE_DEFAULT, **env_config}
     if had != want:
         raise SystemExit(f"{out} was run with env overrides {had}, not {want}: use another --root")
+    for kv in sets:
+        key, _, raw = kv.partition("=")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        if cfg.get(key) != value:
+            raise SystemExit(f"{out} was run with {key}={cfg.get(key)!r}: use another --root")
 
 
 def train(root: Path, scenario: str, algo: str, seed: int, steps: int, args: Any) -> Path:
     out = run_dir(root, scenario, algo, seed)
     meta = out / "checkpoints" / "last" / "meta.json"
-    check_env(out, json.loads(args.env_config))
+    check_reuse(out, json.loads(args.env_config), args.set)
     if finished(out, steps) or args.report_only:
         return out
     cmd = [sys.executable, "-m", "telldrive.cli", "train", "--no-progress"]
@@ -84,6 +94,8 @@ def train(root: Path, scenario: str, algo: str, seed: int, steps: int, args: Any
             env_file.parent.mkdir(parents=True, exist_ok=True)
             env_file.write_text(args.env_config)
             cmd += ["--env-config", str(env_file)]
+        for kv in args.set:
+            cmd += ["--set", kv]
     subprocess.run(cmd, check=True)
     return out
 
@@ -121,6 +133,13 @@ def main() -> None:
     ap.add_argument("--algos", default=",".join(ALGOS))
     ap.add_argument("--env-config", default="{}", help="env overrides (JSON) for every run")
     ap.add_argument("--name", default="learning", help="results: <out>/<name>.md, <name>-*.png")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a training setting for every new run (telldrive train --set), e.g. relax_until=1.0",
+    )
     a = ap.parse_args()
     import matplotlib
 

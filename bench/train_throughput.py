@@ -321,6 +321,8 @@ Machine: {platform.machine()}, {os.cpu_count()} cores shared with other jobs (1-
 
 Scenario {a.scenario}, {a.num_envs} envs, rollout 1600, minibatch 128, 10 epochs, lr 5e-4,
 clip 0.2 decayed linearly, MLP 128x128 for every trainer; no evaluation during the timed runs.
+The same env for every trainer: the default observation, [18, 7] with the ego-state rows, whose
+Scene every env step builds (`ego-state-cost.md`).
 SB3: `SubprocVecEnv` (fork), one worker per env. Ours: `telldrive.rl.vecenv.VectorEnv` with
 {a.local} env(s) in the main process and one worker per other env. {a.rounds} rounds of SB3 and
 v-ppo ({a.steps} steps each) and la-ppo ({a.la_steps} steps), interleaved; medians over rounds,
@@ -328,7 +330,7 @@ the ratio is the median of per-round ratios. Each run is timed end to end (envs 
 trained, envs closed).
 
 la-ppo's teacher labels whole rollouts while the step count is below 10% of the run's steps, so
-the first rollout of a short run is guided (a Scene built per step in the workers, the rule
+the first rollout of a short run is guided (the step's Scene kept in the workers, the rule
 teacher's advice for the rollout, the distillation and KL terms in the update) and the others are
 not (the update still has the distillation and KL terms on the labelled states). The guided and
 unguided rows come from the la-ppo run's per-iteration times, and the weighted row is what a real
