@@ -65,7 +65,8 @@ bench-teacher: setup
 	$(PY) bench/teacher_throughput.py --seconds 5 --workers 2
 
 bench-train: setup
-	$(PY) bench/train_throughput.py --scenario intersection --steps 3200 --num-envs 2
+	$(PY) bench/train_throughput.py --scenario intersection --steps 1600 --la-steps 3200 --num-envs 2 \
+		--rounds 6
 
 # The default observation (ego_state on): bench/results/learning-ego.md
 bench-learning: setup
