@@ -30,10 +30,12 @@ def pick_ports() -> tuple[int, int]:
         raise SystemExit("error: no free ports") from None
 
 
-def observation() -> list[Any]:
+def observation(ego_state: bool) -> list[Any]:
+    """An intersection observation in the served model's layout (a model published before
+    ego_state was the default takes the Kinematics rows alone)."""
     from telldrive.driving import make_env
 
-    env = make_env("intersection", seed=0)
+    env = make_env("intersection", {"ego_state": ego_state}, seed=0)
     obs, _ = env.reset(seed=0)
     env.close()
     return [[float(v) for v in row] for row in obs]
@@ -114,9 +116,12 @@ def main() -> int:
             )
         )
 
-        body = {"scenario": "intersection", "observation": observation()}
         print(f"== POST {urls['student']}/decide", flush=True)
         for _ in range(50):  # the student hot-reloads the published version
+            models = httpx.get(f"{urls['student']}/models").json()["models"]
+            served = next((m for m in models if m["scenario"] == "intersection"), {})
+            ego_state = served.get("ego_state") is not False
+            body = {"scenario": "intersection", "observation": observation(ego_state)}
             answer = httpx.post(f"{urls['student']}/decide", json=body)
             if answer.status_code == 200:
                 break
