@@ -295,7 +295,8 @@ def main() -> None:
         f"{platform.python_version()}, load average (1 min) {min(loads):.1f}-{max(loads):.1f} "
         "during the run (shared with other jobs; noisy)  ",
         "Served networks: la-ppo (ours: two encoders + attention fusion) and v-ppo (one encoder), "
-        "hidden 128, 10 x 7 observation, 5 actions; one uvicorn worker per server "
+        f"hidden 128, {shape[0]} x {shape[1]} observation (the default layout), 5 actions; one "
+        "uvicorn worker per server "
         "(uvloop, httptools, access log off); client and servers on the same machine.",
         "",
         "In-process forward pass, one observation [us] (tight loop, warm caches):",
