@@ -120,6 +120,8 @@ def run_ours(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop) -
         curve = _trainer_curve(run / "log.jsonl")
         if teacher is not None and hasattr(teacher, "stats"):
             extra["teacher_stats"] = teacher.stats()
+        # the run's own env (a run resumed from before the ego_state default keeps its layout)
+        spec = {**spec, "env_config": trainer.cfg.env_config}
         final = evaluate(
             spec, policy_chooser(trainer.policy), spec["eval"]["episodes"], stop, cfg.algo
         )
@@ -224,6 +226,23 @@ def latest_sb3_checkpoint(cell_dir: Path) -> Path | None:
     return path if (path / "state.json").exists() else None
 
 
+def sb3_env_of(spec: dict[str, Any], ckpt: Path | None) -> dict[str, Any]:
+    """The spec with the env its checkpoint was trained on: a cell saved before ``ego_state``
+    became the default names no ``ego_state`` and has the Kinematics rows alone."""
+    env = spec["env_config"]
+    if ckpt is None or "ego_state" in env:
+        return spec
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    from telldrive.driving.observation import observation_shape
+
+    data, _, _ = load_from_zip_file(ckpt / "model.zip", device="cpu")
+    shape = getattr((data or {}).get("observation_space"), "shape", None)
+    if shape == observation_shape(spec["scenario"], ego_state=False):
+        return {**spec, "env_config": {**env, "ego_state": False}}
+    return spec
+
+
 def _save_sb3(cell_dir: Path, model: Any, state: dict[str, Any]) -> None:
     root = cell_dir / "sb3"
     name = f"ckpt-{state['step']:09d}"
@@ -251,8 +270,9 @@ def run_sb3(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop) ->
     torch.set_num_threads(1)
     method, steps, every = spec["method"], int(spec["steps"]), int(spec["eval"]["every"])
     recurrent = method == "recurrent-ppo"
-    venv = _make_vec_env(spec)
     ckpt = latest_sb3_checkpoint(cell_dir)
+    spec = sb3_env_of(spec, ckpt)
+    venv = _make_vec_env(spec)
     state: dict[str, Any] = {"step": 0, "last_eval": 0, "curve": [], "train_s": 0.0}
     if ckpt is None:
         model = _sb3_model(spec, venv)

@@ -324,3 +324,23 @@ def test_interrupted_cells_resume_from_their_checkpoints(tmp_path: Path) -> None
         assert steps == sorted(set(steps)) and steps[-1] == 160, (method, steps)
         assert [e["event"] for e in _events(c)] == ["start", "interrupted", "start", "done"]
     assert "resumed at step" in result.stderr
+
+
+def test_an_sb3_cell_saved_before_the_ego_state_default_resumes_on_its_own_layout(
+    tmp_path: Path,
+) -> None:
+    from stable_baselines3 import A2C
+
+    from telldrive.driving import make_env
+    from telldrive.experiments.methods import sb3_env_of
+
+    spec = {"scenario": "intersection", "env_config": {"duration": 5}}
+    for name, env_config in (("old", {"ego_state": False}), ("new", {})):
+        (tmp_path / name).mkdir()
+        model = A2C("MlpPolicy", make_env("intersection", env_config), device="cpu")
+        model.save(tmp_path / name / "model.zip")
+    old = sb3_env_of(spec, tmp_path / "old")
+    assert old["env_config"] == {"duration": 5, "ego_state": False}
+    assert make_env("intersection", old["env_config"]).observation_space.shape == (10, 7)
+    assert sb3_env_of(spec, tmp_path / "new") == spec  # the default layout: nothing to add
+    assert sb3_env_of(spec, None) == spec
