@@ -51,12 +51,9 @@ def check_reuse(out: Path, env_config: dict[str, Any], sets: list[str]) -> None:
     want = {"ego_state": EGO_STATE_DEFAULT, **env_config}
     if had != want:
         raise SystemExit(f"{out} was run with env overrides {had}, not {want}: use another --root")
-    for kv in sets:
-        key, _, raw = kv.partition("=")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
+    from telldrive.cli import _train_settings  # what `telldrive train --set` reads
+
+    for key, value in _train_settings(sets).items():
         if cfg.get(key) != value:
             raise SystemExit(f"{out} was run with {key}={cfg.get(key)!r}: use another --root")
 
@@ -141,6 +138,14 @@ def main() -> None:
         help="a training setting for every new run (telldrive train --set), e.g. relax_until=1.0",
     )
     a = ap.parse_args()
+    import typer
+
+    from telldrive.cli import _train_settings
+
+    try:
+        _train_settings(a.set)  # a bad --set fails here, naming it, before any run
+    except typer.Exit as exc:
+        raise SystemExit(exc.exit_code) from None
     import matplotlib
 
     matplotlib.use("Agg")
