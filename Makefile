@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test setup system-deps lint typecheck unit clean \
+.PHONY: demo test test-fast setup system-deps lint typecheck unit fuzz clean \
 	bench-teachers bench-env bench-memory bench-teacher bench-train bench-learning \
 	bench-learning-kinematics bench-distill
 
@@ -45,6 +45,24 @@ unit: setup
 	$(VENV)/bin/pytest -q
 
 test: lint typecheck unit
+
+# The quick loop (about a minute here): lint, types, and every test not marked slow (system
+# tests, OpenAPI fuzzing, real training, long simulations; tests/conftest.py). `make test`, the
+# CI command, runs them all.
+test-fast: lint typecheck
+	$(VENV)/bin/pytest -q -m "not slow"
+
+# schemathesis on every service over real HTTP (tests/fuzz): many more cases than the suite's
+# derandomized run, invalid ones included, from a new seed each time (printed; FUZZ_SEED=N
+# reproduces a run, FUZZ_EXAMPLES=N sets the cases per operation).
+FUZZ_EXAMPLES ?= 500
+ifndef FUZZ_SEED
+FUZZ_SEED := $(shell date +%s)
+endif
+fuzz: setup
+	@echo "fuzz seed $(FUZZ_SEED), $(FUZZ_EXAMPLES) examples per operation"
+	TELLDRIVE_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) TELLDRIVE_FUZZ_SEED=$(FUZZ_SEED) \
+		TELLDRIVE_FUZZ_COVERAGE=all $(VENV)/bin/pytest -q --timeout=7200 tests/fuzz
 
 # The rule-based expert teacher on every scenario, then the whole system (scripts/demo.py):
 # `telldrive up`, a short training run through the trainer service, one /decide, shutdown.

@@ -11,6 +11,11 @@ x-telldrive: &telldrive
   restart: unless-stopped
   stop_grace_period: 60s
 
+# Health checks ask each service's probe (telldrive/cli_up.py PROBES, tested equal): /readyz
+# (200 when it can do its job, 503 until then) where a dependent waits for it to be ready
+# (memory, trainer); /healthz (200 while the process serves) for the student (it serves before
+# any model exists), the teacher (with its LLM endpoint down it still advises, by the rule
+# teacher) and the dashboard.
 x-healthcheck: &healthcheck
   interval: 5s
   timeout: 3s
@@ -40,7 +45,7 @@ services:
       - "127.0.0.1:8001:8001"
     healthcheck:
       <<: *healthcheck
-      test: ["CMD", "python", "-c", "import http.client as h; c = h.HTTPConnection('127.0.0.1', 8001, timeout=2); c.request('GET', '/healthz'); raise SystemExit(c.getresponse().status >= 500)"]
+      test: ["CMD", "python", "-c", "import http.client as h; c = h.HTTPConnection('127.0.0.1', 8001, timeout=2); c.request('GET', '/readyz'); raise SystemExit(c.getresponse().status != 200)"]
 
   # The HTTP teacher (/advise, /reflect, /metrics with the queue's shared counts); scalable too:
   # no container_name, no fixed host port. The queue is consumed by teacher-worker below.
@@ -65,7 +70,7 @@ services:
         condition: service_healthy
     healthcheck:
       <<: *healthcheck
-      test: ["CMD", "python", "-c", "import http.client as h; c = h.HTTPConnection('127.0.0.1', 8002, timeout=2); c.request('GET', '/healthz'); raise SystemExit(c.getresponse().status >= 500)"]
+      test: ["CMD", "python", "-c", "import http.client as h; c = h.HTTPConnection('127.0.0.1', 8002, timeout=2); c.request('GET', '/healthz'); raise SystemExit(c.getresponse().status != 200)"]
 
   # Queue consumers, one per container, sharing the Redis consumer group: a dead one's entries
   # go to the others after CLAIM_IDLE_MS. Two by default (Compose v2; docker-compose 1.x:
@@ -104,10 +109,11 @@ services:
     depends_on:
       redis:
         condition: service_healthy
-    # /healthz is 503 until a model is published: answering at all is healthy here.
+    # liveness: it serves (and reloads) before any model is published; /readyz says whether one
+    # is loaded. The trainer, which publishes the first model, must not wait for one.
     healthcheck:
       <<: *healthcheck
-      test: ["CMD", "python", "-c", "import http.client as h; c = h.HTTPConnection('127.0.0.1', 8003, timeout=2); c.request('GET', '/healthz'); c.getresponse()"]
+      test: ["CMD", "python", "-c", "import http.client as h; c = h.HTTPConnection('127.0.0.1', 8003, timeout=2); c.request('GET', '/healthz'); raise SystemExit(c.getresponse().status != 200)"]
 
   trainer:
     <<: *telldrive
@@ -136,7 +142,7 @@ services:
         condition: service_healthy
     healthcheck:
       <<: *healthcheck
-      test: ["CMD", "python", "-c", "import http.client as h; c = h.HTTPConnection('127.0.0.1', 8004, timeout=2); c.request('GET', '/healthz'); raise SystemExit(c.getresponse().status >= 500)"]
+      test: ["CMD", "python", "-c", "import http.client as h; c = h.HTTPConnection('127.0.0.1', 8004, timeout=2); c.request('GET', '/readyz'); raise SystemExit(c.getresponse().status != 200)"]
 
   dashboard:
     <<: *telldrive
@@ -158,7 +164,7 @@ services:
         condition: service_healthy
     healthcheck:
       <<: *healthcheck
-      test: ["CMD", "python", "-c", "import http.client as h; c = h.HTTPConnection('127.0.0.1', 8005, timeout=2); c.request('GET', '/healthz'); raise SystemExit(c.getresponse().status >= 500)"]
+      test: ["CMD", "python", "-c", "import http.client as h; c = h.HTTPConnection('127.0.0.1', 8005, timeout=2); c.request('GET', '/healthz'); raise SystemExit(c.getresponse().status != 200)"]
 
   # --profile ray: a Ray cluster for the trainer's rollout workers (`telldrive train --backend
   # ray`, docs/scaling.md): `TELLDRIVE_TRAIN_BACKEND=ray docker compose --profile ray up

@@ -55,6 +55,17 @@ def _scenarios(value: str) -> list[str]:
     return names
 
 
+def _one_scenario(value: str, command: str) -> str:
+    """The single scenario a command such as ``train`` takes; ``all`` and lists are refused."""
+    names = _scenarios(value)
+    if len(names) != 1:
+        fail(
+            f"--scenario: {command} takes one scenario ({', '.join(SCENARIOS)}), got {value!r}"
+            + (f"; run one {command} per scenario" if len(names) > 1 else "")
+        )
+    return names[0]
+
+
 def _env_config(path: str | None) -> dict[str, Any]:
     from telldrive.driving import ConfigError, load_config_file
 
@@ -91,14 +102,20 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 @app.command("eval")
 def eval_cmd(
     policy: str = typer.Option("rule", help="rule (expert teacher), random, or idm (highway-env)"),
-    scenario: str = typer.Option("intersection", help="intersection, merge, highway, or all"),
+    scenario: str | None = typer.Option(
+        None,
+        help="intersection, merge, highway, or all (default: the checkpoint's own scenario, "
+        "else intersection)",
+    ),
     episodes: int = typer.Option(20, help="episodes per scenario"),
     seed: int = typer.Option(0, help="episode k uses seed + k"),
     env_config: str | None = typer.Option(None, "--env-config", help="JSON file of env overrides"),
     as_json: bool = typer.Option(False, "--json", help="print JSON instead of a table"),
     progress: bool = typer.Option(True, help="show a progress bar on stderr"),
     checkpoint: str | None = typer.Option(
-        None, "--checkpoint", help="evaluate a trained student (a checkpoint directory)"
+        None,
+        "--checkpoint",
+        help="evaluate a trained student: a checkpoint directory or its model.safetensors",
     ),
 ) -> None:
     """Evaluate a policy: success rate, return, speed, delta TTCP and decision time per step."""
@@ -113,6 +130,8 @@ def eval_cmd(
         fail(f"--policy: unknown policy {policy!r}; expected one of {', '.join(POLICIES)}")
     if episodes < 1:
         fail(f"--episodes must be >= 1, got {episodes}")
+    if scenario is None:
+        scenario = _checkpoint_scenario(checkpoint) if checkpoint else "intersection"
     names = _scenarios(scenario)
     overrides = _env_config(env_config)
     for name in names:
@@ -120,6 +139,8 @@ def eval_cmd(
             check_config(name, overrides)
         except ConfigError as exc:
             fail(f"--env-config: {exc}")
+    # Every input is checked before the first episode (and before any progress bar).
+    students = {n: _load_student(checkpoint, n, overrides) for n in names} if checkpoint else {}
     rows = []
     for name in names:
         bar = tqdm(
@@ -137,26 +158,43 @@ def eval_cmd(
             bar.update(1)
             bar.set_postfix(success=f"{wins / done:.0%}")
 
-        if checkpoint is not None:
-            summary = _evaluate_checkpoint(checkpoint, name, episodes, seed, overrides, tick)
+        if name in students:
+            summary = _evaluate_student(students[name], name, episodes, seed, tick)
         else:
             summary = evaluate(name, policy, episodes, seed, overrides, progress=tick)
         bar.close()
         rows.append(summary.as_dict())
-    typer.echo(json.dumps(rows, indent=2) if as_json else format_table(rows))
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+    else:
+        from telldrive.evaluation import DECISION_TIMING
+
+        typer.echo(format_table(rows) + f"\n\nDecision ms: {DECISION_TIMING}.")
 
 
-def _evaluate_checkpoint(
-    path: str, scenario: str, episodes: int, seed: int, overrides: dict[str, Any], tick: Any
-) -> Any:
-    from telldrive.driving import make_env
-    from telldrive.evaluation import run_episodes, summarize
-    from telldrive.rl import CheckpointError, load_checkpoint
+def _checkpoint_scenario(path: str) -> str:
+    from telldrive.rl import CheckpointError
     from telldrive.rl.checkpoint import read_meta
-    from telldrive.rl.trainer import policy_chooser
 
     try:
-        trained = read_meta(Path(path)).get("config", {}).get("env_config", {})
+        return str(read_meta(path)["config"]["scenario"])
+    except CheckpointError as exc:
+        fail(f"--checkpoint: {exc}")
+    except (KeyError, TypeError):
+        fail(f"--checkpoint: {path!r} has a bad meta.json (no config.scenario)")
+
+
+def _load_student(
+    path: str, scenario: str, overrides: dict[str, Any]
+) -> tuple[Any, Any, dict[str, Any]]:
+    """The checkpoint at ``path`` (its directory or one of its files) for ``scenario``: the
+    policy, its config, and the env config to evaluate it on; a CLI error if it does not fit."""
+    from telldrive.driving import make_env
+    from telldrive.rl import CheckpointError, load_checkpoint
+    from telldrive.rl.checkpoint import read_meta
+
+    try:
+        trained = read_meta(path).get("config", {}).get("env_config", {})
     except CheckpointError as exc:
         fail(f"--checkpoint: {exc}")
     if isinstance(trained, dict) and "ego_state" in trained and "ego_state" not in overrides:
@@ -164,9 +202,19 @@ def _evaluate_checkpoint(
         overrides = {**overrides, "ego_state": trained["ego_state"]}
     space = make_env(scenario, overrides).observation_space
     try:
-        policy, cfg, _, _, _ = load_checkpoint(Path(path), scenario, space.shape)
+        policy, cfg, _, _, _ = load_checkpoint(path, scenario, space.shape)
     except CheckpointError as exc:
         fail(f"--checkpoint: {exc}")
+    return policy, cfg, overrides
+
+
+def _evaluate_student(
+    student: tuple[Any, Any, dict[str, Any]], scenario: str, episodes: int, seed: int, tick: Any
+) -> Any:
+    from telldrive.evaluation import run_episodes, summarize
+    from telldrive.rl.trainer import policy_chooser
+
+    policy, cfg, overrides = student
     results = []
     for r in run_episodes(scenario, policy_chooser(policy), episodes, seed, overrides):
         results.append(r)
@@ -192,7 +240,7 @@ def scene_cmd(
     )
     from telldrive.teachers import RuleTeacher
 
-    (name,) = _scenarios(scenario)[:1]
+    name = _one_scenario(scenario, "scene")
     if steps < 0:
         fail(f"--steps must be >= 0, got {steps}")
     try:
@@ -227,7 +275,11 @@ def train_cmd(
     steps: int = typer.Option(100_000, help="total env steps"),
     seed: int = typer.Option(0),
     num_envs: int = typer.Option(2, "--num-envs", help="parallel envs"),
-    out: str = typer.Option("runs/latest", help="run directory"),
+    out: str | None = typer.Option(
+        None,
+        help="run directory, which must not hold a run yet (default: a new "
+        "runs/<date>-<time>-<scenario>-<algo>)",
+    ),
     env_config: str | None = typer.Option(None, "--env-config", help="JSON file of env overrides"),
     resume: str | None = typer.Option(None, "--resume", help="continue the run in this directory"),
     rollout_steps: int = typer.Option(1600, help="steps per rollout, all envs together"),
@@ -296,12 +348,12 @@ def train_cmd(
             trainer = Trainer.resume(Path(resume), progress=progress)
         except CheckpointError as exc:
             fail(f"--resume: {exc}")
-        if scenario is not None and scenario != trainer.cfg.scenario:
+        if scenario is not None and _one_scenario(scenario, "train") != trainer.cfg.scenario:
             fail(f"--scenario {scenario!r}: the run in --resume is for {trainer.cfg.scenario!r}")
     elif scenario is None:
         fail("--scenario is required for a new run (or --resume DIR to continue one)")
     else:
-        (name,) = _scenarios(scenario)[:1]
+        name = _one_scenario(scenario, "train")
         if algo not in ALGOS:
             fail(f"--algo: unknown algo {algo!r}; expected one of {', '.join(ALGOS)}")
         if algo == "la-ppo" and teacher not in ("rule", "remote"):
@@ -340,7 +392,7 @@ def train_cmd(
                 if err["loc"]
                 else err["msg"]
             )
-        trainer = Trainer(cfg, Path(out), progress=progress)
+        trainer = Trainer(cfg, _new_run_dir(out, name, algo), progress=progress)
     trainer.registry = Path(registry) if registry else None
     trainer.redis_url = redis_url
     trainer.publish_always = publish_always
@@ -351,6 +403,27 @@ def train_cmd(
         f"{trainer.cfg.algo} on {trainer.cfg.scenario}: {state.global_step} steps, "
         f"best eval success {max(state.best_success, 0):.0%}, run in {trainer.out}"
     )
+
+
+def _new_run_dir(out: str | None, scenario: str, algo: str) -> Path:
+    """``--out``, or a fresh timestamped name; never a directory that holds a run already."""
+    import time
+
+    from telldrive.rl.checkpoint import holds_run
+
+    if out is not None:
+        if holds_run(out):
+            fail(
+                f"--out: {out!r} holds a run already; continue it with --resume {out}, or "
+                "choose a fresh --out (leave it out for a new timestamped name)"
+            )
+        return Path(out)
+    base = Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-{scenario}-{algo}"
+    path, k = base, 1
+    while path.exists():
+        k += 1
+        path = base.with_name(f"{base.name}-{k}")
+    return path
 
 
 #: TrainConfig fields that ``telldrive train`` sets from options of their own.

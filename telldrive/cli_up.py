@@ -21,9 +21,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
 import typer
+
+if TYPE_CHECKING:
+    import httpx
 
 #: Start order; shutdown goes the other way.
 SERVICES: tuple[str, ...] = ("memory", "teacher", "student", "trainer", "dashboard")
@@ -33,6 +36,19 @@ DEFAULT_PORTS: dict[str, int] = {
     "student": 8003,
     "trainer": 8004,
     "dashboard": 8005,
+}
+#: The probe ``telldrive up`` waits on and compose's health check asks (2xx: healthy), per
+#: service: readiness (/readyz) where a dependent must wait until it can do its job (memory:
+#: its index matches the table; trainer), liveness (/healthz) where nothing must wait for more
+#: than a process that serves: the student serves (and reloads) before any model is published,
+#: and the trainer that publishes one waits on it; a teacher whose LLM endpoint fails still
+#: advises (the rule teacher's fallback), so training must not wait for the endpoint.
+PROBES: dict[str, str] = {
+    "memory": "/readyz",
+    "teacher": "/healthz",
+    "student": "/healthz",
+    "trainer": "/readyz",
+    "dashboard": "/healthz",
 }
 REDIS_PORT = 6379
 BASE_PORT = DEFAULT_PORTS["memory"]
@@ -209,10 +225,23 @@ def _wait_redis(child: _Child, port: int, deadline: float) -> None:
         client.close()
 
 
+def _state(response: httpx.Response) -> str | None:
+    """The ``state`` line of a probe's body (services/_http/health.py), if it has one."""
+    try:
+        body = response.json()
+    except ValueError:
+        return None
+    state = body.get("state") if isinstance(body, dict) else None
+    return None if state is None else str(state)
+
+
 def _wait_healthy(children: list[_Child], deadline: float) -> None:
+    """Until every service answers 2xx on its probe (``PROBES``); the last state of those that
+    do not is in the error."""
     import httpx
 
     pending = [c for c in children if c.url is not None]
+    why: dict[str, str] = {}
     while pending:
         for child in list(pending):
             if child.proc.poll() is not None:
@@ -220,16 +249,23 @@ def _wait_healthy(children: list[_Child], deadline: float) -> None:
                     f"{child.name} exited with {child.proc.returncode} "
                     f"(log: {child.log}):\n{_tail(child.log)}"
                 )
+            probe = PROBES.get(child.name, "/healthz")
+            # named without the word "ready": callers wait for "ready" in up's output
+            kind = "readiness" if probe == "/readyz" else "liveness"
             try:
-                r = httpx.get(f"{child.url}/healthz", timeout=1.0)
-            except httpx.HTTPError:
+                r = httpx.get(f"{child.url}{probe}", timeout=2.0)
+            except httpx.HTTPError as exc:
+                why[child.name] = f"{kind}: {type(exc).__name__}"
                 continue
-            # the student answers 503 until a model is published: up and answering is ready
-            if r.status_code < 500 or child.name == "student":
+            if r.is_success:
                 pending.remove(child)
+            else:
+                why[child.name] = f"{kind} {r.status_code}: {_state(r) or r.text[:200]}"
         if pending and time.monotonic() > deadline:
-            names = ", ".join(c.name for c in pending)
-            raise RuntimeError(f"not healthy in time: {names} (logs under {pending[0].log.parent})")
+            names = "; ".join(f"{c.name} ({why.get(c.name, 'no answer')})" for c in pending)
+            raise RuntimeError(
+                f"did not come up in time: {names} (logs under {pending[0].log.parent})"
+            )
         if pending:
             time.sleep(0.1)
 

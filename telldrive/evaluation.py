@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -15,6 +16,31 @@ from telldrive.schemas import ActionName, Scene
 from telldrive.teachers import RandomPolicy, RuleTeacher
 
 POLICIES = ("rule", "random", "idm")
+
+#: Torch threads while decisions are timed. The student is a tiny network: more threads only
+#: contend (on a busy machine, 100x slower), and the student service runs it on one thread too.
+DECISION_THREADS = 1
+#: How ``decision_ms`` is measured, wherever it is reported (eval, training logs, experiments).
+DECISION_TIMING = (
+    "time per decision: wall clock (time.perf_counter) of the policy's own call for one state "
+    f"(for a student, one forward pass; for a teacher, its reasoning or LLM request), "
+    f"{DECISION_THREADS} torch thread, mean over all steps of all episodes; the environment's "
+    "step and the Scene's construction are not counted"
+)
+
+
+@contextmanager
+def decision_threads() -> Iterator[None]:
+    """Run the block with torch limited to ``DECISION_THREADS`` threads, as the student service
+    does (restored after). Every timed decision goes through here, so that all tables agree."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(DECISION_THREADS)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 @dataclass(frozen=True)
@@ -106,6 +132,19 @@ def run_episodes(
     """
     env = make_env(scenario, env_config)
     names = action_names(env)
+    with decision_threads():
+        yield from _episodes(env, names, scenario, chooser, episodes, seed, on_episode)
+
+
+def _episodes(
+    env: Any,
+    names: list[ActionName],
+    scenario: str,
+    chooser: Chooser,
+    episodes: int,
+    seed: int,
+    on_episode: Callable[[EpisodeTrace], None] | None,
+) -> Iterator[EpisodeResult]:
     try:
         for k in range(episodes):
             obs, _ = env.reset(seed=seed + k)

@@ -52,6 +52,18 @@ def _check(response: httpx.Response) -> httpx.Response:
     raise MemoryServiceError(str(message), response.status_code)
 
 
+def _ready(response: httpx.Response) -> dict[str, Any]:
+    """The /readyz body; MemoryServiceError with its state when the service is not ready."""
+    try:
+        body: dict[str, Any] = response.json()
+    except ValueError:
+        body = {}
+    if response.is_success and isinstance(body, dict):
+        return body
+    state = body.get("state") if isinstance(body, dict) else None
+    raise MemoryServiceError(str(state or response.text[:200]), response.status_code)
+
+
 def _top_level(model: Any) -> dict[str, Any]:
     """JSON of a request without its own unset (None) fields; nested models stay whole.
 
@@ -183,6 +195,14 @@ class MemoryClient:
         body: dict[str, Any] = self._call("GET", "/healthz").json()
         return body
 
+    def readyz(self, timeout: float | None = None) -> dict[str, Any]:
+        """The readiness body; MemoryServiceError when unreachable or not ready (503)."""
+        try:
+            response = self._http.get("/readyz", timeout=timeout or self._http.timeout)
+        except httpx.HTTPError as exc:
+            raise MemoryServiceError(f"memory service unreachable: {exc}") from exc
+        return _ready(response)
+
 
 class AsyncMemoryClient:
     """The same API for asyncio callers (the teacher service)."""
@@ -243,3 +263,11 @@ class AsyncMemoryClient:
     async def add_lesson(self, lesson: LessonCreate) -> LessonPublic:
         response = await self._call("POST", "/lessons", json=lesson.model_dump(mode="json"))
         return LessonPublic.model_validate(response.json())
+
+    async def readyz(self, timeout: float | None = None) -> dict[str, Any]:
+        """The readiness body; MemoryServiceError when unreachable or not ready (503)."""
+        try:
+            response = await self._http.get("/readyz", timeout=timeout or self._http.timeout)
+        except httpx.HTTPError as exc:
+            raise MemoryServiceError(f"memory service unreachable: {exc}") from exc
+        return _ready(response)

@@ -49,6 +49,8 @@ PUBLISH_META = "publish.json"
 CHANNEL = "telldrive:models"
 _VERSION = re.compile(r"^v([1-9][0-9]*)$")
 CHECKPOINT_FILES = ("model.safetensors", "meta.json")
+#: Mode of the published files (a checkpoint written by safetensors is 0600; copy2 keeps it).
+FILE_MODE = 0o644
 
 Event = Literal["publish", "rollback", "set"]
 
@@ -284,6 +286,8 @@ def publish(
     if only_if_better and score is None:
         raise RegistryError("only_if_better needs the checkpoint's score")
     src, root = Path(checkpoint), Path(root)
+    if src.name in CHECKPOINT_FILES and src.is_file():
+        src = src.parent  # the checkpoint's file names its directory
     missing = [f for f in CHECKPOINT_FILES if not (src / f).is_file()]
     if missing:
         raise RegistryError(f"no checkpoint at {str(src)!r} ({', '.join(missing)} missing)")
@@ -295,6 +299,7 @@ def publish(
     try:
         for name in CHECKPOINT_FILES:
             shutil.copy2(src / name, staging / name)
+            os.chmod(staging / name, FILE_MODE)  # served by a student that may be another user
         if golden is not None:
             (staging / GOLDEN).write_text(json.dumps(golden))
         meta = {

@@ -30,6 +30,19 @@ class _Model(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
 
+#: The largest magnitude of a Scene's positions [m], speeds [m/s], lengths, distances and
+#: headings: far above any driving scene, and low enough that the teachers' predictions (speeds
+#: squared, say) stay finite. Declared in the JSON schema (minimum, maximum) for clients.
+SCENE_NUMBER_LIMIT = 1e6
+#: A finite number (JSON has no NaN or infinity; "no conflict" is null).
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+#: A finite number within ±SCENE_NUMBER_LIMIT. Times (TTCP) are only Finite: a slow approach
+#: takes arbitrarily long.
+Bounded = Annotated[
+    float, Field(allow_inf_nan=False, ge=-SCENE_NUMBER_LIMIT, le=SCENE_NUMBER_LIMIT)
+]
+
+
 class Conflict(_Model):
     """Where the paths of the ego vehicle and another vehicle meet, and when each gets there."""
 
@@ -37,18 +50,20 @@ class Conflict(_Model):
         description="crossing: paths meet ahead of both; following: the other vehicle is on the "
         "ego path ahead; behind: the ego vehicle is on the other vehicle's path ahead of it"
     )
-    x: float = Field(description="conflict point, world frame [m]")
-    y: float = Field(description="conflict point, world frame [m]")
-    ego_distance: float = Field(description="path distance of the ego vehicle to the point [m]")
-    other_distance: float = Field(description="path distance of the other vehicle to the point [m]")
-    ttcp_ego: float | None = Field(description="ego time to the conflict point [s]; null: never")
-    ttcp_other: float | None = Field(
+    x: Bounded = Field(description="conflict point, world frame [m]")
+    y: Bounded = Field(description="conflict point, world frame [m]")
+    ego_distance: Bounded = Field(description="path distance of the ego vehicle to the point [m]")
+    other_distance: Bounded = Field(
+        description="path distance of the other vehicle to the point [m]"
+    )
+    ttcp_ego: Finite | None = Field(description="ego time to the conflict point [s]; null: never")
+    ttcp_other: Finite | None = Field(
         description="other's time to the conflict point [s]; null: never"
     )
-    ttcp: float | None = Field(
+    ttcp: Finite | None = Field(
         description="time until the conflict can materialize [s] (tau); null: no conflict"
     )
-    delta_ttcp: float | None = Field(
+    delta_ttcp: Finite | None = Field(
         description="TTCP_other - TTCP_ego [s]: > 0 the ego vehicle gets there first"
     )
     danger: DangerLevel
@@ -57,22 +72,22 @@ class Conflict(_Model):
 class EgoState(_Model):
     lane: str = Field(description="lane index as 'from>to:id'")
     lane_id: int
-    x: float
-    y: float
-    vx: float
-    vy: float
-    speed: float = Field(description="[m/s]")
-    heading: float = Field(description="[rad]")
-    acceleration: float = Field(description="[m/s^2], last commanded")
-    target_speed: float = Field(description="speed set-point of the cruise controller [m/s]")
-    target_speeds: list[float] = Field(description="set-points reachable by speed_up/slow_down")
+    x: Bounded
+    y: Bounded
+    vx: Bounded
+    vy: Bounded
+    speed: Bounded = Field(description="[m/s]")
+    heading: Bounded = Field(description="[rad]")
+    acceleration: Bounded = Field(description="[m/s^2], last commanded")
+    target_speed: Bounded = Field(description="speed set-point of the cruise controller [m/s]")
+    target_speeds: list[Bounded] = Field(description="set-points reachable by speed_up/slow_down")
     route: list[str] = Field(description="planned lanes, 'from>to:id' ('*' = any lane)")
-    distance_to_goal: float | None = Field(description="path distance to the scenario goal [m]")
-    distance_to_junction: float | None = Field(
+    distance_to_goal: Bounded | None = Field(description="path distance to the scenario goal [m]")
+    distance_to_junction: Bounded | None = Field(
         default=None,
         description="intersection: path distance to the stop line (<= 0: inside the junction)",
     )
-    distance_to_lane_end: float | None = Field(
+    distance_to_lane_end: Bounded | None = Field(
         default=None, description="merge: distance to the end of the acceleration lane [m]"
     )
     on_main_road: bool = Field(description="merge: left the acceleration lane; else True")
@@ -83,15 +98,15 @@ class VehicleState(_Model):
     id: int = Field(description="index in the road's vehicle list at this instant")
     lane: str
     lane_id: int
-    x: float
-    y: float
-    rel_x: float = Field(description="longitudinal offset in the ego frame [m] (+ ahead)")
-    rel_y: float = Field(description="lateral offset in the ego frame [m] (+ left)")
-    vx: float
-    vy: float
-    speed: float
-    heading: float
-    length: float
+    x: Bounded
+    y: Bounded
+    rel_x: Bounded = Field(description="longitudinal offset in the ego frame [m] (+ ahead)")
+    rel_y: Bounded = Field(description="lateral offset in the ego frame [m] (+ left)")
+    vx: Bounded
+    vy: Bounded
+    speed: Bounded
+    heading: Bounded
+    length: Bounded
     profile: str = Field(description="driver profile: conservative, standard, aggressive, abnormal")
     destination: str | None = Field(description="last node of its route, if it has one")
     conflict: Conflict | None = Field(description="the first conflict with the ego path, if any")
@@ -101,25 +116,25 @@ class LaneGap(_Model):
     relation: Literal["current", "left", "right"]
     lane: str
     lane_id: int
-    gap_ahead: float | None = Field(
+    gap_ahead: Bounded | None = Field(
         description="bumper-to-bumper gap to the leader [m]; null: free"
     )
-    speed_ahead: float | None
-    gap_behind: float | None = Field(description="gap to the follower [m]; null: free")
-    speed_behind: float | None
+    speed_ahead: Bounded | None
+    gap_behind: Bounded | None = Field(description="gap to the follower [m]; null: free")
+    speed_behind: Bounded | None
 
 
 class ConflictZone(_Model):
     vehicle_id: int
-    x: float
-    y: float
+    x: Bounded
+    y: Bounded
     danger: DangerLevel
 
 
 class RoadGeometry(_Model):
     description: str
     lanes_count: int = Field(description="lanes on the ego vehicle's road segment")
-    speed_limit: float
+    speed_limit: Bounded
     goal: str
     conflict_zones: list[ConflictZone]
 
@@ -129,13 +144,13 @@ class Scene(_Model):
 
     schema_version: int = SCHEMA_VERSION
     scenario: ScenarioName
-    time: float = Field(description="simulated time since reset [s]")
+    time: Bounded = Field(description="simulated time since reset [s]")
     ego: EgoState
     vehicles: list[VehicleState]
     gaps: list[LaneGap]
-    available_actions: list[ActionName]
+    available_actions: list[ActionName] = Field(json_schema_extra={"minItems": 1})
     geometry: RoadGeometry
-    tau_min: float | None = Field(description="min TTCP over all vehicles [s]; null: no conflict")
+    tau_min: Finite | None = Field(description="min TTCP over all vehicles [s]; null: no conflict")
 
     @field_validator("available_actions")
     @classmethod
@@ -401,6 +416,18 @@ MAX_EPISODE_STEPS = 2000  # steps per POST /reflect
 
 class AdviseRequest(_Model):
     """One scene or a batch: ``{"scene": ...}`` or ``{"scenes": [...]}``."""
+
+    # what _one_of enforces, declared for clients and OpenAPI fuzzers
+    model_config = ConfigDict(
+        frozen=True,
+        extra="forbid",
+        json_schema_extra={
+            "oneOf": [
+                {"required": ["scene"], "properties": {"scene": {"type": "object"}}},
+                {"required": ["scenes"], "properties": {"scenes": {"type": "array"}}},
+            ]
+        },
+    )
 
     scene: Scene | None = None
     scenes: list[Scene] | None = Field(default=None, min_length=1, max_length=MAX_ADVISE_BATCH)

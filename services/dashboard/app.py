@@ -19,7 +19,10 @@ from fastapi import FastAPI, Request, Response
 from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+from pydantic import Field
 
+from services._http import errors
+from services._http.health import Check, Health, add_probes
 from services.dashboard.metrics import DashboardMetrics
 from services.dashboard.scraper import Scraper
 from services.dashboard.settings import Settings
@@ -28,6 +31,34 @@ from services.dashboard.training import LocalRuns, TrainerRuns
 log = logging.getLogger("telldrive.dashboard")
 
 STATIC = Path(__file__).resolve().parent / "static"
+
+
+class DashboardHealth(Health):
+    scraped_at: float | None = Field(description="unix time of the last scrape; null: none yet")
+    services: dict[str, str] = Field(
+        description="each service's status: up, degraded, not_ready, down"
+    )
+
+
+def _report(request: Request, _fresh: bool) -> DashboardHealth:
+    """Ready while it serves; a dead scrape loop (the page would freeze) is degraded."""
+    scraper: Scraper = request.app.state.scraper
+    loop: asyncio.Task[None] | None = getattr(request.app.state, "scrape_loop", None)
+    alive = loop is not None and not loop.done()
+    check = Check(
+        ok=alive,
+        detail="the scrape loop runs" if alive else "the scrape loop stopped",
+        required=False,
+    )
+    services = {s.name: s.status for s in scraper.latest.values()}
+    counts = ", ".join(f"{n} {s}" for n, s in services.items()) or "nothing scraped yet"
+    return DashboardHealth.build(
+        "dashboard",
+        {"scraper": check},
+        f"serving: {counts}",
+        scraped_at=scraper.scraped_at,
+        services=services,
+    )
 
 
 def create_app(
@@ -54,7 +85,7 @@ def create_app(
             scraper = Scraper(settings, client, metrics)
             app.state.client = client
             app.state.scraper = scraper
-            loop = asyncio.create_task(scraper.run_forever())
+            loop = app.state.scrape_loop = asyncio.create_task(scraper.run_forever())
             try:
                 yield
             finally:
@@ -65,6 +96,7 @@ def create_app(
     app = FastAPI(title="TeLL-Drive dashboard", version="1", lifespan=lifespan)
     app.state.settings = settings
     app.state.metrics = metrics
+    errors.install(app)
 
     @app.get("/", include_in_schema=False)
     def index() -> FileResponse:
@@ -95,14 +127,12 @@ def create_app(
                 metrics.training_errors.labels(source="local").inc()
         return {"runs": runs, "sources": sources}
 
-    @app.get("/healthz", summary="Liveness and the status of every service")
-    def healthz(request: Request) -> dict[str, Any]:
-        scraper: Scraper = request.app.state.scraper
-        return {
-            "status": "ok",
-            "scraped_at": scraper.scraped_at,
-            "services": {s.name: s.status for s in scraper.latest.values()},
-        }
+    add_probes(
+        app.router,
+        _report,
+        DashboardHealth,
+        ready_when="it serves (the page shows what it has scraped so far)",
+    )
 
     @app.get("/metrics", summary="Prometheus text format")
     def metrics_text() -> Response:

@@ -10,7 +10,7 @@ class DashboardMetrics:
         self.registry = r = CollectorRegistry()
         self.scrapes = Counter(
             "telldrive_dashboard_scrapes",
-            "service scrapes by service and outcome (up, degraded, down)",
+            "service scrapes by service and outcome (up, degraded, not_ready, down)",
             ["service", "outcome"],
             registry=r,
         )

@@ -1,4 +1,16 @@
-"""Scrapes every service's /healthz and /metrics and keeps a short history for the live charts."""
+"""Scrapes every service's /healthz, /readyz and /metrics and keeps a short history for the live
+charts.
+
+A service's status comes from its probes (services/_http/health.py):
+
+- ``up``: /readyz answers 2xx and lists nothing in ``degraded``;
+- ``degraded``: /readyz answers 2xx and lists the parts that fail (a teacher without memory);
+- ``not_ready``: /healthz answers but /readyz does not say ready (503: a student with no model
+  yet, a memory whose index does not match its table);
+- ``down``: /healthz does not answer.
+
+A service without /readyz (404) is judged by its /healthz: 2xx up, else not ready.
+"""
 
 from __future__ import annotations
 
@@ -6,8 +18,8 @@ import asyncio
 import logging
 import time
 from collections import deque
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Literal
 
 import httpx
 
@@ -19,6 +31,10 @@ log = logging.getLogger("telldrive.dashboard")
 
 MS = 1000.0
 
+Status = Literal["up", "degraded", "not_ready", "down"]
+#: What ``Status`` counts as serving (its ``{name}_up`` history point is 1).
+SERVING = ("up", "degraded")
+
 
 @dataclass
 class Scrape:
@@ -26,11 +42,13 @@ class Scrape:
 
     name: str
     url: str
-    status: str  # up (healthz 2xx), degraded (answers, not 2xx), down (no answer)
-    http_status: int | None
+    status: Status
+    http_status: int | None  # of the probe that decided: /readyz (/healthz without one)
     latency_ms: float | None
     error: str | None
     samples: Samples | None
+    state: str | None = None  # the probe body's one line ("no model yet")
+    degraded: list[str] = field(default_factory=list)
 
     def health(self) -> dict[str, Any]:
         return {
@@ -40,7 +58,32 @@ class Scrape:
             "http_status": self.http_status,
             "latency_ms": None if self.latency_ms is None else round(self.latency_ms, 2),
             "error": self.error,
+            "state": self.state,
+            "degraded": self.degraded,
         }
+
+
+def _body(response: httpx.Response) -> dict[str, Any]:
+    try:
+        body = response.json()
+    except ValueError:
+        return {}
+    return body if isinstance(body, dict) else {}
+
+
+def classify(
+    health: httpx.Response, ready: httpx.Response | None
+) -> tuple[Status, int, str | None, list[str]]:
+    """(status, the deciding probe's HTTP status, state, degraded parts) from the probes."""
+    probe = health if ready is None or ready.status_code == 404 else ready
+    body = _body(probe)
+    state = body.get("state")
+    state = str(state) if state is not None else None
+    if not probe.is_success:
+        return "not_ready", probe.status_code, state, []
+    degraded = body.get("degraded")
+    parts = [str(p) for p in degraded] if isinstance(degraded, list) else []
+    return ("degraded" if parts else "up"), probe.status_code, state, parts
 
 
 def _ms(seconds: float | None) -> float | None:
@@ -64,26 +107,42 @@ class Scraper:
         self._previous: dict[str, Samples] = {}
         self._previous_at: float | None = None
 
+    async def _get(self, url: str) -> httpx.Response | httpx.HTTPError:
+        try:
+            return await self.client.get(url)
+        except httpx.HTTPError as exc:
+            return exc
+
     async def _one(self, name: str, url: str) -> Scrape:
         start = time.perf_counter()
-        try:
-            health, text = await asyncio.gather(
-                self.client.get(f"{url}/healthz"), self.client.get(f"{url}/metrics")
-            )
-        except httpx.HTTPError as exc:
+        health, ready, text = await asyncio.gather(
+            self._get(f"{url}/healthz"), self._get(f"{url}/readyz"), self._get(f"{url}/metrics")
+        )
+        if isinstance(health, httpx.HTTPError):
             self.metrics.scrapes.labels(service=name, outcome="down").inc()
-            return Scrape(name, url, "down", None, None, type(exc).__name__, None)
+            return Scrape(name, url, "down", None, None, type(health).__name__, None)
         latency = (time.perf_counter() - start) * MS
+        notes: list[str] = []
+        code: int | None
+        state: str | None
+        degraded: list[str]
+        if isinstance(ready, httpx.HTTPError):  # alive, and no readiness answer: not ready
+            status: Status = "not_ready"
+            code, state, degraded = None, None, []
+            notes.append(f"/readyz: {type(ready).__name__}")
+        else:
+            status, code, state, degraded = classify(health, ready)
         samples: Samples | None = None
-        error = None
-        if text.status_code == 200:
+        if isinstance(text, httpx.HTTPError):
+            notes.append(f"/metrics: {type(text).__name__}")
+        elif text.status_code == 200:
             try:
                 samples = Samples.parse(text.text)
             except Exception as exc:  # a malformed exposition: health still counts
-                error = f"unreadable /metrics: {exc}"
-        status = "up" if health.is_success else "degraded"
+                notes.append(f"unreadable /metrics: {exc}")
         self.metrics.scrapes.labels(service=name, outcome=status).inc()
-        return Scrape(name, url, status, health.status_code, latency, error, samples)
+        error = "; ".join(notes) or None
+        return Scrape(name, url, status, code, latency, error, samples, state, degraded)
 
     async def scrape(self) -> None:
         """Scrape all services at once and append one history point."""
@@ -115,7 +174,7 @@ class Scraper:
         dt = now - self._previous_at if self._previous_at is not None else 0.0
         point: dict[str, Any] = {"t": round(now, 3)}
         for name, s in self.latest.items():
-            point[f"{name}_up"] = 1 if s.status == "up" else 0
+            point[f"{name}_up"] = 1 if s.status in SERVING else 0
         mem = self._samples("memory")
         if mem is not None:
             point["memory_records"] = mem.by("telldrive_memory_records", "scenario")

@@ -10,11 +10,11 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
-from services.memory import errors
+from services._http import errors
 from services.memory.metrics import MemoryMetrics
 from services.memory.routers import lessons, memories, ops
 from services.memory.settings import Settings
-from services.memory.store import MemoryStore
+from services.memory.store import InvalidInput, MemoryStore, NotFound
 
 log = logging.getLogger("telldrive.memory")
 
@@ -62,7 +62,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.metrics = MemoryMetrics()
-    errors.install(app)
+    errors.install(app, {InvalidInput: 422, NotFound: 404})  # the store's refusals
     for module in (memories, lessons, ops):
         app.include_router(module.router)
     return app

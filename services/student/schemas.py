@@ -123,6 +123,8 @@ class ModelPublic(_Model):
 
 
 class ModelsResponse(_Model):
+    registry: str = Field(description="the model registry directory in use (absolute)")
+    registry_exists: bool = Field(description="false: nothing can be loaded until it exists")
     models: list[ModelPublic]
 
 

@@ -148,6 +148,28 @@ class ModelSet:
         self._refused: dict[str, int] = {}  # version refused last, not retried by polling
         self._lock = threading.Lock()
         self._rng = np.random.default_rng()
+        self.registry_exists: bool | None = None  # None: not looked yet
+
+    @property
+    def registry_path(self) -> str:
+        """The registry directory in use, absolute (GET /models, /healthz)."""
+        return str(self.root.resolve())
+
+    def check_registry(self) -> bool:
+        """Whether the registry directory exists; a change is logged (a missing one: WARNING)."""
+        exists = self.root.is_dir()
+        if exists != self.registry_exists:
+            if not exists:
+                log.warning(
+                    "model registry %s does not exist (settings.registry, "
+                    "TELLDRIVE_STUDENT_REGISTRY): nothing to serve until a model is published "
+                    "there",
+                    self.registry_path,
+                )
+            elif self.registry_exists is False:
+                log.info("model registry %s exists now", self.registry_path)
+            self.registry_exists = exists
+        return exists
 
     # --- loading -----------------------------------------------------------------------------
 
@@ -244,6 +266,7 @@ class ModelSet:
         """
         results = []
         with self._lock:
+            self.check_registry()
             for scenario in scenarios or list(self.settings.scenarios):
                 old = self.models.get(scenario)
                 before = old.version if old else None

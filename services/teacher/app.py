@@ -15,7 +15,7 @@ from typing import Any
 
 from fastapi import FastAPI
 
-from services.teacher import errors
+from services._http import errors
 from services.teacher.backends import OpenAIBackend
 from services.teacher.engine import TeacherEngine
 from services.teacher.metrics import TeacherMetrics
@@ -45,7 +45,9 @@ async def open_engine(
             token.get_secret_value() if token else None,
             timeout=settings.memory_timeout_s,
         )
-    llm = OpenAIBackend(settings, llm_transport) if settings.backend == "openai" else None
+    llm = OpenAIBackend(settings, llm_transport, metrics) if settings.backend == "openai" else None
+    if llm is None:
+        metrics.backend_ready.set(1)  # the rule teacher always answers
     try:
         yield TeacherEngine(settings, metrics, memory, llm)
     finally:
@@ -101,6 +103,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.metrics = TeacherMetrics()
     app.state.worker_names = []
     app.state.redis = None
+    app.state.probed = {}  # what the last readiness probes found (routers/ops.py)
     errors.install(app)
     app.include_router(advice.router)
     app.include_router(ops.router)

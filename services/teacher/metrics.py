@@ -19,6 +19,24 @@ class TeacherMetrics:
             ["cause"],
             registry=r,
         )
+        self.backend_ready = Gauge(
+            "telldrive_teacher_backend_ready",
+            "1 while the backend answers (rule: always; an LLM endpoint: its last call or "
+            "probe succeeded); 0 while it fails or before it was reached",
+            registry=r,
+        )
+        self.backend_errors = Counter(
+            "telldrive_teacher_backend_errors",
+            "LLM calls (after their retries) and probes that failed, by cause",
+            ["cause"],
+            registry=r,
+        )
+        self.backend_state_changes = Counter(
+            "telldrive_teacher_backend_state_changes",
+            "changes of the LLM endpoint's state, by the new state (ok, failing)",
+            ["state"],
+            registry=r,
+        )
         self.parse_stage = Counter(
             "telldrive_teacher_parse_stage",
             "LLM replies decoded, by parser stage (json, delimiter, name, repair)",

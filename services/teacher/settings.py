@@ -45,6 +45,13 @@ class Settings(ServiceSettings):
     max_retries: int = Field(default=2, ge=0, description="retries after 429/5xx/timeouts")
     retry_base_s: float = Field(default=0.5, ge=0.0, description="first backoff (x2, jitter) [s]")
     retry_max_wait_s: float = Field(default=10.0, ge=0.0, description="Retry-After cap [s]")
+    probe_interval_s: float = Field(
+        default=15.0,
+        ge=0.0,
+        description="/readyz probes the endpoint (GET /models) when no call was heard for this "
+        "long [s]",
+    )
+    probe_timeout_s: float = Field(default=1.0, gt=0.0, description="per probe [s]")
     # -- response cache ----------------------------------------------------------------------
     cache_size: int = Field(default=10_000, ge=0, description="cached LLM advices; 0: off")
     cache_quantum: float = Field(

@@ -6,16 +6,19 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import shutil
+import tempfile
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
+from pathlib import Path
 
-from fastapi import APIRouter, FastAPI, Request, Response, status
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi import APIRouter, FastAPI, Request, Response
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Gauge, generate_latest
+from pydantic import Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from services._http import errors
+from services._http.health import Check, Health, add_probes
 from services.trainer.models import STATUSES, RunRequest, RunView
 from services.trainer.runs import Conflict, NotFound, RunManager
 from services.trainer.settings import Settings
@@ -77,35 +80,6 @@ class TrainerMetrics:
                     self.ret.labels(**key).set(ev["mean_return"])
 
 
-def _message(errors: list[Any]) -> str:
-    parts = []
-    for e in errors[:3]:
-        loc = ".".join(str(p) for p in e.get("loc", ()) if p != "body")
-        parts.append(f"{loc}: {e.get('msg')}" if loc else str(e.get("msg")))
-    return "; ".join(parts) + (f" (and {len(errors) - 3} more)" if len(errors) > 3 else "")
-
-
-async def _validation_error(_request: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, RequestValidationError)
-    errors = [
-        {"loc": list(e.get("loc", ())), "msg": str(e.get("msg")), "type": e.get("type")}
-        for e in exc.errors()
-    ]
-    return JSONResponse(
-        status_code=status.HTTP_422_UNPROCESSABLE_CONTENT,
-        content={"detail": errors, "message": _message(errors)},
-    )
-
-
-async def _http_error(_request: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, StarletteHTTPException)
-    return JSONResponse(
-        status_code=exc.status_code,
-        content={"detail": exc.detail, "message": str(exc.detail)},
-        headers=exc.headers,
-    )
-
-
 def _manager(request: Request) -> RunManager:
     manager: RunManager = request.app.state.manager
     return manager
@@ -122,6 +96,12 @@ def create_run(body: RunRequest, request: Request) -> RunView:
             422,
             "teacher: 'remote' asks the teacher service over Redis, and this trainer service has "
             "no redis_url (set TELLDRIVE_TRAINER_REDIS_URL)",
+        )
+    if body.steps > manager.settings.max_steps:
+        raise StarletteHTTPException(
+            422,
+            f"steps: at most {manager.settings.max_steps} on this trainer service "
+            f"(TELLDRIVE_TRAINER_MAX_STEPS), got {body.steps}",
         )
     return manager.submit(body)
 
@@ -154,9 +134,51 @@ def stop_run(run_id: str, request: Request) -> RunView:
         raise StarletteHTTPException(409, str(exc)) from None
 
 
-@router.get("/healthz", summary="Liveness and run counts")
-def healthz(request: Request) -> dict[str, Any]:
-    return {"status": "ok", "runs": _manager(request).counts()}
+class TrainerHealth(Health):
+    runs: dict[str, int] = Field(description="runs by status")
+
+
+def _writable(directory: Path) -> Check:
+    try:
+        with tempfile.TemporaryFile(dir=directory, prefix=".probe-"):
+            pass
+    except OSError as exc:
+        return Check(ok=False, detail=f"runs dir {directory} is not writable: {exc}")
+    return Check(ok=True, detail=f"runs dir {directory} is writable")
+
+
+def _worker(command: list[str]) -> Check:
+    exe = shutil.which(command[0]) if command else None
+    if exe is None:
+        shown = command[0] if command else "(empty)"
+        return Check(ok=False, detail=f"worker command {shown!r} is not an executable")
+    return Check(ok=True, detail=f"worker command {exe}")
+
+
+def report(request: Request, _fresh: bool) -> TrainerHealth:
+    """Ready while its runs dir is writable, its worker command runs and the supervisor loop
+    (which starts queued runs) is alive."""
+    manager = _manager(request)
+    supervisor: Supervisor = request.app.state.supervisor
+    checks = {
+        "runs_dir": _writable(manager.root),
+        "worker": _worker(list(manager.settings.worker_command)),
+        "supervisor": supervisor.check(),
+    }
+    counts = manager.counts()
+    running = counts.get("running", 0)
+    queued = counts.get("queued", 0)
+    state = f"serving: {running} running, {queued} queued"
+    return TrainerHealth.build("trainer", checks, state, runs=counts)
+
+
+add_probes(
+    router,
+    report,
+    TrainerHealth,
+    ready_when="its runs dir is writable, its worker command is found and the loop that "
+    "starts runs is alive",
+)
 
 
 @router.get("/metrics", summary="Prometheus text format")
@@ -166,13 +188,29 @@ def metrics(request: Request) -> Response:
     return Response(generate_latest(m.registry), media_type=CONTENT_TYPE_LATEST)
 
 
-async def _supervise(manager: RunManager, every_s: float) -> None:
-    while True:
-        try:
-            await asyncio.to_thread(manager.tick)
-        except Exception:  # a full disk must not kill the loop; the next round retries
-            log.exception("supervising runs failed")
-        await asyncio.sleep(every_s)
+class Supervisor:
+    """The loop that reaps workers and starts queued runs, and how its last round went."""
+
+    def __init__(self) -> None:
+        self.task: asyncio.Task[None] | None = None
+        self.error: str | None = None  # the last round's failure; None: it went fine
+
+    async def run(self, manager: RunManager, every_s: float) -> None:
+        while True:
+            try:
+                await asyncio.to_thread(manager.tick)
+                self.error = None
+            except Exception as exc:  # a full disk must not kill the loop; the next round retries
+                log.exception("supervising runs failed")
+                self.error = f"{type(exc).__name__}: {exc}"
+            await asyncio.sleep(every_s)
+
+    def check(self) -> Check:
+        if self.task is None or self.task.done():
+            return Check(ok=False, detail="the supervisor loop is not running")
+        if self.error is not None:
+            return Check(ok=False, detail=f"the supervisor's last round failed: {self.error}")
+        return Check(ok=True, detail="the supervisor loop runs")
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -182,7 +220,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         manager = await asyncio.to_thread(RunManager, settings)
         app.state.manager = manager
-        task = asyncio.create_task(_supervise(manager, settings.poll_s))
+        supervisor: Supervisor = app.state.supervisor
+        task = supervisor.task = asyncio.create_task(supervisor.run(manager, settings.poll_s))
         try:
             yield
         finally:
@@ -200,7 +239,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.metrics = TrainerMetrics()
-    app.add_exception_handler(RequestValidationError, _validation_error)
-    app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.state.supervisor = Supervisor()
+    errors.install(app)
     app.include_router(router)
     return app

@@ -53,15 +53,90 @@ def _check(defaults: dict[str, Any], overrides: dict[str, Any], prefix: str) -> 
             _check(default, value, f"{name}.")
 
 
+#: The values the project supports for keys whose other values highway-env accepts but the
+#: project cannot run (the policies, the Scene and the ego-state rows are built on these).
+CHOICES: dict[str, tuple[Any, ...]] = {
+    "observation.type": ("Kinematics",),  # the student's o_t and the ego-state rows build on it
+    "observation.features": (["presence", "x", "y", "vx", "vy", "cos_h", "sin_h"],),
+    "observation.absolute": (False,),
+    "observation.order": ("sorted",),
+    "action.type": ("DiscreteMetaAction",),  # the paper's five maneuvers
+    "action.longitudinal": (True,),
+    "action.lateral": (True,),
+    "ego_policy": ("agent", "idm"),
+    "simulation": ("fast", "stock"),  # telldrive.driving.fast.SIMULATIONS
+    "controlled_vehicles": (1,),  # one ego vehicle
+}
+
+#: Bounds of numeric keys: (low, high, integer). Outside them highway-env fails deep inside or
+#: simulates something else without a word (a negative duration ends every episode at once).
+BOUNDS: dict[str, tuple[float, float, bool]] = {
+    "duration": (1, 3600, True),  # [s]
+    "simulation_frequency": (1, 1000, True),  # [Hz]
+    "policy_frequency": (1, 1000, True),  # [Hz]
+    "vehicles_count": (0, 500, True),
+    "initial_vehicle_count": (0, 500, True),
+    "lanes_count": (1, 10, True),
+    "spawn_probability": (0, 1, False),
+    "vehicles_density": (0.01, 100, False),
+    "ego_spacing": (0.01, 100, False),
+    "ego_speed": (0, 60, False),  # [m/s]
+    "ego_start": (0, 300, False),  # [m]
+    "goal_x": (1, 1000, False),  # [m]
+    "screen_width": (1, 10000, True),
+    "screen_height": (1, 10000, True),
+    "scaling": (0.01, 1000, False),
+    "observation.vehicles_count": (1, 100, True),
+}
+
+
+def _lookup(overrides: dict[str, Any], path: str) -> tuple[bool, Any]:
+    node: Any = overrides
+    for part in path.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return False, None
+        node = node[part]
+    return True, node
+
+
+def _check_values(overrides: dict[str, Any]) -> None:
+    for path, choices in CHOICES.items():
+        present, value = _lookup(overrides, path)
+        if present and not any(value == c and type(value) is type(c) for c in choices):
+            expected = " or ".join(repr(c) for c in choices)
+            raise ConfigError(f"config key {path!r} must be {expected}, got {value!r}")
+    for path, (low, high, integer) in BOUNDS.items():
+        present, value = _lookup(overrides, path)
+        if not present or value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"config key {path!r} must be a number, got {value!r}")
+        if integer and value != int(value):
+            raise ConfigError(f"config key {path!r} must be a whole number, got {value!r}")
+        if not low <= value <= high:
+            raise ConfigError(f"config key {path!r} must be in [{low:g}, {high:g}], got {value!r}")
+    for path in ("reward_speed_range", "action.target_speeds"):
+        present, value = _lookup(overrides, path)
+        if not present:
+            continue
+        numbers = isinstance(value, list) and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v <= 100 for v in value
+        )
+        if not numbers or not value or sorted(value) != value or len(set(value)) != len(value):
+            raise ConfigError(
+                f"config key {path!r} must be a non-empty, increasing list of speeds in "
+                f"[0, 100] m/s, got {value!r}"
+            )
+        if path == "reward_speed_range" and len(value) != 2:
+            raise ConfigError(f"config key {path!r} must be [low, high], got {value!r}")
+
+
 def validate_config(defaults: dict[str, Any], overrides: dict[str, Any]) -> None:
-    """Reject unknown keys and wrong types, naming them."""
+    """Reject unknown keys, wrong types and unsupported values, naming them."""
     if not isinstance(overrides, dict):
         raise ConfigError(f"an env config must be a JSON object, got {type(overrides).__name__}")
     _check(defaults, overrides, "")
-    if overrides.get("ego_policy", "agent") not in ("agent", "idm"):
-        raise ConfigError(
-            f"config key 'ego_policy' must be 'agent' or 'idm', got {overrides['ego_policy']!r}"
-        )
+    _check_values(overrides)
     if "traffic" in overrides:
         merged = {**defaults.get("traffic", {}), **overrides["traffic"]}
         try:

@@ -119,6 +119,8 @@ def _fmt(mean: float | None, std: float | None, fmt: str, n: int) -> str:
 
 
 def table_md(cfg: ExperimentConfig, table: list[dict[str, Any]]) -> str:
+    from telldrive.evaluation import DECISION_TIMING
+
     head = ["Scenario", "Model", "Seeds", *(h for _, h, _ in COLUMNS)]
     lines = [
         f"# {cfg.name}: comparison of methods",
@@ -127,8 +129,8 @@ def table_md(cfg: ExperimentConfig, table: list[dict[str, Any]]) -> str:
         f"seeds {', '.join(map(str, cfg.seeds))}. Final evaluation: {cfg.eval.episodes} "
         f"episodes (seeds {cfg.eval.seed}+k, the same for every method), greedy policy. "
         "Cells: mean ± std over seeds. The teacher acting alone with the rule backend is "
-        "deterministic: one seed. Time per decision is the policy's own time per step "
-        "(the paper's Consumption Time, there in seconds).",
+        "deterministic: one seed. Time per decision (the paper's Consumption Time, there in "
+        f"seconds): {DECISION_TIMING}.",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),

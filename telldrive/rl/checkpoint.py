@@ -15,6 +15,11 @@ from telldrive.rl.config import TrainConfig
 from telldrive.rl.networks import StudentPolicy
 
 FORMAT = "telldrive-checkpoint/1"
+#: The files of a checkpoint directory.
+CHECKPOINT_FILES = ("model.safetensors", "meta.json")
+#: Mode of checkpoint files: readable by a student running as another user (a container), as
+#: the files a user writes by hand are (safetensors itself creates them 0600).
+FILE_MODE = 0o644
 
 
 class CheckpointError(ValueError):
@@ -30,9 +35,33 @@ class ObservationSpec:
         return {"shape": list(self.shape), "action_names": list(self.action_names)}
 
 
+def checkpoint_dir(path: Path | str) -> Path:
+    """The checkpoint directory a user means: the directory itself, or one of its files
+    (``RUN/checkpoints/best/model.safetensors`` is the file one would naturally pass)."""
+    p = Path(path)
+    return p.parent if p.name in CHECKPOINT_FILES and not p.is_dir() else p
+
+
+def run_dir(path: Path | str) -> Path:
+    """The run directory a user means: the run itself, or one of its checkpoints (a directory
+    ``RUN/checkpoints/NAME`` or a file in it)."""
+    p = checkpoint_dir(path)
+    if p.parent.name == "checkpoints" and (p / "meta.json").is_file():
+        return p.parent.parent
+    return p
+
+
+def holds_run(path: Path | str) -> bool:
+    """True if ``path`` holds a training run (its log or its checkpoints), which a new run must
+    never write into: it would replace the run's checkpoints and mix two runs in one log."""
+    p = Path(path)
+    return (p / "log.jsonl").exists() or (p / "checkpoints").exists()
+
+
 def _atomic_write(path: Path, data: bytes) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_bytes(data)
+    os.chmod(tmp, FILE_MODE)
     os.replace(tmp, path)
 
 
@@ -50,6 +79,7 @@ def save_checkpoint(
     weights.update({k: v.contiguous() for k, v in (tensors or {}).items()})
     tmp = directory / "model.safetensors.tmp"
     save_file(weights, str(tmp))
+    os.chmod(tmp, FILE_MODE)
     os.replace(tmp, directory / "model.safetensors")
     meta = {
         "format": FORMAT,
@@ -61,8 +91,10 @@ def save_checkpoint(
     return directory
 
 
-def read_meta(directory: Path) -> dict[str, Any]:
-    meta_path = Path(directory) / "meta.json"
+def read_meta(directory: Path | str) -> dict[str, Any]:
+    """The sidecar of the checkpoint at ``directory`` (or at one of its files)."""
+    directory = checkpoint_dir(directory)
+    meta_path = directory / "meta.json"
     try:
         meta = json.loads(meta_path.read_text())
     except FileNotFoundError:
@@ -104,12 +136,12 @@ def _settle_ego_state(meta: dict[str, Any]) -> None:
 
 
 def load_checkpoint(
-    directory: Path,
+    directory: Path | str,
     scenario: str | None = None,
     obs_shape: tuple[int, ...] | None = None,
 ) -> tuple[StudentPolicy, TrainConfig, ObservationSpec, dict[str, Any], dict[str, torch.Tensor]]:
     """Rebuild the policy; refuse a checkpoint for another scenario or observation shape."""
-    directory = Path(directory)
+    directory = checkpoint_dir(directory)
     meta = read_meta(directory)
     try:
         config = TrainConfig.model_validate(meta["config"])

@@ -6,6 +6,13 @@ env draws its actions from its own generator, and the policy sees observations i
 ``ROW_BLOCK`` rows (padded), so what env i does does not depend on which other envs share its
 process: W Ray workers with E envs each collect exactly the rollout of one process with W * E
 envs (same machine and libraries), and a failed worker's rollout can be redone bit for bit.
+
+Why blocks: a CPU BLAS (MKL, OpenBLAS) chooses its kernels by CPU and by matrix shape, so the
+same row multiplied inside a batch of 3 and a batch of 16 may differ in its last bit (seen with
+MKL on AVX-512). ``forward`` therefore never hands the network a shape that depends on the batch:
+each call is one block of exactly ``ROW_BLOCK`` rows, and env ``i`` always sits at row
+``i % ROW_BLOCK`` of its block, whichever envs share the process. A row's numbers are then the
+output of the same kernel at the same place, on every CPU.
 """
 
 from __future__ import annotations
@@ -21,9 +28,7 @@ import torch
 from telldrive.rl.buffer import Rollout
 from telldrive.schemas import Advice, Scene
 
-#: Rows per block of a rollout forward pass. A CPU GEMM computes the rows of a partial block
-#: with other kernels than those of full blocks, so a row's result would depend on how many rows
-#: share the batch; padded to whole blocks, it depends on the row alone.
+#: Rows of every rollout forward pass: one fixed shape, so one set of BLAS kernels (see above).
 ROW_BLOCK = 8
 
 #: Step-wise teacher labelling: a column of scenes (JSON, None for no scene) to one teacher
@@ -55,6 +60,7 @@ class RolloutTask:
     guided: bool  # the teacher phase: envs return their Scenes
     guide_prob: float  # act on the teacher's advice with this probability (labels step-wise)
     gamma: float  # bootstraps time-limit truncations
+    first_env: int = 0  # the run-wide index of this task's first env (its row in ``forward``)
 
     def part(self, start: int, stop: int) -> RolloutTask:
         """The task of envs [start, stop)."""
@@ -65,6 +71,7 @@ class RolloutTask:
             self.guided,
             self.guide_prob,
             self.gamma,
+            self.first_env + start,
         )
 
 
@@ -129,18 +136,38 @@ def merge_shards(shards: Sequence[RolloutShard]) -> RolloutShard:
     )
 
 
-def forward(policy: torch.nn.Module, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Log-probabilities [N, A] and values [N] of the policy, computed in whole ``ROW_BLOCK``
-    blocks so that each row's numbers do not depend on the other rows."""
+def forward(
+    policy: torch.nn.Module, obs: np.ndarray, env_ids: Sequence[int] | np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Log-probabilities [N, A] and values [N] of the policy for the rows ``obs`` of the envs
+    ``env_ids`` (run-wide indices; default 0..N-1).
+
+    Each network call is one block of exactly ``ROW_BLOCK`` rows with env ``i`` at row
+    ``i % ROW_BLOCK`` (zeros elsewhere), so that each row's numbers depend on that row alone:
+    not on the batch size, the other envs, or the CPU's choice of kernel by shape.
+    """
     n = obs.shape[0]
+    ids = np.arange(n) if env_ids is None else np.asarray(env_ids, np.int64)
+    if ids.shape != (n,):
+        raise ValueError(f"env_ids: {ids.shape[0]} ids for {n} rows")
     x = torch.as_tensor(obs, dtype=torch.float32)
-    pad = -n % ROW_BLOCK
-    if pad:
-        x = torch.cat([x, x.new_zeros((pad, *x.shape[1:]))])
+    slot, block_of = ids % ROW_BLOCK, ids // ROW_BLOCK
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # rows, log-probs, values
     with torch.inference_mode():
-        out = policy(x)
-        log_probs = out.logits - out.logits.logsumexp(dim=-1, keepdim=True)
-    return log_probs[:n].numpy(), out.value[:n].numpy()
+        for b in np.unique(block_of):
+            rows = np.flatnonzero(block_of == b)
+            if len(np.unique(slot[rows])) != len(rows):
+                raise ValueError("env_ids: an env appears twice in one forward pass")
+            block = x.new_zeros((ROW_BLOCK, *x.shape[1:]))
+            block[torch.as_tensor(slot[rows])] = x[torch.as_tensor(rows)]
+            out = policy(block)
+            lp = out.logits - out.logits.logsumexp(dim=-1, keepdim=True)
+            parts.append((rows, lp.numpy()[slot[rows]], out.value.numpy()[slot[rows]]))
+    n_actions = parts[0][1].shape[1] if parts else 0
+    log_probs, values = np.empty((n, n_actions), np.float32), np.empty(n, np.float32)
+    for rows, lp_rows, v_rows in parts:
+        log_probs[rows], values[rows] = lp_rows, v_rows
+    return log_probs, values
 
 
 def sample(log_probs: np.ndarray, u: float) -> int:
@@ -200,6 +227,7 @@ def collect_rollout(
     for labelling after the rollout. None when ``should_stop()`` turned true mid-rollout.
     """
     n, T = len(task.reset_seeds), task.steps
+    env_ids = task.first_env + np.arange(n)
     step_labels = task.guided and task.guide_prob > 0
     if step_labels and label is None:
         raise ValueError("step-wise teacher guidance needs a labeller")
@@ -219,7 +247,7 @@ def collect_rollout(
         column: list[str | None] = scene_column(info, n) if task.guided else [None] * n
         if task.guided and not step_labels:
             scenes.append(column)
-        log_probs, values = forward(policy, obs)
+        log_probs, values = forward(policy, obs, env_ids)
         draws = [g.random(2) for g in gens]  # [action, guide coin]: two per env and step
         act = np.array([sample(log_probs[e], draws[e][0]) for e in range(n)], np.int64)
         if step_labels:
@@ -239,14 +267,16 @@ def collect_rollout(
         done = terminated | truncated
         if np.any(truncated):  # bootstrap time-limit truncations with V(final_obs)
             idx = np.flatnonzero(truncated)
-            _, v_final = forward(policy, np.stack([info["final_obs"][e] for e in idx]))
+            _, v_final = forward(
+                policy, np.stack([info["final_obs"][e] for e in idx]), env_ids[idx]
+            )
             reward[idx] += task.gamma * v_final * (~terminated[idx])
         ro.rewards[t], ro.dones[t] = reward, done
         for k in np.flatnonzero(done):
             ep_return[t, k] = running[k]
             ep_success[t, k] = float(info["final_info"]["success"][k])
             running[k] = 0.0
-    _, last_values = forward(policy, obs)
+    _, last_values = forward(policy, obs, env_ids)
     return RolloutShard(
         rollout=ro,
         last_values=last_values,

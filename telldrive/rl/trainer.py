@@ -30,7 +30,7 @@ from telldrive.driving import action_names, make_env, scene_from_env
 from telldrive.evaluation import EpisodeTrace, run_episodes, summarize
 from telldrive.rl import losses
 from telldrive.rl.buffer import Rollout, TeacherBuffer, compute_gae, minibatches
-from telldrive.rl.checkpoint import ObservationSpec, load_checkpoint, save_checkpoint
+from telldrive.rl.checkpoint import ObservationSpec, load_checkpoint, run_dir, save_checkpoint
 from telldrive.rl.config import TrainConfig
 from telldrive.rl.networks import StudentPolicy
 from telldrive.rl.rollout import (
@@ -162,8 +162,9 @@ class Trainer:
 
     @classmethod
     def resume(cls, out: Path, progress: bool = True, teacher: Teacher | None = None) -> Trainer:
-        policy, cfg, _, state, extra = load_checkpoint(Path(out) / "checkpoints" / "last")
-        trainer = cls(cfg, Path(out), teacher=teacher, progress=progress)
+        out = run_dir(out)  # the run, or one of its checkpoints
+        policy, cfg, _, state, extra = load_checkpoint(out / "checkpoints" / "last")
+        trainer = cls(cfg, out, teacher=teacher, progress=progress)
         trainer.policy.load_state_dict(policy.state_dict())
         trainer.state = TrainState(**state)
         trainer._load_optimizer(extra)

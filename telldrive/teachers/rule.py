@@ -34,6 +34,18 @@ MIN_GAP = 2.5  # [m]
 HEADWAY = 0.5  # [s] extra gap per m/s of ego speed, following
 START_ACC = 2.0  # [m/s2] assumed start-up acceleration of a stopped vehicle
 LONGITUDINAL: tuple[ActionName, ...] = ("speed_up", "cruise", "slow_down")
+#: The action taken when the rules assess none of the available ones: the least committing first.
+FALLBACK_ORDER: tuple[ActionName, ...] = (
+    "cruise",
+    "slow_down",
+    "speed_up",
+    "turn_right",
+    "turn_left",
+)
+
+
+class UnadvisableScene(ValueError):
+    """A Scene that validates but that the rule teacher cannot reason over (a 422, not a 500)."""
 
 
 @dataclass(frozen=True)
@@ -212,6 +224,18 @@ class RuleTeacher:
         t0 = time.perf_counter()
         scores, notes = self._score(scene)
         available = [a for a in ACTIONS if a in scene.available_actions and a in scores]
+        if not available:
+            # None of the maneuvers the rules assess is offered (say, only a lane change into a
+            # lane the scene has no gap for): take an offered one, and say why.
+            only = next(a for a in FALLBACK_ORDER if a in scene.available_actions)
+            scores, available = {only: 0.0}, [only]
+            notes = {
+                only: f"{only}: the only choice left; the rules assess none of the available "
+                f"actions ({', '.join(scene.available_actions)}): no gap is known for the "
+                "lane change, so it is taken unassessed"
+            }
+        if not all(math.isfinite(scores[a]) for a in available):
+            raise UnadvisableScene("the scene's numbers overflow the rule teacher's prediction")
         best = max(available, key=lambda a: scores[a])
         probs = self._probabilities(scores, available, best)
         reasoning = self._reasoning(scene, scores, notes, best)

@@ -73,6 +73,7 @@ def test_stock_is_upstream() -> None:
     env.close()
 
 
+@pytest.mark.slow
 def test_short_run_matches_in_process() -> None:
     for scenario in SCENARIOS:
         compare(record(scenario, "stock", 1, 5), record(scenario, "fast", 1, 5), tol=TOL)

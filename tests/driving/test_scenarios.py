@@ -1,5 +1,7 @@
 """The three scenarios: gymnasium API, determinism, actions, success, config validation."""
 
+import re
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -145,11 +147,29 @@ def test_observation_shape_and_normalization() -> None:
         ({"traffic": {"colour": "red"}}, "traffic.colour"),
         ({"ego_policy": "autopilot"}, "ego_policy"),
         ({"offroad_terminal": 1}, "must be bool"),
+        # Values, not only keys and types (these were tracebacks from deep inside highway-env):
+        ({"observation": {"type": "OccupancyGrid"}}, "'observation.type' must be 'Kinematics'"),
+        ({"observation": {"type": "GrayscaleObservation"}}, "'observation.type'"),
+        ({"action": {"type": "ContinuousAction"}}, "'action.type' must be 'DiscreteMetaAction'"),
+        ({"duration": -3}, "'duration' must be in [1, 3600]"),
+        ({"duration": 2.5}, "'duration' must be a whole number"),
+        ({"observation": {"vehicles_count": 0}}, "'observation.vehicles_count' must be in"),
+        ({"simulation": "gpu"}, "'simulation' must be 'fast' or 'stock'"),
+        ({"spawn_probability": 2}, "'spawn_probability' must be in [0, 1]"),
+        ({"reward_speed_range": [9, 7]}, "'reward_speed_range' must be a non-empty, increasing"),
+        ({"action": {"target_speeds": []}}, "'action.target_speeds'"),
     ],
 )
 def test_bad_config_is_rejected_naming_the_key(overrides: dict, message: str) -> None:
-    with pytest.raises(ConfigError, match=message.replace(".", r"\.")):
+    with pytest.raises(ConfigError, match=re.escape(message)):
         make_env("intersection", overrides)
+
+
+def test_the_config_choices_of_simulation_are_the_simulators() -> None:
+    from telldrive.driving import fast
+    from telldrive.driving.config import CHOICES
+
+    assert CHOICES["simulation"] == fast.SIMULATIONS
 
 
 def test_unknown_scenario() -> None:

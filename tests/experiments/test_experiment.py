@@ -170,6 +170,7 @@ def fake_llm() -> Any:
     server.shutdown()
 
 
+@pytest.mark.slow
 def test_llm_teacher_acts_alone_and_guides_la_ppo(fake_llm: str, tmp_path: Path) -> None:
     cfg = parse_config(
         {
@@ -326,6 +327,7 @@ def test_interrupted_cells_resume_from_their_checkpoints(tmp_path: Path) -> None
     assert "resumed at step" in result.stderr
 
 
+@pytest.mark.slow
 def test_an_sb3_cell_saved_before_the_ego_state_default_resumes_on_its_own_layout(
     tmp_path: Path,
 ) -> None:

@@ -44,6 +44,7 @@ def test_the_recording_is_what_the_code_collects_now(recorded: tuple) -> None:
         assert np.array_equal(first.obs.astype(np.float16).astype(np.float32), data.obs[:n])
 
 
+@pytest.mark.slow
 def test_pi_hat_t_agrees_with_the_teacher_on_90_percent_of_held_out_scenes(
     recorded: tuple,
 ) -> None:
@@ -56,6 +57,7 @@ def test_pi_hat_t_agrees_with_the_teacher_on_90_percent_of_held_out_scenes(
     assert held_out > test.majority_share() + 0.05  # well above always answering one label
 
 
+@pytest.mark.slow
 def test_without_the_ego_state_rows_the_labels_are_not_learnable(recorded: tuple) -> None:
     """Why the ego state is there: the Kinematics rows alone leave the labels ambiguous."""
     train, test, _ = recorded

@@ -21,6 +21,9 @@ from telldrive.rl.ray_backend import RayRollouts  # noqa: E402
 from telldrive.rl.rollout import RolloutTask, collect_rollout, reset_seeds, sampler_seeds  # noqa: E402
 from telldrive.rl.trainer import Trainer, make_vector_env  # noqa: E402
 
+#: A local Ray cluster and real rollouts.
+pytestmark = pytest.mark.slow
+
 #: Two iterations of 64 steps on two envs; the first is in the teacher phase (10% of the steps).
 TINY: dict[str, Any] = {
     "scenario": "intersection",

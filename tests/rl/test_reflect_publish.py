@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import pytest
 
 from services.memory.app import create_app as memory_app
 from services.memory.settings import Settings as MemorySettings
@@ -21,6 +22,9 @@ from telldrive.rl.reflect import Reflector, is_flagged
 from telldrive.rl.trainer import Trainer
 from tests.services.student.helpers import make_checkpoint
 from tests.services.teacher.helpers import free_port, load_scene, serve
+
+#: Real training runs against a real memory and teacher.
+pytestmark = pytest.mark.slow
 
 TOKEN = "reflect-token"
 TINY: dict[str, Any] = {

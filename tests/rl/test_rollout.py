@@ -1,6 +1,7 @@
 """The shared rollout (telldrive.rl.rollout): a pure function of the weights and the task, the
 same for any split of the envs across processes; the local backend never imports Ray."""
 
+import os
 import subprocess
 import sys
 
@@ -27,15 +28,55 @@ CFG = TrainConfig(
 )
 
 
+def _rows_are_independent(seed: int) -> list[str]:
+    """What differs between ``forward`` on a whole batch and on slices of it (empty: nothing)."""
+    torch.manual_seed(seed)
+    policy = StudentPolicy(18 * 7, 5, "la-ppo", 128, 2)  # the default layout, [18, 7]
+    rng = np.random.default_rng(seed)
+    problems = []
+    for n in (1, 3, ROW_BLOCK, 2 * ROW_BLOCK + 3, 5 * ROW_BLOCK + 1):
+        x = rng.standard_normal((n, 18, 7)).astype(np.float32)
+        lp, v = forward(policy, x)
+        assert np.allclose(np.exp(lp).sum(1), 1.0, atol=1e-5)
+        for start, stop in [(0, 1), (n // 3, n // 3 + 1), (n // 2, n), (1, n), (0, n)]:
+            if not 0 <= start < stop <= n:
+                continue
+            lp_part, v_part = forward(policy, x[start:stop], range(start, stop))
+            if not np.array_equal(lp_part, lp[start:stop]):
+                problems.append(f"log-probs of rows {start}:{stop} of {n}")
+            if not np.array_equal(v_part, v[start:stop]):
+                problems.append(f"values of rows {start}:{stop} of {n}")
+    return problems
+
+
 def test_forward_rows_do_not_depend_on_the_other_rows() -> None:
-    torch.manual_seed(0)
-    policy = StudentPolicy(70, 5, "la-ppo", 128, 2)
-    x = np.random.default_rng(0).standard_normal((2 * ROW_BLOCK + 3, 70)).astype(np.float32)
-    lp, v = forward(policy, x)
-    for start, stop in [(0, 1), (1, 4), (3, 12), (5, 2 * ROW_BLOCK + 3)]:
-        lp_part, v_part = forward(policy, x[start:stop])
-        assert np.array_equal(lp_part, lp[start:stop]) and np.array_equal(v_part, v[start:stop])
-    assert np.allclose(np.exp(lp).sum(1), 1.0, atol=1e-5)
+    assert _rows_are_independent(0) == []
+
+
+def test_forward_refuses_an_env_twice() -> None:
+    policy = StudentPolicy(18 * 7, 5, "la-ppo", 128, 2)
+    with pytest.raises(ValueError, match="env_ids"):
+        forward(policy, np.zeros((2, 18, 7), np.float32), [3, 3])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("isa", ["SSE4_2", "AVX2", "AVX512"])
+def test_forward_rows_are_independent_on_every_kernel_path(isa: str) -> None:
+    """MKL picks its kernels by CPU (``MKL_ENABLE_INSTRUCTIONS`` caps the choice; a CPU without
+    the ISA falls back) and by shape: on an AVX-512 Xeon a padded whole batch and its slices
+    differed in the last bit of a value. Each path, with 1 and 2 threads, must agree with itself."""
+    code = (
+        "import torch, tests.rl.test_rollout as t\n"
+        "for n in (1, 2):\n"
+        "    torch.set_num_threads(n)\n"
+        "    print(n, t._rows_are_independent(n))\n"
+    )
+    env = {**os.environ, "MKL_ENABLE_INSTRUCTIONS": isa}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-2:] == ["1 []", "2 []"], out.stdout
 
 
 def test_split_envs() -> None:
@@ -50,6 +91,7 @@ def _task(guided: bool) -> RolloutTask:
     return RolloutTask(12, reset_seeds(7, 0, envs), sampler_seeds(7, 0, envs), guided, 0.0, 0.99)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("guided", [True, False])
 def test_a_rollout_split_across_env_groups_equals_the_whole(guided: bool) -> None:
     torch.manual_seed(1)

@@ -16,6 +16,9 @@ from telldrive.cli import app
 from telldrive.rl import CheckpointError, TrainConfig, load_checkpoint
 from telldrive.rl.trainer import Trainer
 
+#: Real training runs (tiny budgets, but the real trainer, envs and checkpoints).
+pytestmark = pytest.mark.slow
+
 TINY = {
     "steps": 60,
     "num_envs": 1,
@@ -163,12 +166,71 @@ def test_checkpoint_for_another_scenario_or_shape_is_refused(tmp_path: Path) -> 
         (["--set", "sigma_end=-1"], "--sigma-end: Input should be greater than 0"),
         (["--set", "steps=5"], "--set: 'steps' has an option of its own"),
         (["--set", "novalue"], "--set: expected KEY=VALUE"),
+        (["--scenario", "all"], "--scenario: train takes one scenario"),
+        (["--scenario", "merge,highway"], "run one train per scenario"),
     ],
 )
 def test_train_bad_input(args: list[str], message: str) -> None:
     result = CliRunner().invoke(app, ["train", "--scenario", "intersection", *args])
     assert result.exit_code == 2
     assert message in result.output and "Traceback" not in result.output
+
+
+def test_train_refuses_an_out_that_holds_a_run(tmp_path: Path) -> None:
+    """Regression: a rerun with the same --out replaced the run's best checkpoint and appended a
+    second run to its log."""
+    cfg = TrainConfig(scenario="intersection", algo="v-ppo", seed=4, **TINY)
+    Trainer(cfg, tmp_path, progress=False).train(max_iterations=1)
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    result = CliRunner().invoke(
+        app, ["train", "--scenario", "intersection", "--steps", "30", "--out", str(tmp_path)]
+    )
+    assert result.exit_code == 2, result.output
+    assert f"--resume {tmp_path}" in result.output and "fresh --out" in result.output
+    assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == before
+
+
+def test_train_without_out_makes_a_new_run_dir_each_time(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    args = ["train", "--scenario", "intersection", "--algo", "v-ppo", "--steps", "20"]
+    args += ["--num-envs", "1", "--rollout-steps", "20", "--batch-size", "10", "--epochs", "1"]
+    args += ["--eval-episodes", "1", "--no-progress"]
+    for _ in range(2):
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 0, result.output
+    runs = sorted((tmp_path / "runs").iterdir())
+    assert len(runs) == 2 and all("-intersection-v-ppo" in r.name for r in runs)
+    assert all((r / "checkpoints" / "last" / "meta.json").is_file() for r in runs)
+
+
+def test_checkpoint_files_are_readable_by_other_users_and_paths_name_files(
+    tmp_path: Path,
+) -> None:
+    """Regression: model.safetensors was written 0600 (and copied so into the registry), which
+    a student running as another user could not read; and the file path a user naturally passes
+    (``.../best/model.safetensors``) was "Not a directory"."""
+    from telldrive import registry
+
+    cfg = TrainConfig(scenario="intersection", algo="v-ppo", seed=4, **TINY)
+    Trainer(cfg, tmp_path / "run", progress=False).train(max_iterations=1)
+    last = tmp_path / "run" / "checkpoints" / "last"
+    for f in ("model.safetensors", "meta.json"):
+        assert (last / f).stat().st_mode & 0o777 == 0o644, f
+    load_checkpoint(last / "model.safetensors")
+    load_checkpoint(last / "meta.json")
+    pointer = registry.publish(last / "model.safetensors", tmp_path / "reg", "intersection")
+    published = registry.version_dir(tmp_path / "reg", "intersection", pointer.version)
+    assert (published / "model.safetensors").stat().st_mode & 0o777 == 0o644
+    resumed = Trainer.resume(last / "model.safetensors", progress=False)
+    assert resumed.out == tmp_path / "run" and resumed.state.iteration == 1
+    result = CliRunner().invoke(
+        app,
+        ["eval", "--checkpoint", str(last / "model.safetensors"), "--episodes", "1", "--json"],
+    )
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)[0]["scenario"] == "intersection"
 
 
 def test_sigterm_leaves_a_loadable_checkpoint_and_an_intact_log(tmp_path: Path) -> None:

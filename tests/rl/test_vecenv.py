@@ -34,6 +34,7 @@ def same(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("local", [0, 1])
 def test_steps_match_gymnasium_async_vector_env(local: int) -> None:
     mode = gym.vector.AutoresetMode.SAME_STEP

@@ -14,6 +14,7 @@ import yaml
 
 from telldrive.cli_up import (
     DEFAULT_PORTS,
+    PROBES,
     SERVICES,
     TEACHER_WORKERS,
     WORKER,
@@ -73,7 +74,15 @@ def test_healthchecks_and_dependencies(config: dict[str, Any]) -> None:
         test = services[name]["healthcheck"]["test"]
         assert test[0] == "CMD"
         if name != "redis":
-            assert f"'127.0.0.1', {DEFAULT_PORTS[name]}" in " ".join(test), name
+            command = " ".join(test)
+            assert f"'127.0.0.1', {DEFAULT_PORTS[name]}" in command, name
+            # the probe `telldrive up` waits on, and only a 200 is healthy
+            assert f"c.request('GET', '{PROBES[name]}')" in command, name
+            assert "status != 200" in command, name
+    # readiness where a dependent waits for it; liveness for the student (it serves without a
+    # model) and the teacher (it advises, by its fallback, while its LLM endpoint fails)
+    assert PROBES["memory"] == PROBES["trainer"] == "/readyz"
+    assert PROBES["student"] == PROBES["teacher"] == "/healthz"
     for name in (*SERVICES, WORKER):
         for dep, spec in services[name].get("depends_on", {}).items():
             assert dep in services and spec["condition"] == "service_healthy", (name, dep)

@@ -2,7 +2,8 @@
 real memory, teacher (its LLM unreachable) and student processes and a local training run.
 
 - the page loads with no console error;
-- the health table shows the running services up (and the absent trainer down);
+- the health table shows each service's state from its probes: memory and student up, the
+  teacher not ready (its LLM endpoint does not answer), the absent trainer down;
 - every chart has data points: training curves from log.jsonl, live charts from /metrics.
 
 Set TELLDRIVE_DASHBOARD_SCREENSHOT=docs/dashboard.png to keep the screenshot (docs/dashboard.md).
@@ -231,11 +232,16 @@ def test_dashboard_shows_live_data_without_console_errors(stack: dict[str, Any])
                 and all(any(n > 0 for n in sets) for sets in points.values())
                 and all(n >= 3 for n in points["chart-decide-latency"])
             )
-            if ready and status.get("student") == "up":
+            if ready and status.get("student") == "up" and status.get("teacher") == "not ready":
                 break
             assert time.monotonic() < deadline, (points, status)
             time.sleep(0.25)
-        assert status == {"memory": "up", "teacher": "up", "student": "up", "trainer": "down"}
+        expected = {"memory": "up", "teacher": "not ready", "student": "up", "trainer": "down"}
+        assert status == expected
+        teacher_note = driver.find_element(
+            "css selector", '#health tr[data-service="teacher"] td:last-child'
+        ).text
+        assert "failing" in teacher_note and "connection" in teacher_note, teacher_note
         assert all(n >= 3 for n in points["chart-memory"])  # one line per scenario
         assert len(points["chart-return"]) == 2  # the train curve and the eval curve
         note = driver.find_element("css selector", "#training-note").text

@@ -90,7 +90,8 @@ def _wait_for(check: Any, timeout: float = 15.0) -> None:
 
 def test_continuous_decisions_see_no_error_across_hot_reloads(stack: dict[str, Any]) -> None:
     url, reg, tmp = stack["url"], stack["registry"], stack["tmp"]
-    assert httpx.get(url + "/healthz").status_code == 503  # nothing published yet
+    assert httpx.get(url + "/healthz").status_code == 200  # alive: it serves without a model
+    assert httpx.get(url + "/readyz").status_code == 503  # not ready: nothing published yet
     first = make_checkpoint(tmp / "c1", "intersection", seed=1)
     cli = subprocess.run(
         [sys.executable, "-m", "telldrive.cli", "publish", str(first), "--scenario",
@@ -99,7 +100,7 @@ def test_continuous_decisions_see_no_error_across_hot_reloads(stack: dict[str, A
     )  # fmt: skip
     assert cli.returncode == 0, cli.stderr
     assert "published intersection v1" in cli.stdout
-    _wait_for(lambda: httpx.get(url + "/healthz").status_code == 200)
+    _wait_for(lambda: httpx.get(url + "/readyz").status_code == 200)
 
     seen: list[int] = []
     failures: list[str] = []

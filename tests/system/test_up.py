@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -191,12 +192,55 @@ def test_up_trains_publishes_serves_and_stops(tmp_path: Path) -> None:
         runs = httpx.get(f"{again.urls['trainer']}/runs").json()
         assert [r["id"] for r in runs] == [run_id, long_id]
         assert [r["status"] for r in runs] == ["finished", "stopped"]
-        health = httpx.get(f"{again.urls['student']}/healthz")
-        assert health.status_code == 200 and health.json()["models"]["intersection"] == int(latest)
+        ready = httpx.get(f"{again.urls['student']}/readyz")  # ready: the model loaded at start
+        assert ready.status_code == 200 and ready.json()["models"]["intersection"] == int(latest)
         for pid in again.stop():
             assert not Path(f"/proc/{pid}").exists(), f"child {pid} still there"
     finally:
         again.close()
+
+
+def _probed(ready: bool) -> Any:
+    """An app whose /healthz answers 200 and whose /readyz answers 200 when ``ready``."""
+    from fastapi import FastAPI
+    from fastapi.responses import JSONResponse
+
+    app = FastAPI()
+
+    @app.get("/healthz")
+    def healthz() -> dict[str, str]:
+        return {"state": "alive"}
+
+    @app.get("/readyz")
+    def readyz() -> JSONResponse:
+        return JSONResponse(
+            {"state": "ready" if ready else "index does not match"}, 200 if ready else 503
+        )
+
+    return app
+
+
+def test_up_waits_on_each_services_probe(tmp_path: Path) -> None:
+    """The student (liveness) passes without a model; memory waits for its /readyz."""
+    from telldrive.cli_up import PROBES, _Child, _wait_healthy
+    from tests.services.teacher.helpers import serve
+
+    sleeper = subprocess.Popen(["sleep", "60"])
+    try:
+        with serve(_probed(False)) as not_ready:
+            child = _Child("student", sleeper, tmp_path / "s.log", url=not_ready.url)
+            _wait_healthy([child], time.monotonic() + 5)  # /healthz 200 is enough
+            memory = _Child("memory", sleeper, tmp_path / "m.log", url=not_ready.url)
+            why = re.escape("did not come up in time: memory (readiness 503: index does not match)")
+            with pytest.raises(RuntimeError, match=why):
+                _wait_healthy([memory], time.monotonic() + 0.5)
+        with serve(_probed(True)) as ready:
+            for name in PROBES:
+                child = _Child(name, sleeper, tmp_path / "x.log", url=ready.url)
+                _wait_healthy([child], time.monotonic() + 5)
+    finally:
+        sleeper.kill()
+        sleeper.wait()
 
 
 def test_up_without_redis_says_how_to_install_it(tmp_path: Path) -> None:

@@ -173,3 +173,57 @@ def test_regression_no_speeding_past_a_slow_leader_in_the_next_lane() -> None:
     data["gaps"].append(left)
     advice = RuleTeacher().advise_one(Scene.model_validate(data))
     assert advice.action == "slow_down"
+
+
+def test_a_scene_offering_only_an_unassessed_lane_change_gets_a_valid_advice() -> None:
+    """Regression: a merge Scene with ``available_actions: ["turn_right"]`` and no gap for it made
+    ``advise_one`` take ``max()`` of nothing (a 500 from the teacher service)."""
+    scene = highway_scene().model_copy(
+        update={"scenario": "merge", "available_actions": ["turn_right"], "gaps": []}
+    )
+    advice = RuleTeacher().advise_one(scene)
+    assert advice.action == "turn_right"
+    assert advice.probabilities["turn_right"] == pytest.approx(1.0)
+    assert "the only choice left" in advice.reasoning and "Decision: turn_right" in advice.reasoning
+
+
+@pytest.mark.parametrize("only", list(ACTIONS))
+def test_every_single_available_action_is_what_the_teacher_picks(only: str) -> None:
+    scene = highway_scene().model_copy(update={"available_actions": [only], "gaps": []})
+    assert RuleTeacher().advise_one(scene).action == only
+
+
+def test_a_scene_with_absurd_numbers_is_refused_naming_the_field() -> None:
+    body = highway_scene().model_dump(mode="json")
+    body["ego"]["speed"] = 1e300
+    with pytest.raises(ValueError, match=r"ego\.speed\n  Input should be less than or equal to 1"):
+        Scene.model_validate(body)
+
+
+def test_huge_but_finite_times_are_advised_on() -> None:
+    """TTCP is only required finite (a slow approach takes arbitrarily long): the rule teacher
+    reasons over any such time without overflowing."""
+    base = highway_scene()
+    conflict = Conflict(
+        kind="following", x=30.0, y=4.0, ego_distance=30.0, other_distance=0.0,
+        ttcp_ego=1e300, ttcp_other=0.0, ttcp=1e300, delta_ttcp=-1e300, danger="none",
+    )  # fmt: skip
+    other = base.ego.model_dump() | {"id": 1, "x": 30.0, "rel_x": 30.0, "rel_y": 0.0}
+    for k in (
+        "acceleration",
+        "target_speed",
+        "target_speeds",
+        "route",
+        "distance_to_goal",
+        "distance_to_junction",
+        "distance_to_lane_end",
+        "on_main_road",
+        "crashed",
+    ):
+        other.pop(k)  # fmt: skip
+    vehicle = VehicleState(
+        **other, length=5.0, profile="standard", destination=None, conflict=conflict
+    )
+    scene = base.model_copy(update={"vehicles": [vehicle], "tau_min": 1e300})
+    advice = RuleTeacher().advise_one(scene)
+    assert advice.action in scene.available_actions

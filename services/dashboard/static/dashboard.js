@@ -73,16 +73,30 @@ function text(tag, content, cls) {
   return el;
 }
 
+/* A service's status, from its probes: up (/readyz 2xx), degraded (ready, parts listed),
+   not ready (/healthz answers, /readyz 503), down (no answer). */
+const STATUS_LABELS = { up: "up", degraded: "degraded", not_ready: "not ready", down: "down" };
+
+function healthNote(s) {
+  const parts = [];
+  if (s.degraded && s.degraded.length) parts.push("degraded: " + s.degraded.join(", "));
+  if (s.state && s.status !== "up") parts.push(s.state);
+  if (s.error) parts.push(s.error);
+  return parts.join("; ");
+}
+
 function renderHealth(services) {
   const body = document.querySelector("#health tbody");
   body.replaceChildren(...services.map((s) => {
     const row = document.createElement("tr");
     row.dataset.service = s.name;
+    row.dataset.status = s.status;
     const status = document.createElement("td");
-    status.append(text("span", s.status, "status " + s.status));
+    status.append(text("span", STATUS_LABELS[s.status] || s.status, "status " + s.status));
+    if (s.state) status.title = s.state;
     row.append(text("td", s.name), status, text("td", s.http_status ?? "–"),
                text("td", s.latency_ms == null ? "–" : s.latency_ms.toFixed(1) + " ms"),
-               text("td", s.url), text("td", s.error || ""));
+               text("td", s.url), text("td", healthNote(s)));
     return row;
   }));
 }

@@ -32,8 +32,12 @@ def _public(results: list[ReloadResult]) -> list[ReloadResultPublic]:
 
 @router.get("", response_model=ModelsResponse)
 async def list_models(models: ModelsDep) -> ModelsResponse:
-    """Served version per scenario, with the registry's pointer and versions."""
-    return ModelsResponse(models=await asyncio.to_thread(model_views, models))
+    """Served version per scenario, with the registry's pointer and versions, and the registry
+    directory in use."""
+    views = await asyncio.to_thread(model_views, models)
+    return ModelsResponse(
+        registry=models.registry_path, registry_exists=models.check_registry(), models=views
+    )
 
 
 @router.post(

@@ -15,13 +15,21 @@ from telldrive.schemas import (
     ReflectResponse,
     Scene,
 )
+from telldrive.teachers.rule import UnadvisableScene
 
 router = APIRouter(tags=["teacher"])
 
 
-@router.post("/advise", summary="Advice for one scene or a batch (one Advice per scene, in order)")
+@router.post(
+    "/advise",
+    responses={422: {"description": "a scene that does not validate or cannot be advised on"}},
+    summary="Advice for one scene or a batch (one Advice per scene, in order)",
+)
 async def advise(body: AdviseRequest, engine: EngineDep) -> AdviseResponse:
-    return AdviseResponse(advice=await engine.advise(body.batch))
+    try:
+        return AdviseResponse(advice=await engine.advise(body.batch))
+    except UnadvisableScene as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from exc
 
 
 @router.post("/prompt", summary="The chat messages the LLM would get for a scene (no LLM call)")

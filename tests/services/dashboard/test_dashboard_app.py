@@ -16,6 +16,7 @@ from prometheus_client import generate_latest
 
 from services.dashboard.app import create_app
 from services.dashboard.promtext import Histogram, Samples
+from services.dashboard.scraper import classify
 from services.dashboard.settings import Settings
 from services.dashboard.training import LocalRuns, curves
 from services.memory.metrics import MemoryMetrics
@@ -26,7 +27,8 @@ Handler = Callable[[httpx.Request], httpx.Response]
 
 
 def _stack(trainer: Handler | None = None) -> tuple[Handler, dict[str, Any]]:
-    """memory up, teacher up, student degraded (503 healthz), trainer as given (default: down)."""
+    """memory up, teacher degraded (ready, memory listed), student not ready (/healthz 200,
+    /readyz 503), trainer as given (default: down)."""
     mem, tea, stu = MemoryMetrics(), TeacherMetrics(), StudentMetrics()
     mem.set_counts({"intersection": 7, "merge": 2})
     tea.fallbacks.labels(cause="timeout").inc(3)
@@ -47,7 +49,12 @@ def _stack(trainer: Handler | None = None) -> tuple[Handler, dict[str, Any]]:
                 stu.decisions.record("decide", "intersection", "1", 1, 0.0002)
             stu.version.labels(scenario="intersection").set(1)
         if path == "/healthz":
-            return httpx.Response(503 if host == "student" else 200, json={"status": "x"})
+            return httpx.Response(200, json={"status": "x", "state": "alive"})
+        if path == "/readyz":
+            if host == "student":
+                return httpx.Response(503, json={"status": "not_ready", "state": "no model yet"})
+            degraded = ["memory"] if host == "teacher" else []
+            return httpx.Response(200, json={"status": "ok", "state": "x", "degraded": degraded})
         if path == "/metrics":
             services: dict[str, Any] = {"memory": mem, "teacher": tea, "student": stu}
             reg = services[host].registry
@@ -113,7 +120,11 @@ def test_overview_shows_health_metrics_and_history() -> None:
         health = {s["name"]: s for s in body["services"]}
         assert [s["name"] for s in body["services"]] == ["memory", "teacher", "student", "trainer"]
         assert health["memory"]["status"] == "up" and health["memory"]["http_status"] == 200
-        assert health["student"]["status"] == "degraded"
+        assert health["teacher"]["status"] == "degraded"
+        assert health["teacher"]["degraded"] == ["memory"]
+        assert health["student"]["status"] == "not_ready"
+        assert health["student"]["http_status"] == 503
+        assert health["student"]["state"] == "no model yet"
         assert (
             health["trainer"]["status"] == "down" and health["trainer"]["error"] == "ConnectError"
         )
@@ -127,9 +138,60 @@ def test_overview_shows_health_metrics_and_history() -> None:
         assert last["teacher_rps"] == 0 and last["teacher_p50_ms"] is None  # nothing new
         assert last["memory_records"] == {"intersection": 7.0, "merge": 2.0}
         assert last["memory_up"] == 1 and last["trainer_up"] == 0
-        assert client.get("/healthz").json()["services"]["student"] == "degraded"
+        assert last["teacher_up"] == 1 and last["student_up"] == 0
+        own = client.get("/healthz").json()
+        assert own["services"] == {
+            "memory": "up",
+            "teacher": "degraded",
+            "student": "not_ready",
+            "trainer": "down",
+        }
+        assert client.get("/readyz").status_code == 200  # the dashboard: ready when serving
         text = client.get("/metrics").text
-        assert 'telldrive_dashboard_scrapes_total{outcome="down",service="trainer"}' in text
+        for service, outcome in (
+            ("trainer", "down"),
+            ("student", "not_ready"),
+            ("teacher", "degraded"),
+            ("memory", "up"),
+        ):
+            assert (
+                f'telldrive_dashboard_scrapes_total{{outcome="{outcome}",service="{service}"}}'
+                in text
+            )
+
+
+@pytest.mark.parametrize(
+    ("healthz", "readyz", "expect"),
+    [
+        ((200, {}), (200, {"degraded": []}), "up"),
+        ((200, {}), (200, {"degraded": ["memory"]}), "degraded"),
+        ((200, {}), (503, {"state": "no model yet"}), "not_ready"),
+        ((200, {}), (404, {}), "up"),  # a service without /readyz: by its /healthz
+        ((503, {}), (404, {}), "not_ready"),
+    ],
+)
+def test_states_come_from_the_probes(
+    healthz: tuple[int, dict[str, Any]], readyz: tuple[int, dict[str, Any]], expect: str
+) -> None:
+    health = httpx.Response(healthz[0], json=healthz[1])
+    ready = httpx.Response(readyz[0], json=readyz[1])
+    assert classify(health, ready)[0] == expect
+
+
+def test_a_readyz_that_times_out_is_not_ready_and_no_answer_is_down() -> None:
+    def handler(request: httpx.Request) -> httpx.Response:
+        if request.url.host == "memory" and request.url.path == "/readyz":
+            raise httpx.ReadTimeout("slow", request=request)
+        if request.url.host == "memory":
+            return httpx.Response(200, json={})
+        raise httpx.ConnectError("refused", request=request)
+
+    settings = _settings(teacher_url="", student_url="")
+    with TestClient(create_app(settings, transport=httpx.MockTransport(handler))) as client:
+        health = {s["name"]: s for s in _wait(client, 1)["services"]}
+    assert health["memory"]["status"] == "not_ready"
+    assert "/readyz: ReadTimeout" in health["memory"]["error"]
+    assert health["trainer"]["status"] == "down"
 
 
 def test_empty_url_leaves_a_service_out() -> None:

@@ -217,6 +217,24 @@ def test_healthz_reports_the_index_consistent_with_the_table(client: Any, rng: A
     assert body["records"]["intersection"] == body["indexed"]["intersection"] == 3
 
 
+def test_ready_when_the_index_matches_the_table(client: Any, rng: Any) -> None:
+    ids = client.post("/memories", json=[record(v) for v in random_z(rng, 3)]).json()["results"]
+    r = client.get("/readyz")
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert (body["service"], body["status"], body["ready"]) == ("memory", "ok", True)
+    assert "matches the table (3 records)" in body["state"]
+    client.app.state.store.index["intersection"].remove(ids[0]["id"])  # the index drifts
+    r = client.get("/readyz")
+    assert r.status_code == 503, r.text
+    assert r.json()["status"] == "not_ready" and r.json()["consistent"] is False
+    assert "does not match the table" in r.json()["state"]
+    live = client.get("/healthz")  # alive all the same
+    assert live.status_code == 200 and live.json()["ready"] is False
+    responses = client.get("/openapi.json").json()["paths"]["/readyz"]["get"]["responses"]
+    assert "503" in responses
+
+
 def test_openapi_documents_examples(client: Any) -> None:
     schema = client.get("/openapi.json").json()
     components = schema["components"]["schemas"]

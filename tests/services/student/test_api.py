@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -180,11 +181,51 @@ def test_body_over_the_limit_is_refused(make_client: Any, publish: Any) -> None:
     )
 
 
-def test_no_model_yet_is_a_503_that_says_so_and_healthz_is_not_ready(make_client: Any) -> None:
+def test_no_model_yet_is_a_503_that_says_so_and_only_readyz_is_not_ready(
+    make_client: Any, publish: Any
+) -> None:
     client = make_client()
     r = client.post("/decide", json={"scenario": "merge", "observation": obs()})
     assert r.status_code == 503 and "telldrive publish" in r.json()["message"]
-    assert client.get("/healthz").status_code == 503
+    live = client.get("/healthz")  # liveness: the process serves
+    assert live.status_code == 200, live.text
+    assert live.json()["status"] == "not_ready" and live.json()["ready"] is False
+    assert live.json()["state"].startswith("no model yet")
+    ready = client.get("/readyz")
+    assert ready.status_code == 503 and ready.json()["state"].startswith("no model yet")
+    publish("intersection")
+    assert client.post("/models/reload").status_code == 200
+    ready = client.get("/readyz")
+    assert ready.status_code == 200, ready.text
+    body = ready.json()
+    assert body["status"] == "ok" and body["models"] == {"intersection": 1}
+    assert body["state"] == "serving intersection v1" and body["service"] == "student"
+
+
+def test_a_missing_registry_is_logged_and_reported(
+    make_client: Any, tmp_path: Path, caplog: Any
+) -> None:
+    missing = (tmp_path / "no" / "such" / "registry").resolve()
+    with caplog.at_level(logging.WARNING, logger="telldrive.student"):
+        client = make_client(registry=str(missing))
+    assert f"model registry {missing} does not exist" in caplog.text
+    for path in ("/healthz", "/readyz"):
+        body = client.get(path).json()
+        assert body["registry"] == str(missing)
+        assert f"registry directory {missing} does not exist" in body["state"], body
+        assert body["checks"]["registry"]["ok"] is False
+    models = client.get("/models").json()
+    assert models["registry"] == str(missing) and models["registry_exists"] is False
+    missing.mkdir(parents=True)
+    models = client.get("/models").json()
+    assert models["registry_exists"] is True
+    assert client.get("/healthz").json()["checks"]["registry"]["ok"] is True
+
+
+def test_models_shows_the_registry_in_use(make_client: Any, reg: Path, publish: Any) -> None:
+    publish("intersection")
+    body = make_client().get("/models").json()
+    assert body["registry"] == str(reg.resolve()) and body["registry_exists"] is True
 
 
 def test_reload_swaps_in_a_published_version_and_rollback_returns(

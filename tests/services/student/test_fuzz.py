@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -73,6 +74,7 @@ def _check(client: Any, path: str, body: Any) -> None:
         assert r.json()["message"]
 
 
+@pytest.mark.slow
 def test_schema_driven_bodies_never_get_a_5xx(make_client: Any, publish: Any) -> None:
     for scenario in ("intersection", "merge", "highway"):
         publish(scenario)  # so that a 503 (no model yet) would be a bug too

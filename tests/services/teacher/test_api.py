@@ -129,3 +129,26 @@ def test_reflect_without_a_memory_service_is_503_not_500(make_client: Any) -> No
 def test_reflect_with_the_memory_service_down_is_503(make_client: Any) -> None:
     r = make_client(memory_url="http://127.0.0.1:9").post("/reflect", json=crash_episode())
     assert r.status_code == 503
+
+
+def test_advise_on_a_scene_offering_only_turn_right_is_a_valid_advice(
+    make_client: Any, scene: Scene
+) -> None:
+    """Regression (found by schemathesis): a merge Scene whose only action is turn_right, with no
+    gaps, was a 500."""
+    odd = scene.model_copy(
+        update={"scenario": "merge", "available_actions": ["turn_right"], "gaps": []}
+    )
+    r = make_client().post("/advise", json={"scene": scene_json(odd)})
+    assert r.status_code == 200, r.text
+    assert r.json()["advice"][0]["action"] == "turn_right"
+
+
+def test_advise_on_a_scene_with_absurd_numbers_is_a_422_naming_the_field(
+    make_client: Any, scene: Scene
+) -> None:
+    body = scene_json(scene)
+    body["ego"]["speed"] = 1e300
+    r = make_client().post("/advise", json={"scene": body})
+    assert r.status_code == 422, r.text
+    assert "scene.ego.speed: Input should be less than or equal to 1000000" in r.json()["message"]

@@ -72,6 +72,9 @@ def status_of(client: TestClient, run_id: str, wanted: str) -> dict[str, Any]:
         ({"scenario": "intersection", "bogus": 1}, "bogus"),
         ({"scenario": "intersection", "rollout_steps": 1}, "rollout_steps"),
         ({"scenario": "intersection", "teacher": "remote"}, "no redis_url"),
+        # Regression (found by schemathesis): max_steps was documented but never enforced.
+        ({"scenario": "intersection", "steps": 10**9}, "steps: at most 10000000"),
+        ({"scenario": "intersection", "env_config": {"duration": -3}}, "'duration' must be in"),
     ],
 )
 def test_bad_requests_get_422_with_a_message(
@@ -194,7 +197,34 @@ def test_metrics(client: TestClient) -> None:
     assert f"telldrive_trainer_eval_success_rate{{{labels}}} 0.5" in text
     assert f"telldrive_trainer_eval_mean_return{{{labels}}} 1.5" in text
     assert f"telldrive_trainer_train_steps{{{labels}}} 20.0" in text
-    assert client.get("/healthz").json() == {"status": "ok", "runs": {"finished": 1}}
+    health = client.get("/healthz").json()
+    assert health["status"] == "ok" and health["runs"] == {"finished": 1}
+
+
+def test_ready_while_the_runs_dir_is_writable_and_the_worker_runs(tmp_path: Path) -> None:
+    with TestClient(create_app(settings(tmp_path))) as c:
+        r = c.get("/readyz")
+        assert r.status_code == 200, r.text
+        body = r.json()
+        assert (body["service"], body["status"], body["ready"]) == ("trainer", "ok", True)
+        assert set(body["checks"]) == {"runs_dir", "worker", "supervisor"}
+        runs = tmp_path / "runs"
+        runs.rename(tmp_path / "moved")
+        runs.write_text("not a directory")  # the runs dir is gone: runs cannot be written
+        r = c.get("/readyz")
+        assert r.status_code == 503, r.text
+        assert "runs dir" in r.json()["state"] and r.json()["checks"]["runs_dir"]["ok"] is False
+        live = c.get("/healthz")
+        assert live.status_code == 200 and live.json()["status"] == "not_ready"
+        responses = c.get("/openapi.json").json()["paths"]["/readyz"]["get"]["responses"]
+        assert "503" in responses
+        runs.unlink()
+        (tmp_path / "moved").rename(runs)  # back, for the state file written at shutdown
+        assert c.get("/readyz").status_code == 200
+    missing = settings(tmp_path / "other", worker_command=["/no/such/telldrive", "train"])
+    with TestClient(create_app(missing)) as c:
+        r = c.get("/readyz")
+        assert r.status_code == 503 and "/no/such/telldrive" in r.json()["state"]
 
 
 def test_state_survives_a_restart(tmp_path: Path) -> None:
