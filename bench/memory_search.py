@@ -31,9 +31,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from services.memory.index import normalize  # noqa: E402
-from services.memory.settings import Settings  # noqa: E402
-from services.memory.store import MemoryStore  # noqa: E402
+from telldrive.memory import MemoryStore, StoreConfig  # noqa: E402
+from telldrive.memory.index import normalize  # noqa: E402
 from telldrive.schemas import MemoryCreate, ScenarioName, SearchRequest  # noqa: E402
 
 DIM = 29
@@ -106,7 +105,7 @@ def bench_size(n: int, queries: int, k: int, http: bool, rng: np.random.Generato
     row: dict[str, float] = {"n": n}
     with tempfile.TemporaryDirectory() as tmp:
         db = Path(tmp) / "bench.sqlite3"
-        store = MemoryStore(Settings(db_path=str(db), capacity=0)).open()
+        store = MemoryStore(StoreConfig(db_path=str(db), capacity=0)).open()
         t, done = time.perf_counter(), 0
         while done < n:
             batch = records(rng, min(1000, n - done))
@@ -134,7 +133,7 @@ def bench_size(n: int, queries: int, k: int, http: bool, rng: np.random.Generato
         )
         store.close()
         t = time.perf_counter()
-        reopened = MemoryStore(Settings(db_path=str(db), capacity=0)).open()
+        reopened = MemoryStore(StoreConfig(db_path=str(db), capacity=0)).open()
         row["rebuild_ms"] = (time.perf_counter() - t) * 1000
         assert len(reopened.index[SCENARIO]) == n + len(singles)
         reopened.close()

@@ -107,14 +107,14 @@ def bench_queue(redis_url: str, batch: list[Scene], seconds: float) -> tuple[flo
 
 def bench_prompt(memory_url: str, scene_list: list[Scene], rounds: int) -> dict[str, float]:
     """Per-scene latency [ms]: rule advice alone, and prompt building with and without retrieval."""
-    from services.teacher.app import open_engine
-    from services.teacher.metrics import TeacherMetrics
-    from services.teacher.settings import Settings
+    from services.teacher.metrics import TeacherMetrics  # as in the service: Prometheus counts
+    from telldrive.teachers.config import EngineConfig
+    from telldrive.teachers.engine import open_engine
 
     async def run() -> dict[str, float]:
         out: dict[str, list[float]] = {"rule": [], "prompt": [], "prompt+retrieval": []}
-        local = Settings(memory_url=None)
-        remote = Settings(memory_url=memory_url, lessons_ttl_s=0.0)
+        local = EngineConfig.from_env(memory_url=None)
+        remote = EngineConfig.from_env(memory_url=memory_url, lessons_ttl_s=0.0)
         async with (
             open_engine(local, TeacherMetrics()) as bare,
             open_engine(remote, TeacherMetrics()) as full,

@@ -10,7 +10,6 @@ records up at its next request).
 
 from __future__ import annotations
 
-import importlib
 import math
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -95,10 +94,10 @@ def _http_writer(url: str, token: str | None) -> tuple[Callable[[list[MemoryCrea
 
 
 def _db_writer(db: str) -> tuple[Callable[[list[MemoryCreate]], Any], Any]:
-    # Like `telldrive serve`, the CLI is the one place that may load a service by name.
-    settings_mod = importlib.import_module("services.memory.settings")
-    store_mod = importlib.import_module("services.memory.store")
-    store = store_mod.MemoryStore(settings_mod.Settings(db_path=db)).open()
+    from telldrive.memory import MemoryStore, StoreConfig
+
+    # The service's store, with its TELLDRIVE_MEMORY_* capacity and dedup threshold.
+    store = MemoryStore(StoreConfig.from_env(db_path=db)).open()
     return store.add, store.close
 
 

@@ -57,22 +57,17 @@ def worker_cmd(
 
 
 async def _serve_queue(settings: Any) -> None:
-    import redis.asyncio as aioredis
-
-    app_mod: Any = importlib.import_module("services.teacher.app")
-    metrics_mod: Any = importlib.import_module("services.teacher.metrics")
+    # Like `telldrive serve`, a launch command: it loads the service's worker entry by name.
     worker_mod: Any = importlib.import_module("services.teacher.worker")
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    redis = aioredis.from_url(settings.redis_url)
-    try:
-        async with app_mod.open_engine(settings, metrics_mod.TeacherMetrics()) as engine:
-            typer.echo(
-                f"teacher worker: {settings.queue_workers} consumer(s), backend {settings.backend}",
-                err=True,
-            )
-            await worker_mod.run_workers(engine, redis, settings.queue_workers, stop)
-    finally:
-        await redis.aclose()
+
+    def ready(_engine: Any) -> None:
+        typer.echo(
+            f"teacher worker: {settings.queue_workers} consumer(s), backend {settings.backend}",
+            err=True,
+        )
+
+    await worker_mod.serve(settings, stop, on_ready=ready)

@@ -1,1 +1,1 @@
-"""The Memory Repository service: past scenes as vectors, retrieved by cosine similarity."""
+"""The Memory Repository service: the store of ``telldrive.memory`` over HTTP."""

@@ -1,4 +1,5 @@
-"""The memory service: ``create_app(settings)``; the store opens in the lifespan."""
+"""The memory service: ``create_app(settings)``; the store (``telldrive.memory``) opens in the
+lifespan."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from services._http import errors
 from services.memory.metrics import MemoryMetrics
 from services.memory.routers import lessons, memories, ops
 from services.memory.settings import Settings
-from services.memory.store import InvalidInput, MemoryStore, NotFound
+from telldrive.memory import InvalidInput, MemoryStore, NotFound
 
 log = logging.getLogger("telldrive.memory")
 
@@ -41,7 +42,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        store = await asyncio.to_thread(MemoryStore(settings).open)
+        store = await asyncio.to_thread(MemoryStore(settings.store_config()).open)
         app.state.store = store
         app.state.metrics.set_counts(store.index.counts())
         flusher = asyncio.create_task(_flush_hits_forever(store, settings.hit_flush_s))

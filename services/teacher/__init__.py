@@ -1,1 +1,1 @@
-"""The teacher service: Decision Engine, LLM backends, Reflective Evaluator, queue worker."""
+"""The teacher service: the Decision Engine of ``telldrive.teachers`` over HTTP and a queue."""

@@ -2,7 +2,8 @@
 
 Backends: ``rule`` (the offline expert) or ``openai`` (any OpenAI-compatible endpoint). With
 ``redis_url`` and ``queue_workers > 0`` the service also consumes ``teacher:requests``; the
-``telldrive teacher worker`` command runs the same consumers without HTTP.
+``telldrive teacher worker`` command runs the same consumers without HTTP. The engine itself
+(prompt, parsing, backends, cache, reflection) is library code: ``telldrive.teachers``.
 """
 
 from __future__ import annotations
@@ -11,18 +12,15 @@ import asyncio
 import contextlib
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
 
 from fastapi import FastAPI
 
 from services._http import errors
-from services.teacher.backends import OpenAIBackend
-from services.teacher.engine import TeacherEngine
 from services.teacher.metrics import TeacherMetrics
 from services.teacher.routers import advice, ops
 from services.teacher.settings import Settings
 from services.teacher.worker import consumer_name, run_workers
-from telldrive.memory_client import AsyncMemoryClient
+from telldrive.teachers.engine import open_engine
 
 DESCRIPTION = """\
 The **LLM Teacher** of TeLL-Drive (Algorithm 1): TTCP risks, memory retrieval and lessons in a
@@ -32,37 +30,12 @@ Reflective Evaluator. `POST /reflect` requires `Authorization: Bearer <token>` w
 """
 
 
-@asynccontextmanager
-async def open_engine(
-    settings: Settings, metrics: TeacherMetrics, llm_transport: Any = None
-) -> AsyncIterator[TeacherEngine]:
-    """The engine with its clients (memory, LLM), closed on exit."""
-    memory = None
-    if settings.memory_url:
-        token = settings.memory_token or settings.api_token
-        memory = AsyncMemoryClient(
-            settings.memory_url,
-            token.get_secret_value() if token else None,
-            timeout=settings.memory_timeout_s,
-        )
-    llm = OpenAIBackend(settings, llm_transport, metrics) if settings.backend == "openai" else None
-    if llm is None:
-        metrics.backend_ready.set(1)  # the rule teacher always answers
-    try:
-        yield TeacherEngine(settings, metrics, memory, llm)
-    finally:
-        if llm is not None:
-            await llm.aclose()
-        if memory is not None:
-            await memory.aclose()
-
-
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        async with open_engine(settings, app.state.metrics) as engine:
+        async with open_engine(settings.engine_config(), app.state.metrics) as engine:
             app.state.engine = engine
             stop = asyncio.Event()
             task = None
@@ -79,7 +52,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 app.state.worker_names = [
                     consumer_name(settings.consumer_prefix, i) for i in range(n)
                 ]
-                task = asyncio.create_task(run_workers(engine, redis, n, stop))
+                task = asyncio.create_task(
+                    run_workers(engine, redis, n, stop, settings, app.state.metrics)
+                )
             try:
                 yield
             finally:

@@ -8,6 +8,9 @@ and ack redelivers the entry, and a redelivered entry whose result exists is jus
 stream with an error result, so a client waiting on it gets an answer instead of a timeout.
 Outcomes are counted in this process' metrics and in the group's ``queues.STATS`` hash (all
 processes; results and their ``answered`` count are stored by one script).
+
+``serve`` is the entry of ``telldrive teacher worker``: the engine (``telldrive.teachers``) and
+the consumers, without HTTP.
 """
 
 from __future__ import annotations
@@ -18,13 +21,16 @@ import logging
 import os
 import socket
 import time
+from collections.abc import Callable
 from typing import Any
 
 from pydantic import ValidationError
 
-from services.teacher.engine import TeacherEngine
+from services.teacher.metrics import TeacherMetrics
+from services.teacher.settings import Settings
 from telldrive import queues
 from telldrive.schemas import QueueRequest, QueueResult
+from telldrive.teachers.engine import TeacherEngine, open_engine
 
 log = logging.getLogger("telldrive.teacher.worker")
 
@@ -46,12 +52,19 @@ async def ensure_group(redis: Any) -> None:
 class Worker:
     """One consumer of the group; run several side by side (in one process or many)."""
 
-    def __init__(self, engine: TeacherEngine, redis: Any, name: str) -> None:
+    def __init__(
+        self,
+        engine: TeacherEngine,
+        redis: Any,
+        name: str,
+        settings: Settings,
+        metrics: TeacherMetrics,
+    ) -> None:
         self.engine = engine
         self.redis = redis
         self.name = name
-        self.settings = engine.settings
-        self.metrics = engine.metrics
+        self.settings = settings
+        self.metrics = metrics
         self._pending_done = False
         self._next_claim = 0.0
         self._store = redis.register_script(queues.STORE_RESULTS)
@@ -185,18 +198,48 @@ class Worker:
             )
 
 
-async def run_workers(engine: TeacherEngine, redis: Any, n: int, stop: asyncio.Event) -> None:
+async def run_workers(
+    engine: TeacherEngine,
+    redis: Any,
+    n: int,
+    stop: asyncio.Event,
+    settings: Settings,
+    metrics: TeacherMetrics,
+) -> None:
     """``n`` consumers side by side until ``stop`` is set."""
-    prefix = engine.settings.consumer_prefix
-    workers = [Worker(engine, redis, consumer_name(prefix, i)) for i in range(n)]
+    prefix = settings.consumer_prefix
+    workers = [Worker(engine, redis, consumer_name(prefix, i), settings, metrics) for i in range(n)]
     tasks = [asyncio.create_task(w.run(stop)) for w in workers]
     try:
         await stop.wait()
         # Let each consumer finish the batch in hand (store, then ack); cancel only stragglers.
-        await asyncio.wait(tasks, timeout=engine.settings.shutdown_grace_s)
+        await asyncio.wait(tasks, timeout=settings.shutdown_grace_s)
     finally:
         for t in tasks:
             t.cancel()
         for t in tasks:
             with contextlib.suppress(asyncio.CancelledError):
                 await t
+
+
+async def serve(
+    settings: Settings,
+    stop: asyncio.Event,
+    metrics: TeacherMetrics | None = None,
+    on_ready: Callable[[TeacherEngine], None] | None = None,
+) -> None:
+    """``settings.queue_workers`` consumers on ``settings.redis_url`` until ``stop`` is set;
+    ``on_ready`` is called once the engine is open."""
+    import redis.asyncio as aioredis
+
+    if not settings.redis_url:
+        raise ValueError("the queue workers need redis_url")
+    metrics = TeacherMetrics() if metrics is None else metrics
+    redis = aioredis.from_url(settings.redis_url)
+    try:
+        async with open_engine(settings.engine_config(), metrics) as engine:
+            if on_ready is not None:
+                on_ready(engine)
+            await run_workers(engine, redis, settings.queue_workers, stop, settings, metrics)
+    finally:
+        await redis.aclose()

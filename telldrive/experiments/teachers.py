@@ -1,15 +1,13 @@
 """The experiment's teacher in-process: the rule expert, or the LLM Decision Engine.
 
-``backend: openai`` runs the teacher service's engine (prompt with TTCP, optional memories,
-chain of thought, parsing with repair, rule fallback) inside the cell's process, on its own
-asyncio loop in a thread; it is the DiLu-style LLM driver for ``teacher-only`` and the LLM
-teacher that guides ``la-ppo``.
-"""
+``backend: openai`` runs the Decision Engine (``telldrive.teachers.engine``: prompt with TTCP,
+optional memories, chain of thought, parsing with repair, rule fallback) inside the cell's
+process, on its own asyncio loop in a thread; it is the DiLu-style LLM driver for
+``teacher-only`` and the LLM teacher that guides ``la-ppo``."""
 
 from __future__ import annotations
 
 import asyncio
-import importlib
 import os
 import threading
 from collections import Counter
@@ -19,6 +17,8 @@ from typing import Any, TypeVar
 from telldrive.experiments.config import ExperimentConfigError, TeacherConfig
 from telldrive.schemas import Advice, Scene
 from telldrive.teachers import RuleTeacher, Teacher
+from telldrive.teachers.config import EngineConfig
+from telldrive.teachers.engine import open_engine
 
 T = TypeVar("T")
 
@@ -63,14 +63,9 @@ class LLMTeacher:
     name = "llm"
 
     def __init__(self, tc: TeacherConfig) -> None:
-        # The teacher service's engine, loaded at run time: the library does not depend on the
-        # services package statically (it is installed alongside, see pyproject.toml).
-        app: Any = importlib.import_module("services.teacher.app")
-        metrics: Any = importlib.import_module("services.teacher.metrics")
-        settings_mod: Any = importlib.import_module("services.teacher.settings")
-
         key = api_key(tc)
-        settings = settings_mod.Settings(
+        # The other engine options as the teacher service would read them (TELLDRIVE_TEACHER_*).
+        config = EngineConfig.from_env(
             backend="openai",
             openai_base_url=str(tc.base_url),
             openai_model=str(tc.model),
@@ -80,13 +75,12 @@ class LLMTeacher:
             max_retries=tc.max_retries,
             memory_url=tc.memory_url,
         )
-        self.metrics = metrics.TeacherMetrics()
         self.sources: Counter[str] = Counter()
         self.fallbacks: Counter[str] = Counter()
         self._loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
         self._thread.start()
-        self._context = app.open_engine(settings, self.metrics)
+        self._context = open_engine(config)
         self.engine = self._run(self._context.__aenter__())
 
     def _run(self, coro: Coroutine[Any, Any, T]) -> T:

@@ -57,12 +57,11 @@ HTTP_WRITER = textwrap.dedent(
 DB_WRITER = textwrap.dedent(
     """
     import json, sys, numpy as np
-    from services.memory.settings import Settings
-    from services.memory.store import MemoryStore
+    from telldrive.memory import MemoryStore, StoreConfig
     from telldrive.schemas import MemoryCreate
     db, seed, n, ack = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
     rng = np.random.default_rng(seed)
-    store = MemoryStore(Settings(db_path=db, capacity=0)).open()
+    store = MemoryStore(StoreConfig(db_path=db, capacity=0)).open()
     with open(ack, "a") as out:
         for i in range(n):
             z = rng.normal(size=29)

@@ -13,11 +13,10 @@ from typing import Any
 
 import pytest
 
-from services.teacher.engine import TeacherEngine
-from services.teacher.metrics import TeacherMetrics
-from services.teacher.parse import Decision, ParseFailure, normalize_action, parse_decision
-from services.teacher.settings import Settings
 from telldrive.schemas import Advice, Scene
+from telldrive.teachers.config import EngineConfig
+from telldrive.teachers.engine import TeacherEngine
+from telldrive.teachers.parse import Decision, ParseFailure, normalize_action, parse_decision
 
 FIXTURES = Path(__file__).parent / "fixtures"
 CORPUS = json.loads((FIXTURES / "llm_replies.json").read_text())
@@ -37,7 +36,7 @@ class ScriptedLLM:
 
 
 def engine_with(llm: Any) -> TeacherEngine:
-    return TeacherEngine(Settings(backend="openai", cache_size=0), TeacherMetrics(), None, llm)
+    return TeacherEngine(EngineConfig(backend="openai", cache_size=0), llm=llm)
 
 
 def valid_for_scene(advice: Advice, scene: Scene) -> None:

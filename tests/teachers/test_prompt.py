@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from services.teacher.prompt import PromptError, build_messages, load_templates
 from telldrive.schemas import SCENARIOS, LessonPublic, MemoryPublic, Scene
+from telldrive.teachers.prompt import PromptError, build_messages, load_templates
 
 FIXTURES = Path(__file__).parent / "fixtures"
 SNAPSHOTS = Path(__file__).parent / "snapshots"

@@ -8,7 +8,7 @@ from fastapi import Depends, Path, Request
 
 from services.memory.metrics import MemoryMetrics
 from services.memory.settings import Settings
-from services.memory.store import MemoryStore
+from telldrive.memory import MemoryStore
 from telldrive.service_auth import AUTH, require_token
 
 

@@ -9,7 +9,7 @@ from pydantic import Field
 from services._http.health import Check, Health, add_probes
 from services.memory.metrics import MemoryMetrics
 from services.memory.routers.deps import MetricsDep, StoreDep
-from services.memory.store import MemoryStore
+from telldrive.memory import MemoryStore
 
 router = APIRouter(tags=["ops"])
 

@@ -6,7 +6,6 @@ from typing import Any
 
 from fastapi import APIRouter, HTTPException, status
 
-from services.teacher.reflection import ReflectionUnavailable, reflect
 from services.teacher.routers.deps import AUTH, EngineDep
 from telldrive.schemas import (
     AdviseRequest,
@@ -15,6 +14,7 @@ from telldrive.schemas import (
     ReflectResponse,
     Scene,
 )
+from telldrive.teachers.reflection import ReflectionUnavailable, reflect
 from telldrive.teachers.rule import UnadvisableScene
 
 router = APIRouter(tags=["teacher"])

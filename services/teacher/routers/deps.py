@@ -6,10 +6,10 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 
-from services.teacher.engine import TeacherEngine
 from services.teacher.metrics import TeacherMetrics
 from services.teacher.settings import Settings
 from telldrive.service_auth import AUTH, require_token
+from telldrive.teachers.engine import TeacherEngine
 
 
 def get_settings(request: Request) -> Settings:

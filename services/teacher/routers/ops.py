@@ -11,10 +11,10 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from pydantic import BaseModel, Field
 
 from services._http.health import Check, Health, add_probes
-from services.teacher.engine import TeacherEngine
 from services.teacher.routers.deps import MetricsDep
 from telldrive import queues
 from telldrive.memory_client import MemoryServiceError
+from telldrive.teachers.engine import TeacherEngine
 
 router = APIRouter(tags=["ops"])
 
@@ -42,10 +42,10 @@ class TeacherHealth(Health):
 
 
 async def _memory_check(engine: TeacherEngine) -> Check:
-    assert engine.memory is not None and engine.settings.memory_url is not None
-    url = engine.settings.memory_url
+    assert engine.memory is not None and engine.config.memory_url is not None
+    url = engine.config.memory_url
     try:
-        await engine.memory.readyz(timeout=min(engine.settings.memory_timeout_s, PROBE_TIMEOUT_S))
+        await engine.memory.readyz(timeout=min(engine.config.memory_timeout_s, PROBE_TIMEOUT_S))
     except MemoryServiceError as exc:
         why = "unreachable" if exc.status_code is None else "not ready"
         return Check(ok=False, detail=f"{why} at {url}: {exc.message}", required=False)
@@ -68,7 +68,7 @@ async def report(request: Request, fresh: bool) -> TeacherHealth:
     the LLM endpoint when it was not heard from lately, the memory service and Redis; liveness
     reports what the last probes found."""
     engine: TeacherEngine = request.app.state.engine
-    s = engine.settings
+    s = engine.config
     seen: dict[str, Check] = request.app.state.probed
     if fresh:
         redis = getattr(request.app.state, "redis", None)

@@ -5,17 +5,16 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 
 from services.memory.app import create_app
 from services.memory.settings import Settings
+from tests.memory.conftest import DIM, random_z, rng  # noqa: F401 (rng: the fixture)
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # starlette's notice about httpx; the client works
     from fastapi.testclient import TestClient
 
-DIM = 29  # telldrive.driving.FEATURE_DIM: the service's default vector length
 TOKEN = "s3cret-token"
 
 
@@ -27,15 +26,6 @@ def record(z: Any, action: str = "cruise", scenario: str = "intersection", **kw:
         "action": action,
         **kw,
     }
-
-
-def random_z(rng: np.random.Generator, n: int | None = None) -> np.ndarray:
-    return rng.normal(size=(DIM,) if n is None else (n, DIM)).astype(np.float32)
-
-
-@pytest.fixture
-def rng() -> np.random.Generator:
-    return np.random.default_rng(0)
 
 
 @pytest.fixture

@@ -12,8 +12,8 @@ from typer.testing import CliRunner
 
 from services.memory.app import create_app
 from services.memory.settings import Settings
-from services.memory.store import MemoryStore
 from telldrive.cli import app as cli
+from telldrive.memory import MemoryStore, StoreConfig
 from telldrive.memory_client import AsyncMemoryClient, MemoryServiceError
 from telldrive.schemas import LessonCreate, MemoryCreate, SearchRequest
 
@@ -36,6 +36,16 @@ def test_defaults_are_the_papers() -> None:
     settings = Settings(_env_file=None)  # type: ignore[call-arg]
     assert settings.capacity == 20 and settings.dedup_similarity == 0.99
     assert settings.api_token is None and settings.token_matches(None)
+
+
+def test_the_store_gets_the_store_options(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("TELLDRIVE_MEMORY_CAPACITY", "7")
+    settings = Settings(db_path="/tmp/y.sqlite3", hit_flush_s=3.0)
+    config = settings.store_config()
+    assert type(config) is StoreConfig
+    assert (config.db_path, config.capacity) == ("/tmp/y.sqlite3", 7)
+    # `telldrive memory seed --db` reads the service's variables the same way
+    assert StoreConfig.from_env(db_path="/tmp/y.sqlite3") == config
 
 
 def test_async_client_round_trip(make_settings: Any) -> None:
@@ -75,7 +85,7 @@ def test_seed_fills_an_empty_store_from_rule_teacher_episodes(tmp_path: Path) ->
     )  # fmt: skip
     assert result.exit_code == 0, result.output
     assert "merge: 1 episodes, 3 records sent" in result.output
-    store = MemoryStore(Settings(db_path=str(db))).open()
+    store = MemoryStore(StoreConfig(db_path=str(db))).open()
     try:
         page = store.list_memories("merge", 10, 0)
         assert 1 <= page.total <= 3  # near-duplicate steps merge

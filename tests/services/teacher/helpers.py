@@ -21,12 +21,7 @@ from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
 from telldrive.schemas import SCENARIOS, Scene
-
-FIXTURES = Path(__file__).resolve().parents[2] / "teachers" / "fixtures"
-
-
-def load_scene(scenario: str) -> Scene:
-    return Scene.model_validate_json((FIXTURES / f"scene_{scenario}.json").read_text())
+from tests.teachers.helpers import load_scene
 
 
 def all_scenes() -> dict[str, Scene]:
@@ -207,17 +202,11 @@ class WorkerThread:
         self._loop.run_until_complete(self._main())
 
     async def _main(self) -> None:
-        import redis.asyncio as aioredis
-
-        from services.teacher.app import open_engine
-        from services.teacher.worker import run_workers
+        from services.teacher.worker import serve
 
         self._stop = asyncio.Event()
-        redis = aioredis.from_url(self.settings.redis_url)
-        async with open_engine(self.settings, self.metrics) as engine:
-            self._started.set()
-            await run_workers(engine, redis, self.n, self._stop)
-        await redis.aclose()
+        settings = self.settings.model_copy(update={"queue_workers": self.n})
+        await serve(settings, self._stop, self.metrics, on_ready=lambda _: self._started.set())
 
     def stop(self) -> None:
         assert self._stop is not None

@@ -18,8 +18,8 @@ from typing import Literal
 
 import httpx
 
-from services.teacher.metrics import TeacherMetrics
-from services.teacher.settings import Settings
+from telldrive.teachers.config import EngineConfig
+from telldrive.teachers.metrics import EngineMetrics
 
 log = logging.getLogger("telldrive.teacher")
 
@@ -64,7 +64,7 @@ def retry_after_s(value: str | None) -> float | None:
 class EndpointHealth:
     """Whether the LLM endpoint answers, from the calls' outcomes and the probes."""
 
-    def __init__(self, url: str, metrics: TeacherMetrics | None = None) -> None:
+    def __init__(self, url: str, metrics: EngineMetrics | None = None) -> None:
         self.url = url
         self.metrics = metrics
         self.state: EndpointState = "unknown"
@@ -137,30 +137,30 @@ class OpenAIBackend:
 
     def __init__(
         self,
-        settings: Settings,
+        config: EngineConfig,
         transport: httpx.AsyncBaseTransport | None = None,
-        metrics: TeacherMetrics | None = None,
+        metrics: EngineMetrics | None = None,
     ):
-        self.settings = settings
-        self.health = EndpointHealth(settings.openai_base_url.rstrip("/"), metrics)
+        self.config = config
+        self.health = EndpointHealth(config.openai_base_url.rstrip("/"), metrics)
         self._probe_lock = asyncio.Lock()
         headers = {}
-        if settings.openai_api_key is not None:
-            headers["Authorization"] = f"Bearer {settings.openai_api_key.get_secret_value()}"
+        if config.openai_api_key is not None:
+            headers["Authorization"] = f"Bearer {config.openai_api_key.get_secret_value()}"
         self._http = httpx.AsyncClient(
-            base_url=settings.openai_base_url.rstrip("/"),
+            base_url=config.openai_base_url.rstrip("/"),
             headers=headers,
-            timeout=settings.timeout_s,
+            timeout=config.timeout_s,
             transport=transport,
         )
-        self._slots = asyncio.Semaphore(settings.max_concurrency)
+        self._slots = asyncio.Semaphore(config.max_concurrency)
         self.retries = 0  # attempts beyond the first, for the metrics
 
     async def aclose(self) -> None:
         await self._http.aclose()
 
     def _backoff(self, attempt: int, retry_after: float | None) -> float:
-        s = self.settings
+        s = self.config
         base = s.retry_base_s * (2**attempt)
         wait = base * (0.5 + random.random())  # full jitter around the exponential step
         if retry_after is not None:
@@ -173,9 +173,9 @@ class OpenAIBackend:
         The endpoint answers unless it cannot be reached, times out, answers 5xx, 429, or
         refuses the key (401, 403); a server without GET /models (404) answers too."""
         async with self._probe_lock:  # one probe at a time; the others take its outcome
-            if not force and not self.health.stale(self.settings.probe_interval_s):
+            if not force and not self.health.stale(self.config.probe_interval_s):
                 return self.health.state
-            timeout = min(self.settings.probe_timeout_s, self.settings.timeout_s)
+            timeout = min(self.config.probe_timeout_s, self.config.timeout_s)
             try:
                 response = await self._http.get("/models", timeout=timeout)
             except httpx.TimeoutException as exc:
@@ -205,7 +205,7 @@ class OpenAIBackend:
         return reply
 
     async def _chat(self, messages: list[Message]) -> str:
-        s = self.settings
+        s = self.config
         body = {
             "model": s.openai_model,
             "messages": messages,

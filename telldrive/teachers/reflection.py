@@ -15,9 +15,6 @@ from dataclasses import dataclass
 
 from pydantic import ValidationError
 
-from services.teacher.backends import BackendError
-from services.teacher.engine import TeacherEngine
-from services.teacher.parse import json_objects
 from telldrive.driving.risk import omega
 from telldrive.driving.scene import scene_features
 from telldrive.driving.text import describe_scene
@@ -34,6 +31,10 @@ from telldrive.schemas import (
     ReflectResponse,
     Scene,
 )
+from telldrive.teachers.backends import BackendError
+from telldrive.teachers.engine import TeacherEngine
+from telldrive.teachers.parse import json_objects
+from telldrive.teachers.prompt import ttcp_section
 
 #: Preference when the expert agrees with the action that went wrong.
 CAUTIOUS: tuple[ActionName, ...] = ("slow_down", "cruise", "turn_right", "turn_left", "speed_up")
@@ -117,8 +118,6 @@ def rule_reflection(engine: TeacherEngine, request: ReflectRequest, seg: Segment
 
 
 def _steps_text(request: ReflectRequest, seg: Segment, values: list[float]) -> str:
-    from services.teacher.prompt import ttcp_section
-
     blocks = []
     for i in range(seg.first, seg.last + 1):
         s = request.scenes[i]
@@ -150,7 +149,7 @@ def _valid_llm_reflection(text: str, request: ReflectRequest, seg: Segment) -> R
 
 
 async def reflect(engine: TeacherEngine, request: ReflectRequest) -> ReflectResponse:
-    s = engine.settings
+    s = engine.config
     beta = request.beta or s.beta
     delta = request.delta or s.delta
     values = omegas(request, beta)
@@ -224,7 +223,7 @@ async def _reflection(
         scenario=request.scenario,
         first=seg.first,
         last=seg.last,
-        delta=f"{request.delta or engine.settings.delta:g}",
+        delta=f"{request.delta or engine.config.delta:g}",
         steps=_steps_text(request, seg, values),
     )
     messages = [{"role": "system", "content": t.reflect_system}, {"role": "user", "content": user}]

@@ -4,6 +4,9 @@ With the ``rule`` backend the expert teacher answers directly (the offline defau
 ``openai`` every scene goes: prompt (TTCP risks from the Scene, the 3 most similar memories as
 few-shots, the active lessons) -> cache -> LLM -> parser -> one repair request -> rule fallback.
 Whatever goes wrong, a scene ends with an Advice over its available actions.
+
+The engine knows nothing of HTTP: the teacher service (``services/teacher``) serves it, a
+trainer or an experiment holds one in-process; ``open_engine`` builds it with its clients.
 """
 
 from __future__ import annotations
@@ -11,17 +14,21 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from dataclasses import dataclass
 
-from services.teacher.backends import BackendError, FallbackCause, Message, OpenAIBackend
-from services.teacher.cache import AdviceCache, scene_key
-from services.teacher.metrics import TeacherMetrics
-from services.teacher.parse import Decision, parse_decision
-from services.teacher.prompt import build_messages, load_templates, repair_message
-from services.teacher.settings import Settings
+import httpx
+
 from telldrive.driving.scene import scene_features
 from telldrive.memory_client import AsyncMemoryClient, MemoryServiceError
 from telldrive.schemas import Advice, LessonPublic, MemoryPublic, ScenarioName, Scene
+from telldrive.teachers.backends import BackendError, FallbackCause, Message, OpenAIBackend
+from telldrive.teachers.cache import AdviceCache, scene_key
+from telldrive.teachers.config import EngineConfig
+from telldrive.teachers.metrics import EngineMetrics, NullMetrics
+from telldrive.teachers.parse import Decision, parse_decision
+from telldrive.teachers.prompt import build_messages, load_templates, repair_message
 from telldrive.teachers.rule import RuleTeacher
 
 log = logging.getLogger("telldrive.teacher")
@@ -36,18 +43,18 @@ class _Lessons:
 class TeacherEngine:
     def __init__(
         self,
-        settings: Settings,
-        metrics: TeacherMetrics,
+        config: EngineConfig,
+        metrics: EngineMetrics | None = None,
         memory: AsyncMemoryClient | None = None,
         llm: OpenAIBackend | None = None,
     ) -> None:
-        self.settings = settings
-        self.metrics = metrics
+        self.config = config
+        self.metrics: EngineMetrics = NullMetrics() if metrics is None else metrics
         self.memory = memory
         self.llm = llm
-        self.templates = load_templates(settings.prompt_version)
+        self.templates = load_templates(config.prompt_version)
         self.rule = RuleTeacher()
-        self.cache = AdviceCache(settings.cache_size)
+        self.cache = AdviceCache(config.cache_size)
         self._lessons: dict[ScenarioName, _Lessons] = {}
 
     @property
@@ -62,7 +69,7 @@ class TeacherEngine:
             return []
         cached = self._lessons.get(scenario)
         now = time.monotonic()
-        if cached is not None and now - cached.at < self.settings.lessons_ttl_s:
+        if cached is not None and now - cached.at < self.config.lessons_ttl_s:
             return cached.items
         try:
             items = await self.memory.lessons(scenario=scenario, active=True)
@@ -79,12 +86,12 @@ class TeacherEngine:
         self.cache.clear()
 
     async def memories(self, scene: Scene) -> list[MemoryPublic]:
-        if self.memory is None or self.settings.k_memories == 0:
+        if self.memory is None or self.config.k_memories == 0:
             return []
         try:
             # By z, not by scene: MemoryClient drops null fields (Conflict.conflict) of a Scene.
             z = scene_features(scene).tolist()
-            found = await self.memory.search(scene.scenario, z=z, k=self.settings.k_memories)
+            found = await self.memory.search(scene.scenario, z=z, k=self.config.k_memories)
         except MemoryServiceError as exc:
             self.metrics.retrieval_errors.inc()
             log.warning("memory search failed: %s", exc)
@@ -107,7 +114,7 @@ class TeacherEngine:
     async def advise_one(self, scene: Scene) -> Advice:
         t0 = time.perf_counter()
         if self.llm is None:
-            if self.settings.retrieve_for_rule:
+            if self.config.retrieve_for_rule:
                 await self.messages(scene)
             advice = self.rule.advise_one(scene)
         else:
@@ -122,8 +129,8 @@ class TeacherEngine:
         key = scene_key(
             scene,
             self.prompt_version,
-            self.settings.openai_model,
-            self.settings.cache_quantum,
+            self.config.openai_model,
+            self.config.cache_quantum,
             extra=messages[-1]["content"].split("## Lessons and constraints")[-1],
         )
         if (hit := self.cache.get(key)) is not None:
@@ -167,3 +174,31 @@ class TeacherEngine:
                 "prompt_version": self.prompt_version,
             }
         )
+
+
+@asynccontextmanager
+async def open_engine(
+    config: EngineConfig,
+    metrics: EngineMetrics | None = None,
+    llm_transport: httpx.AsyncBaseTransport | None = None,
+) -> AsyncIterator[TeacherEngine]:
+    """The engine with its clients (memory service, LLM), closed on exit."""
+    memory = None
+    if config.memory_url:
+        token = config.memory_token
+        memory = AsyncMemoryClient(
+            config.memory_url,
+            token.get_secret_value() if token else None,
+            timeout=config.memory_timeout_s,
+        )
+    llm = OpenAIBackend(config, llm_transport, metrics) if config.backend == "openai" else None
+    try:
+        engine = TeacherEngine(config, metrics, memory, llm)
+        if llm is None:
+            engine.metrics.backend_ready.set(1)  # the rule teacher always answers
+        yield engine
+    finally:
+        if llm is not None:
+            await llm.aclose()
+        if memory is not None:
+            await memory.aclose()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from sqlalchemy import event
 
-from services.memory.store import InvalidInput, MemoryStore, NotFound
+from telldrive.memory import InvalidInput, MemoryStore, NotFound
 from telldrive.schemas import MemoryCreate, SearchRequest
 
 from .conftest import DIM, random_z
@@ -26,11 +26,11 @@ def search(store: MemoryStore, z: Any, k: int = 3, scenario: str = "intersection
 
 
 @pytest.fixture
-def open_store(make_settings: Any) -> Any:
+def open_store(make_config: Any) -> Any:
     stores: list[MemoryStore] = []
 
     def make(**kw: Any) -> MemoryStore:
-        store = MemoryStore(make_settings(**kw)).open()
+        store = MemoryStore(make_config(**kw)).open()
         stores.append(store)
         return store
 
@@ -79,7 +79,7 @@ def test_capacity_is_per_scenario_and_zero_is_unlimited(open_store: Any, rng: An
     store = open_store(capacity=2)
     store.add([mc(v) for v in random_z(rng, 5)] + [mc(random_z(rng), scenario="merge")])
     assert store.table_counts() == {"intersection": 2, "merge": 1, "highway": 0}
-    unlimited = open_store(capacity=0, db_path=store.settings.db_path + ".2")
+    unlimited = open_store(capacity=0, db_path=store.config.db_path + ".2")
     unlimited.add([mc(v) for v in random_z(rng, 50)])
     assert unlimited.table_counts()["intersection"] == 50
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.memory.index import ScenarioIndex, normalize
+from telldrive.memory.index import ScenarioIndex, normalize
 
 
 def test_search_matches_brute_force_cosine() -> None:

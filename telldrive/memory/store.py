@@ -12,9 +12,12 @@ is at least ``dedup_similarity`` updates that record instead of adding one.
 
 Eviction (capacity per scenario, 0 = unlimited): least useful first, i.e. fewest hits, then
 least recently used (the latest of creation, near-duplicate update and last hit), then the
-oldest id. Hit counts are kept in RAM and reach SQLite every ``hit_flush_s``, before every
-write (so eviction sees them) and at shutdown: a crash loses at most that long of hit counts,
-never a record.
+oldest id. Hit counts are kept in RAM and reach SQLite at every ``flush_hits()`` (the memory
+service calls it every ``hit_flush_s``), before every write (so eviction sees them) and at
+``close()``: a crash loses at most the hit counts since the last flush, never a record.
+
+The memory service (``services/memory``) serves this store over HTTP; a trainer can hold one
+in-process on its own SQLite file.
 """
 
 from __future__ import annotations
@@ -32,9 +35,9 @@ import numpy as np
 from sqlalchemy import Engine, create_engine, delete, event, func, select, text
 from sqlalchemy.orm import Session
 
-from services.memory.index import ScenarioIndex, VectorIndex, normalize
-from services.memory.models import Base, Lesson, Memory, Meta
-from services.memory.settings import Settings
+from telldrive.memory.config import StoreConfig
+from telldrive.memory.index import ScenarioIndex, VectorIndex, normalize
+from telldrive.memory.models import Base, Lesson, Memory, Meta
 from telldrive.schemas import (
     SCENARIOS,
     LessonCreate,
@@ -69,12 +72,12 @@ class Prepared(NamedTuple):
     scene_text: str
 
 
-def _engine(settings: Settings, immediate: bool) -> Engine:
+def _engine(config: StoreConfig, immediate: bool) -> Engine:
     engine = create_engine(
-        f"sqlite:///{settings.db_path}",
-        connect_args={"timeout": settings.busy_timeout_s, "check_same_thread": False},
+        f"sqlite:///{config.db_path}",
+        connect_args={"timeout": config.busy_timeout_s, "check_same_thread": False},
     )
-    busy_ms = int(settings.busy_timeout_s * 1000)
+    busy_ms = int(config.busy_timeout_s * 1000)
 
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_conn: Any, _record: Any) -> None:
@@ -84,7 +87,7 @@ def _engine(settings: Settings, immediate: bool) -> Engine:
         cur = dbapi_conn.cursor()
         cur.execute(f"PRAGMA busy_timeout={busy_ms}")
         cur.execute("PRAGMA journal_mode=WAL")
-        cur.execute(f"PRAGMA synchronous={settings.synchronous}")
+        cur.execute(f"PRAGMA synchronous={config.synchronous}")
         cur.close()
 
     @event.listens_for(engine, "begin")
@@ -101,8 +104,8 @@ def _dt(t: float) -> datetime:
 class MemoryStore:
     """Open with ``open()`` (creates tables, builds the index), close with ``close()``."""
 
-    def __init__(self, settings: Settings) -> None:
-        self.settings = settings
+    def __init__(self, config: StoreConfig) -> None:
+        self.config = config
         self._lock = threading.RLock()
         self._pending_hits: dict[int, tuple[int, float]] = {}
         self._generation: int | None = None  # None: the index must be rebuilt
@@ -116,23 +119,23 @@ class MemoryStore:
     # --- lifecycle -----------------------------------------------------------------------------
 
     def open(self) -> MemoryStore:
-        dims: dict[str, int] = {str(k): v for k, v in self.settings.dims.items()}
+        dims: dict[str, int] = {str(k): v for k, v in self.config.dims.items()}
         if len(dims) < len(SCENARIOS):
             from telldrive.driving.scene import FEATURE_DIM
 
             dims = {s: dims.get(s, FEATURE_DIM) for s in SCENARIOS}
         self.dims = dims
         self.index = VectorIndex(dims)
-        self._writer = _engine(self.settings, immediate=True)
-        self._reader = _engine(self.settings, immediate=False)
+        self._writer = _engine(self.config, immediate=True)
+        self._reader = _engine(self.config, immediate=False)
         with self._writer.begin() as conn:
             Base.metadata.create_all(conn)
             conn.execute(
                 text("INSERT OR IGNORE INTO store_meta (key, value) VALUES ('generation', 0)")
             )
         self._probe = sqlite3.connect(
-            self.settings.db_path,
-            timeout=self.settings.busy_timeout_s,
+            self.config.db_path,
+            timeout=self.config.busy_timeout_s,
             isolation_level=None,
             check_same_thread=False,
         )
@@ -308,7 +311,7 @@ class MemoryStore:
         """Write records in one transaction (all or nothing), deduplicating and evicting."""
         where = (lambda i: f"items[{i}]: ") if len(items) > 1 else (lambda i: "")
         prepared = [self.prepare(item, where(i)) for i, item in enumerate(items)]
-        threshold = self.settings.dedup_similarity
+        threshold = self.config.dedup_similarity
         results: list[MemoryWriteResult] = []
         evicted: list[int] = []
         with self._write() as s:
@@ -358,7 +361,7 @@ class MemoryStore:
         return MemoryWriteResponse(results=results, evicted=evicted)
 
     def _evict(self, s: Session, scenario: str) -> list[int]:
-        capacity, ix = self.settings.capacity, self.index[scenario]
+        capacity, ix = self.config.capacity, self.index[scenario]
         excess = len(ix) - capacity
         if capacity == 0 or excess <= 0:
             return []
@@ -480,7 +483,7 @@ class MemoryStore:
             "indexed": indexed,
             "consistent": table == indexed,
             "generation": generation,
-            "capacity": self.settings.capacity,
+            "capacity": self.config.capacity,
         }
 
     def verify(self) -> bool:
