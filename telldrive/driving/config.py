@@ -64,7 +64,7 @@ CHOICES: dict[str, tuple[Any, ...]] = {
     "action.longitudinal": (True,),
     "action.lateral": (True,),
     "ego_policy": ("agent", "idm"),
-    "simulation": ("fast", "stock"),  # telldrive.driving.fast.SIMULATIONS
+    "simulation": ("fast", "stock", "batched"),  # telldrive.driving.fast.SIMULATIONS
     "controlled_vehicles": (1,),  # one ego vehicle
 }
 

@@ -118,11 +118,36 @@ class TellDriveMixin:
         mode = self.config.get("simulation", "fast")
         if mode not in fast.SIMULATIONS:
             raise ValueError(f"simulation must be one of {fast.SIMULATIONS}, got {mode!r}")
-        return bool(mode == "fast")
+        return bool(mode in ("fast", "batched"))
+
+    def _batched(self) -> bool:
+        return bool(self.config.get("simulation") == "batched")
+
+    #: set by ``batched.presimulate``: this step's simulation already ran, as part of a batch
+    _presimulated: bool = False
+
+    def _simulate(self, action: Any = None) -> None:
+        if self._presimulated:
+            self._presimulated = False
+            return
+        if not self._batched():
+            super()._simulate(action)  # type: ignore[misc]
+            return
+        from telldrive.driving import batched
+
+        batched.simulate([self], [action])
 
     def _accelerate_road(self) -> None:
         if self._fast():
             fast.accelerate(self.road)
+        if self._batched():
+            from telldrive.driving import batched
+
+            if self.scenario not in batched.supported_scenarios():
+                raise batched.BatchedUnsupported(
+                    f"simulation 'batched' supports {', '.join(batched.supported_scenarios())}; "
+                    f"{self.scenario} needs simulation 'fast' (same trajectories)"
+                )
 
     def define_spaces(self) -> None:
         super().define_spaces()  # type: ignore[misc]
@@ -145,6 +170,14 @@ class TellDriveMixin:
         idm.target_speed = ego.target_speed
         self.road.vehicles[self.road.vehicles.index(ego)] = idm
         self.controlled_vehicles = [idm]
+
+    def _check_simulation(self) -> None:
+        """With ``simulation: "batched"``: refuse at reset what the batched simulator would not
+        reproduce (the message names the config key)."""
+        if self._batched():
+            from telldrive.driving import batched
+
+            batched.check_road(self.road)
 
     def is_success(self) -> bool:
         raise NotImplementedError
@@ -189,6 +222,7 @@ class IntersectionScenario(TellDriveMixin, IntersectionEnv):
         self._install_traffic()
         self._make_vehicles(self.config["initial_vehicle_count"])
         self._maybe_idm_ego()
+        self._check_simulation()
 
     def is_success(self) -> bool:
         return bool(self.has_arrived(self.vehicle) and not self.vehicle.crashed)
@@ -235,6 +269,7 @@ class MergeScenario(TellDriveMixin, MergeEnv):
         self._install_traffic()
         self._make_vehicles()
         self._maybe_idm_ego()
+        self._check_simulation()
 
     def _make_vehicles(self) -> None:
         road = self.road
@@ -330,6 +365,7 @@ class HighwayScenario(TellDriveMixin, HighwayEnv):
         self._install_traffic()
         self._create_vehicles()
         self._maybe_idm_ego()
+        self._check_simulation()
 
     def is_success(self) -> bool:
         return bool(not self.vehicle.crashed and self.time >= self.config["duration"])

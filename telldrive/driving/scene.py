@@ -15,6 +15,7 @@ from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 
 from telldrive.driving import risk
 from telldrive.driving.actions import available_action_names
+from telldrive.driving.fast import geometry
 from telldrive.schemas import (
     Conflict,
     ConflictZone,
@@ -82,10 +83,8 @@ def sample_path(vehicle: Any, network: Any) -> tuple[np.ndarray, np.ndarray]:
     s0 = float(lane.local_coordinates(vehicle.position)[0])
     length = float(np.clip(vehicle.speed * PATH_HORIZON_S, MIN_PATH, MAX_PATH))
     arcs = np.arange(0.0, length + 1e-9, PATH_STEP)
-    points = np.empty((arcs.size, 2))
-    for k, s in enumerate(arcs):
-        pos, _ = network.position_heading_along_route(route, s0 + s, 0.0, route[0])
-        points[k] = pos
+    # network.position_heading_along_route at every s0 + arc, vectorized (same values)
+    points = geometry.positions_along_route(network, route, s0 + arcs)
     # The first point is the vehicle itself, not its projection on the lane centre.
     points[0] = vehicle.position
     return points, arcs

@@ -4,7 +4,9 @@ For every scenario, the same env class and config run with ``"simulation": "stoc
 code) and the default fast classes, with the same seeds (0..19) and the same random actions
 for 50 steps each; every vehicle's position, speed, heading, lane and crash flag, the
 observation, reward, termination flags and info must agree at every step to 1e-6 (in practice
-they are bit-identical, which is asserted too). The six runs go to two worker processes.
+they are bit-identical, which is asserted too). The batched simulator (``"simulation":
+"batched"``, merge and highway) is compared with the same stock runs. The runs go to two worker
+processes.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from telldrive.driving.fast import FastKinematicObservation, FastRoad, FastRoadN
 from telldrive.driving.fast.check import compare, record
 
 SCENARIOS = ("intersection", "merge", "highway")
+BATCHED = ("merge", "highway")  # telldrive.driving.batched.supported_scenarios()
 SEEDS = 20
 STEPS_PER_SEED = 50
 TOL = 1e-6
@@ -33,6 +36,7 @@ def runs() -> Any:
     # Longest first (stock highway-env is the slow side); spawn: no fork of a threaded parent.
     jobs = [(s, "stock") for s in ("highway", "intersection", "merge")]
     jobs += [(s, "fast") for s in ("highway", "intersection", "merge")]
+    jobs += [(s, "batched") for s in BATCHED]
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=2, mp_context=ctx) as pool:
         futures: dict[tuple[str, str], Future[Any]] = {
@@ -49,6 +53,22 @@ def test_fast_simulation_matches_stock(runs: Any, scenario: str) -> None:
     # Not only within 1e-6: the same floating-point operations give the same bits.
     assert summary["max_state_diff"] == 0.0
     assert summary["max_obs_diff"] == 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", BATCHED)
+def test_batched_simulation_matches_stock(runs: Any, scenario: str) -> None:
+    """The structure-of-arrays simulator (issue 17), single env: bit-identical to stock."""
+    summary = compare(runs[scenario, "stock"], runs[scenario, "batched"], tol=TOL)
+    assert summary["steps"] == SEEDS * STEPS_PER_SEED
+    assert summary["max_state_diff"] == 0.0
+    assert summary["max_obs_diff"] == 0.0
+
+
+def test_batched_scenarios_are_listed() -> None:
+    from telldrive.driving.batched import supported_scenarios
+
+    assert supported_scenarios() == BATCHED
 
 
 def test_fast_is_the_default() -> None:

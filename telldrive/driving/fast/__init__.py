@@ -1,6 +1,7 @@
 """Faster simulation classes that reproduce highway-env 1.12.1 exactly (see docs/simulation.md).
 
-Selected by the env config key ``"simulation"``: ``"fast"`` (default) or ``"stock"``.
+Selected by the env config key ``"simulation"``: ``"fast"`` (default), ``"stock"``, or
+``"batched"`` (``telldrive.driving.batched``: the fast classes, stepped as arrays).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from telldrive.driving.fast.road import (
     accelerate,
 )
 
-SIMULATIONS = ("fast", "stock")
+SIMULATIONS = ("fast", "stock", "batched")
 
 __all__ = [
     "SIMULATIONS",

@@ -190,3 +190,52 @@ class LaneTable:
         if heading is None or lane_heading is None:
             return d
         return d + 1.0 * np.abs(wrap_to_pi(heading - lane_heading))
+
+
+def positions(lane: AbstractLane, longitudinal: np.ndarray, lateral: float) -> np.ndarray:
+    """``lane.position(s, lateral)`` of every s, (n, 2), evaluated as upstream does per point."""
+    kind = type(lane)
+    s = longitudinal[:, None]
+    if kind is StraightLane or kind is SineLane:
+        lat: Any = lateral
+        if kind is SineLane:
+            sl: Any = lane
+            lat = lateral + sl.amplitude * np.sin(sl.pulsation * longitudinal + sl.phase)
+            lat = lat[:, None]
+        return lane.start + s * lane.direction + lat * lane.direction_lateral
+    if kind is CircularLane:
+        c: Any = lane
+        phi = c.direction * longitudinal / c.radius + c.start_phase
+        return c.center + (c.radius - lateral * c.direction) * np.stack(
+            [np.cos(phi), np.sin(phi)], axis=-1
+        )
+    raise TypeError(f"no vectorized geometry for {kind.__name__}")
+
+
+def positions_along_route(
+    network: Any, route: list[Any], longitudinal: np.ndarray, lateral: float = 0.0
+) -> np.ndarray:
+    """``network.position_heading_along_route(route, s, lateral, route[0])[0]`` of every s, for a
+    route whose lane ids are all given: the same lane lengths subtracted in the same order."""
+    lanes = [network.get_lane(index) for index in route]
+    if not all(supported(lane) for lane in lanes):
+        return np.array(
+            [
+                network.position_heading_along_route(route, s, lateral, route[0])[0]
+                for s in longitudinal
+            ]
+        ).reshape(-1, 2)
+    s = np.array(longitudinal, dtype=np.float64)
+    k = np.zeros(s.shape, dtype=np.intp)
+    for step, lane in enumerate(lanes[:-1]):
+        move = (k == step) & (s > lane.length)
+        if not move.any():
+            break
+        s = np.where(move, s - lane.length, s)
+        k = np.where(move, step + 1, k)
+    out = np.empty((s.size, 2))
+    for step, lane in enumerate(lanes):
+        m = k == step
+        if m.any():
+            out[m] = positions(lane, s[m], lateral)
+    return out

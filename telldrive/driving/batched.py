@@ -1,0 +1,798 @@
+"""A structure-of-arrays simulator: every vehicle of N envs stepped as one set of arrays.
+
+``simulation: "batched"`` (env config). For the same seed, config and actions it reproduces
+highway-env 1.12.1 bit for bit (positions, speeds, headings, lane indices, crashes), like
+``simulation: "fast"``, but a simulation step is a fixed number of numpy calls for all vehicles
+of all envs of a batch instead of Python per vehicle:
+
+- one lane-coordinate pass (every vehicle on every lane), one front-vehicle search per lane
+  query (a (E, V, V) comparison), one vectorized steering controller, one IDM, one
+  bicycle-model update and one closest-lane search;
+- MOBIL, the lane-change abort rule and road following at a lane's end run at their decision
+  times only (a vehicle whose timer fired, that is changing lanes or that reached the end of
+  its lane), in upstream's vehicle order, as scalar code on the same arrays;
+- collisions: a loose sphere pre-check over all pairs at once; the pairs it keeps go to
+  upstream's own ``handle_collisions``, in upstream's order.
+
+What keeps it identical on any x86-64 CPU: every expression follows upstream's evaluation
+order; numpy's transcendental functions take the same inner loop for a 0-d and an n-d operand
+(libm for sin/cos; SVML on AVX-512 machines, libm elsewhere, for arcsin/arctan/tan/pow,
+whatever the length), and ``np.power``'s fast paths for scalar exponents (x*x for 2) are taken
+exactly where upstream's call takes them; dot products of 2-vectors go through the same BLAS
+kernel as upstream's ``np.dot`` (``np.vecdot`` row by row, see ``fast/geometry.py``).
+
+Environments reset with the scenario's own code (the same random draws); a policy step loads
+the road's objects into arrays, runs the simulation steps on the arrays and writes the state
+back to the objects, so rewards, observations, the Scene and rendering read what they read
+with the other simulations.
+
+Supported: the ``merge`` and ``highway`` scenarios (straight and sine lanes, IDM/MOBIL drivers,
+the controlled ego vehicle, obstacles). Not yet: ``intersection`` (its regulated road's
+yielding and conflict prediction); asking for it is an error naming the key.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from highway_env.road.regulation import RegulatedRoad
+from highway_env.road.road import Road
+from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
+from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import Landmark, RoadObject
+
+from telldrive.driving.fast import geometry
+from telldrive.driving.fast import vehicles as fast_vehicles
+from telldrive.driving.fast.road import FastRoadNetwork
+
+__all__ = ["BatchedUnsupported", "simulate", "supported_scenarios"]
+
+EPS = 1e-2  # highway_env.utils.not_zero
+_PI = np.pi
+_QUARTER_PI = np.pi / 4
+# np.power(x, y) with a scalar y takes these shortcuts (x*x for 2, ...) instead of pow()
+_POWER_FAST = (-1.0, 0.0, 0.5, 1.0, 2.0)
+
+_SUPPORTED = ("merge", "highway")
+
+KIND_NONE, KIND_IDM, KIND_CONTROLLED = 0, 1, 2
+
+
+def supported_scenarios() -> tuple[str, ...]:
+    return _SUPPORTED
+
+
+class BatchedUnsupported(ValueError):
+    """The batched simulator cannot simulate this env exactly; the message names what."""
+
+
+def _upstream(cls: type, name: str, *allowed: Any) -> bool:
+    return getattr(cls, name, None) in allowed
+
+
+_IDM_METHODS = {
+    "act": (IDMVehicle.act, fast_vehicles.FastIDMMixin.act),
+    "acceleration": (IDMVehicle.acceleration, fast_vehicles.FastIDMMixin.acceleration),
+    "desired_gap": (IDMVehicle.desired_gap,),
+    "change_lane_policy": (IDMVehicle.change_lane_policy,),
+    "mobil": (IDMVehicle.mobil,),
+    "step": (IDMVehicle.step,),
+}
+_CONTROLLED_METHODS = {
+    "steering_control": (
+        ControlledVehicle.steering_control,
+        fast_vehicles.FastControlledMixin.steering_control,
+    ),
+    "follow_road": (ControlledVehicle.follow_road, fast_vehicles.FastControlledMixin.follow_road),
+    "speed_control": (ControlledVehicle.speed_control,),
+    "lane_distance_to": (
+        RoadObject.lane_distance_to,
+        fast_vehicles.FastControlledMixin.lane_distance_to,
+    ),
+    "on_state_update": (
+        Vehicle.on_state_update,
+        fast_vehicles.FastControlledMixin.on_state_update,
+    ),
+    "clip_actions": (Vehicle.clip_actions,),
+}
+_KIND_CACHE: dict[type, int | None] = {}
+
+
+def vehicle_kind(cls: type) -> int | None:
+    """KIND_IDM / KIND_CONTROLLED for classes that use upstream's behaviour, else None."""
+    if cls in _KIND_CACHE:
+        return _KIND_CACHE[cls]
+    kind: int | None = None
+    if issubclass(cls, ControlledVehicle) and all(
+        _upstream(cls, n, *fns) for n, fns in _CONTROLLED_METHODS.items()
+    ):
+        if issubclass(cls, IDMVehicle):
+            if all(_upstream(cls, n, *fns) for n, fns in _IDM_METHODS.items()):
+                kind = KIND_IDM
+        elif _upstream(cls, "act", MDPVehicle.act, ControlledVehicle.act) and _upstream(
+            cls, "step", Vehicle.step
+        ):
+            kind = KIND_CONTROLLED
+    _KIND_CACHE[cls] = kind
+    return kind
+
+
+def check_road(road: Any, where: str = "") -> None:
+    """Raise ``BatchedUnsupported`` for what the batched simulator does not reproduce."""
+    prefix = f"{where}: " if where else ""
+    if isinstance(road, RegulatedRoad):
+        raise BatchedUnsupported(
+            f"{prefix}simulation 'batched' does not simulate a regulated road (intersection "
+            "yielding) yet; use simulation 'fast' (same trajectories) for this scenario"
+        )
+    if not isinstance(road, Road):
+        raise BatchedUnsupported(f"{prefix}unknown road class {type(road).__name__}")
+    if road.record_history:
+        raise BatchedUnsupported(
+            f"{prefix}simulation 'batched' does not record vehicle histories "
+            "(show_trajectories must be false)"
+        )
+    if road.neighbour_vehicles_connected_lanes:
+        raise BatchedUnsupported(
+            f"{prefix}simulation 'batched' does not support neighbour_vehicles_connected_lanes"
+        )
+    if not isinstance(road.network, FastRoadNetwork):
+        raise BatchedUnsupported(f"{prefix}the road network was not accelerated")
+    table, _ = road.network._lane_table()
+    if table.other or len(table.ci_idx):
+        raise BatchedUnsupported(
+            f"{prefix}simulation 'batched' supports straight and sine lanes only"
+        )
+    for v in road.vehicles:
+        if vehicle_kind(type(v)) is None:
+            raise BatchedUnsupported(
+                f"{prefix}simulation 'batched' cannot drive vehicles of class "
+                f"{type(v).__name__} (other_vehicles_type must be an IDMVehicle subclass "
+                "that keeps upstream's behaviour)"
+            )
+
+
+class _Lanes:
+    """The network's lanes as columns (shared by every env of a batch: same geometry)."""
+
+    def __init__(self, network: FastRoadNetwork) -> None:
+        table, indexes = network._lane_table()
+        self.table = table
+        self.indexes = list(indexes)
+        self.column = {index: c for c, index in enumerate(self.indexes)}
+        roads: dict[tuple[str, str], int] = {}
+        self.road = np.array([roads.setdefault(ix[:2], len(roads)) for ix in self.indexes])
+        self.length = np.array([lane.length for lane in table.lanes], dtype=float)
+        self.end = np.array(
+            [lane.length - lane.VEHICLE_LENGTH / 2 for lane in table.lanes], dtype=float
+        )
+        self.limit = np.array(
+            [np.nan if lane.speed_limit is None else lane.speed_limit for lane in table.lanes],
+            dtype=float,
+        )
+        self.width = np.array([lane.width_at(0) for lane in table.lanes], dtype=float)
+        self.forbidden = np.array([bool(lane.forbidden) for lane in table.lanes])
+        self.reach_end = np.array(
+            [lane.length + lane.VEHICLE_LENGTH for lane in table.lanes], dtype=float
+        )
+        # network.side_lanes: the lanes id - 1 and id + 1 of the same road (-1: none)
+        self.left = np.array(
+            [self.column.get((f, t, i - 1), -1) if i > 0 else -1 for f, t, i in self.indexes]
+        )
+        self.right = np.array([self.column.get((f, t, i + 1), -1) for f, t, i in self.indexes])
+        # heading_at: straight lanes their heading; sine lanes add arctan(a*w*cos(w*s + phase))
+        n = len(self.indexes)
+        self.heading = np.zeros(n)
+        self.heading[table.st_idx] = table.st_heading
+        self.is_sine = np.zeros(n, dtype=bool)
+        self.amp = np.zeros(n)
+        self.puls = np.zeros(n)
+        self.phase = np.zeros(n)
+        if len(table.sine):
+            cols = table.st_idx[table.sine]
+            self.is_sine[cols] = True
+            self.amp[cols] = table.sine_amp
+            self.puls[cols] = table.sine_puls
+            self.phase[cols] = table.sine_phase
+        self.any_sine = bool(self.is_sine.any())
+
+    def same_as(self, network: FastRoadNetwork) -> bool:
+        table, indexes = network._lane_table()
+        if table is self.table:
+            return True
+        return list(indexes) == self.indexes and all(
+            np.array_equal(getattr(table, k), getattr(self.table, k))
+            for k in ("st_start", "st_dir", "st_lat", "st_len", "sine_amp", "sine_puls")
+        )
+
+    def heading_at(self, col: np.ndarray, s: np.ndarray) -> np.ndarray:
+        h = self.heading[col]
+        if self.any_sine:
+            sine = self.is_sine[col]
+            if sine.any():
+                a, w, p = self.amp[col[sine]], self.puls[col[sine]], self.phase[col[sine]]
+                h = h.copy()
+                h[sine] = h[sine] + np.arctan(a * w * np.cos(w * s[sine] + p))
+        return h
+
+
+def _not_zero(x: np.ndarray) -> np.ndarray:
+    return np.where(np.abs(x) > EPS, x, np.where(x >= 0, EPS, -EPS))
+
+
+def _clip(x: np.ndarray, low: Any, high: Any) -> np.ndarray:
+    """``np.clip`` of each element as upstream's scalar call (NaN passes through)."""
+    x = np.where(x < low, low, x)
+    return np.where(x > high, high, x)
+
+
+_PARAMS = (
+    "ACC_MAX",
+    "COMFORT_ACC_MAX",
+    "COMFORT_ACC_MIN",
+    "DISTANCE_WANTED",
+    "TIME_WANTED",
+    "DELTA",
+    "POLITENESS",
+    "LANE_CHANGE_MIN_ACC_GAIN",
+    "LANE_CHANGE_MAX_BRAKING_IMPOSED",
+    "LANE_CHANGE_DELAY",
+)
+_CONTROL = ("TAU_PURSUIT", "KP_LATERAL", "KP_HEADING", "KP_A", "MAX_STEERING_ANGLE")
+
+
+class Batch:
+    """The state of every vehicle and object of ``envs`` as (E, V) arrays (V: the most slots)."""
+
+    def __init__(self, envs: Sequence[Any]) -> None:
+        self.envs = list(envs)
+        self.roads = [env.road for env in self.envs]
+        for k, road in enumerate(self.roads):
+            check_road(road, f"env {k}" if len(self.roads) > 1 else "")
+        lanes = getattr(self.roads[0].network, "_batched_lanes", None)
+        if lanes is None or not lanes.same_as(self.roads[0].network):
+            lanes = _Lanes(self.roads[0].network)
+            self.roads[0].network._batched_lanes = lanes
+        for k, road in enumerate(self.roads[1:], start=1):
+            if not lanes.same_as(road.network):
+                raise BatchedUnsupported(
+                    f"env {k}: a batch needs the same road network in all envs"
+                )
+        self.lanes = lanes
+        self.objects: list[list[Any]] = [list(r.vehicles) + list(r.objects) for r in self.roads]
+        self.nveh = [len(r.vehicles) for r in self.roads]
+        E = len(self.envs)
+        V = max(1, max(len(o) for o in self.objects))
+        self.E, self.V = E, V
+        nan = np.nan
+        self.valid = np.zeros((E, V), dtype=bool)
+        self.vehicle = np.zeros((E, V), dtype=bool)
+        self.searchable = np.zeros((E, V), dtype=bool)
+        self.kind = np.zeros((E, V), dtype=np.int8)
+        self.pos = np.full((E, V, 2), nan)
+        self.heading = np.zeros((E, V))
+        self.speed = np.zeros((E, V))
+        self.lane = np.zeros((E, V), dtype=np.intp)
+        self.target = np.zeros((E, V), dtype=np.intp)
+        self.target_speed = np.zeros((E, V))
+        self.timer = np.zeros((E, V))
+        self.crashed = np.zeros((E, V), dtype=bool)
+        self.impact = np.zeros((E, V, 2))
+        self.has_impact = np.zeros((E, V), dtype=bool)
+        self.lane_change = np.zeros((E, V), dtype=bool)
+        self.length = np.full((E, V), 5.0)
+        self.width = np.full((E, V), 2.0)
+        self.diagonal = np.zeros((E, V))
+        self.max_speed = np.full((E, V), np.inf)
+        self.min_speed = np.full((E, V), -np.inf)
+        self.p = {name: np.zeros((E, V)) for name in _PARAMS + _CONTROL}
+        self.steer = np.zeros((E, V))
+        self.acc = np.zeros((E, V))
+        #: the target lane tuples as upstream holds them (ids may be numpy ints)
+        self.targets: list[list[Any]] = [[None] * V for _ in range(E)]
+        column = lanes.column
+        for e, objs in enumerate(self.objects):
+            nv = self.nveh[e]
+            for i, o in enumerate(objs):
+                self.valid[e, i] = True
+                self.pos[e, i] = o.position
+                self.heading[e, i] = o.heading
+                self.speed[e, i] = o.speed
+                self.diagonal[e, i] = o.diagonal
+                self.length[e, i] = o.LENGTH
+                self.width[e, i] = o.WIDTH
+                self.searchable[e, i] = not isinstance(o, Landmark)
+                if i >= nv:
+                    continue
+                self.vehicle[e, i] = True
+                kind = vehicle_kind(type(o))
+                self.kind[e, i] = kind or KIND_NONE
+                self.lane[e, i] = column[o.lane_index]
+                self.targets[e][i] = o.target_lane_index
+                self.target[e, i] = column[o.target_lane_index]
+                self.target_speed[e, i] = o.target_speed
+                self.crashed[e, i] = o.crashed
+                if o.impact is not None:
+                    self.has_impact[e, i] = True
+                    self.impact[e, i] = o.impact
+                self.max_speed[e, i] = o.MAX_SPEED
+                self.min_speed[e, i] = o.MIN_SPEED
+                for name in _CONTROL:
+                    self.p[name][e, i] = getattr(o, name)
+                if kind == KIND_IDM:
+                    self.timer[e, i] = o.timer
+                    self.lane_change[e, i] = o.enable_lane_change
+                    for name in _PARAMS:
+                        self.p[name][e, i] = getattr(o, name)
+        self.idm = self.kind == KIND_IDM
+        self.controlled = self.kind == KIND_CONTROLLED
+        self.ab_sqrt2 = 2 * np.sqrt(-self.p["COMFORT_ACC_MAX"] * self.p["COMFORT_ACC_MIN"])
+        self.delta_fast = np.isin(self.p["DELTA"], _POWER_FAST) & self.vehicle
+        self.any_delta_fast = bool(self.delta_fast.any())
+        self.slot = np.arange(V)
+        self.e_idx = np.arange(E)[:, None]
+        self.e_flat = np.repeat(np.arange(E), V)
+        self.i_flat = np.tile(self.slot, E)
+        self.veh_flat = self.vehicle.ravel()
+        self.not_self = self.slot[:, None] != self.slot[None, :]
+        # collision pairs as upstream loops them: a vehicle with every later slot
+        self.pair_mask = (
+            self.vehicle[:, :, None]
+            & self.valid[:, None, :]
+            & (self.slot[:, None] < self.slot[None, :])
+        )
+
+    # ---------------------------------------------------------------- one simulation step
+
+    def _coordinates(self) -> None:
+        """Every slot on every lane (s, lateral, on_lane) and its front and rear slot there."""
+        t = self.lanes.table
+        E, V = self.E, self.V
+        s, r = t.coordinates_many(self.pos.reshape(-1, 2))
+        self.s = s.reshape(E, V, -1)
+        self.r = r.reshape(E, V, -1)
+        on = (
+            self.searchable[:, :, None]
+            & (np.abs(self.r) <= t.on_lateral)
+            & (self.s >= t.on_low)
+            & (self.s < t.on_high)
+        )
+        self.on = on
+        self.direction = np.stack([np.cos(self.heading), np.sin(self.heading)], axis=-1)
+        self.velocity = self.speed[:, :, None] * self.direction
+
+    def _neighbours(
+        self, e: np.ndarray, i: np.ndarray, col: np.ndarray, rear: bool = False
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Upstream's ``neighbour_vehicles(i, lane col)`` for each query (slots of env e): among
+        the other slots on the lane, the front one has the smallest s >= s_i (the last of
+        equal ones), the rear one the largest s < s_i (the first of equal ones); -1: none."""
+        q = self.s[e[:, None], self.slot, col[:, None]]  # (Q, V): every slot's s on the lane
+        on = self.on[e[:, None], self.slot, col[:, None]] & (self.slot != i[:, None])
+        s_i = self.s[e, i, col][:, None]
+        ahead = on & (s_i <= q)
+        best = np.where(ahead, q, np.inf).min(axis=1, keepdims=True)
+        last = ahead & (q == best)
+        front = np.where(last.any(axis=1), self.V - 1 - np.argmax(last[:, ::-1], axis=1), -1)
+        if not rear:
+            return front, None
+        behind = on & (q < s_i)
+        best = np.where(behind, q, -np.inf).max(axis=1, keepdims=True)
+        first = behind & (q == best)
+        return front, np.where(first.any(axis=1), np.argmax(first, axis=1), -1)
+
+    def _own(self, col: np.ndarray) -> np.ndarray:
+        """s of every slot on the lane ``col[e, i]`` of the same slot."""
+        return self.s[self.e_idx, self.slot, col]
+
+    def _accelerations(
+        self, e: np.ndarray, me: np.ndarray, ego: np.ndarray, front: np.ndarray
+    ) -> np.ndarray:
+        """``me.acceleration(ego_vehicle=ego, front_vehicle=front)`` element by element (slots of
+        env e; -1: none): me's IDM parameters, ego's state, ego's lane; 0 where ego is not a
+        vehicle."""
+        p = self.p
+        valid = ego >= 0
+        ego = np.where(valid, ego, 0)
+        valid &= self.vehicle[e, ego]
+        lane = self.lane[e, ego]
+        limit = self.lanes.limit[lane]
+        target = self.target_speed[e, ego]
+        target = np.where(np.isnan(limit), target, _clip(target, 0, limit))
+        speed = self.speed[e, ego]
+        amax = p["COMFORT_ACC_MAX"][e, me]
+        base = np.where(speed < 0, 0.0, speed) / np.abs(_not_zero(target))
+        powered = np.power(base, p["DELTA"][e, me])
+        odd = self.delta_fast[e, me]
+        if odd.any():  # upstream's scalar exponent takes np.power's shortcut for these
+            for k in np.flatnonzero(odd):
+                powered[k] = np.power(base[k], float(p["DELTA"][e[k], me[k]]))
+        acceleration = amax * (1 - powered)
+        has = valid & (front >= 0)
+        if has.any():
+            f = np.where(has, front, 0)
+            d = self.s[e, f, lane] - self.s[e, ego, lane]
+            dv = np.vecdot(self.velocity[e, ego] - self.velocity[e, f], self.direction[e, ego])
+            d_star = (
+                p["DISTANCE_WANTED"][e, me]
+                + speed * p["TIME_WANTED"][e, me]
+                + speed * dv / self.ab_sqrt2[e, me]
+            )
+            gap = np.power(d_star / _not_zero(d), 2)
+            acceleration = np.where(has, acceleration - amax * gap, acceleration)
+        return np.where(valid, acceleration, 0.0)
+
+    def _own_accelerations(self, front: np.ndarray) -> np.ndarray:
+        """``v.acceleration(v, front_vehicle=front[e, i])`` of every slot v (E, V)."""
+        p, speed = self.p, self.speed
+        limit = self.lanes.limit[self.lane]
+        target = self.target_speed
+        target = np.where(np.isnan(limit), target, _clip(target, 0, limit))
+        amax = p["COMFORT_ACC_MAX"]
+        base = np.where(speed < 0, 0.0, speed) / np.abs(_not_zero(target))
+        powered = np.power(base, p["DELTA"])
+        if self.any_delta_fast:
+            for e, i in zip(*np.nonzero(self.delta_fast), strict=True):
+                powered[e, i] = np.power(base[e, i], float(p["DELTA"][e, i]))
+        acceleration = amax * (1 - powered)
+        has = self.vehicle & (front >= 0)
+        if has.any():
+            f = np.where(has, front, 0)
+            lane = self.lane
+            d = self.s[self.e_idx, f, lane] - self._own(lane)
+            dv = np.vecdot(self.velocity - self.velocity[self.e_idx, f], self.direction)
+            d_star = p["DISTANCE_WANTED"] + speed * p["TIME_WANTED"] + speed * dv / self.ab_sqrt2
+            gap = np.power(d_star / _not_zero(d), 2)
+            acceleration = np.where(has, acceleration - amax * gap, acceleration)
+        return acceleration
+
+    def _set_target(self, e: int, i: int, index: Any) -> None:
+        self.targets[e][i] = index
+        self.target[e, i] = self.lanes.column[index]
+
+    def _abort(self, e: int, i: int, seen: np.ndarray) -> None:
+        """The lane-change abort rule of ``change_lane_policy`` for slot i (changing lanes):
+        back to its lane if a vehicle on another lane is changing into the same lane within
+        the desired gap ahead. ``seen``: the target lane of every slot as i would see it."""
+        lanes = self.lanes
+        lane_index = lanes.indexes[self.lane[e, i]]
+        target_index = self.targets[e][i]
+        if lane_index[:2] != target_index[:2]:
+            return
+        target = self.target[e, i]
+        n = self.nveh[e]
+        js = np.flatnonzero(
+            (self.slot[:n] != i) & (self.lane[e, :n] != target) & (seen[:n] == target)
+        )
+        if not len(js):
+            return
+        lane = self.lane[e, i]
+        d = self.s[e, js, lane] - self.s[e, i, lane]
+        speed = self.speed[e, i]
+        p = self.p
+        dv = np.vecdot(self.velocity[e, i] - self.velocity[e, js], self.direction[e, i])
+        d_star = (
+            p["DISTANCE_WANTED"][e, i]
+            + speed * p["TIME_WANTED"][e, i]
+            + speed * dv / self.ab_sqrt2[e, i]
+        )
+        if ((d > 0) & (d < d_star)).any():
+            self._set_target(e, i, lane_index)
+
+    def _decide(self) -> None:
+        """``follow_road`` and ``change_lane_policy`` of every vehicle, as if in upstream's
+        order: road following at a lane's end and the abort rule as scalar code, MOBIL for every
+        vehicle whose timer fired in one vectorized pass (it reads positions, speeds and lanes,
+        which do not change while vehicles decide, and the deciding vehicle's own target)."""
+        lanes = self.lanes
+        acting = self.controlled | (self.idm & ~self.crashed)
+        at_end = acting & (self._own(self.target) > lanes.end[self.target])
+        before = self.target.copy()
+        if at_end.any():
+            for e, i in zip(*np.nonzero(at_end), strict=True):
+                e, i = int(e), int(i)
+                road = self.roads[e]
+                self._set_target(
+                    e,
+                    i,
+                    road.network.next_lane(
+                        self.targets[e][i],
+                        route=self.objects[e][i].route,
+                        position=self.pos[e, i].copy(),
+                        np_random=road.np_random,
+                    ),
+                )
+        policy = self.idm & ~self.crashed & self.lane_change
+        changing = policy & (self.lane != self.target)
+        due = policy & ~changing & (self.p["LANE_CHANGE_DELAY"] < self.timer)
+        if due.any():
+            self.timer = np.where(due, 0.0, self.timer)
+            self._mobil_all(due)
+        if changing.any():
+            # The abort rule reads the others' targets: after their own decision for the
+            # vehicles before this one, before it for the ones after.
+            after = self.target
+            for e, i in zip(*np.nonzero(changing), strict=True):
+                e, i = int(e), int(i)
+                seen = np.where(self.slot < i, after[e], before[e])
+                self._abort(e, i, seen)
+                after = self.target
+
+    def _mobil_all(self, due: np.ndarray) -> None:
+        """``IDMVehicle.mobil`` for each side lane of every due vehicle, vectorized; the lane
+        choice (the last side lane MOBIL accepts) and the route rule in vehicle order."""
+        lanes, p = self.lanes, self.p
+        de, di = np.nonzero(due)
+        lane = self.lane[de, di]
+        cands = []
+        for side in (lanes.left, lanes.right):  # network.side_lanes order: id - 1, then id + 1
+            col = side[lane]
+            ok = col >= 0
+            if ok.any():
+                cands.append((de[ok], di[ok], col[ok]))
+        if not cands:
+            return
+        e = np.concatenate([c[0] for c in cands])
+        i = np.concatenate([c[1] for c in cands])
+        col = np.concatenate([c[2] for c in cands])
+        s, r = self.s[e, i, col], self.r[e, i, col]
+        reachable = (
+            ~lanes.forbidden[col]
+            & (np.abs(r) <= 2 * lanes.width[col])
+            & (s >= 0)
+            & (s < lanes.reach_end[col])
+            & ~(np.abs(self.speed[e, i]) < 1)
+        )
+        if not reachable.any():
+            return
+        e, i, col = e[reachable], i[reachable], col[reachable]
+        own = self.lane[e, i]
+        n = len(e)
+        fronts, rears = self._neighbours(
+            np.concatenate([e, e]), np.concatenate([i, i]), np.concatenate([col, own]), rear=True
+        )
+        assert rears is not None
+        new_preceding, old_preceding = fronts[:n], fronts[n:]
+        new_following, old_following = rears[:n], rears[n:]
+        # the six accelerations MOBIL compares, in one vectorized call
+        egos = np.concatenate([new_following, new_following, i, i, old_following, old_following])
+        fronts = np.concatenate([new_preceding, i, new_preceding, old_preceding, i, old_preceding])
+        a = self._accelerations(np.tile(e, 6), np.tile(i, 6), egos, fronts).reshape(6, n)
+        new_following_a, new_following_pred_a, self_pred_a = a[0], a[1], a[2]
+        self_a, old_following_a, old_following_pred_a = a[3], a[4], a[5]
+        braking = p["LANE_CHANGE_MAX_BRAKING_IMPOSED"][e, i]
+        safe = ~(new_following_pred_a < -braking)
+        jerk = (
+            self_pred_a
+            - self_a
+            + p["POLITENESS"][e, i]
+            * (new_following_pred_a - new_following_a + old_following_pred_a - old_following_a)
+        )
+        gain = ~(jerk < p["LANE_CHANGE_MIN_ACC_GAIN"][e, i])
+        unsafe_self = self_pred_a < -braking
+        order = np.lexsort((np.arange(len(e)), i, e))  # by vehicle, then side-lane order
+        for k in order.tolist():
+            if not safe[k]:
+                continue
+            ek, ik = int(e[k]), int(i[k])
+            route = self.objects[ek][ik].route
+            if route and route[0][2] is not None:
+                target_id = self.targets[ek][ik][2]
+                if np.sign(lanes.indexes[col[k]][2] - target_id) != np.sign(
+                    route[0][2] - target_id
+                ):
+                    continue
+                if unsafe_self[k]:
+                    continue
+            elif not gain[k]:
+                continue
+            self._set_target(ek, ik, lanes.indexes[col[k]])
+
+    def _act(self) -> None:
+        self._coordinates()
+        self._decide()
+        lanes, p = self.lanes, self.p
+        acting = self.controlled | (self.idm & ~self.crashed)
+        # steering_control(target_lane_index)
+        tgt = self.target
+        s_t = self._own(tgt)
+        r_t = self.r[self.e_idx, self.slot, tgt]
+        speed = self.speed
+        lane_next = s_t + speed * p["TAU_PURSUIT"]
+        future_heading = lanes.heading_at(tgt, lane_next)
+        lateral_speed_command = -p["KP_LATERAL"] * r_t
+        speed_nz = _not_zero(speed)
+        heading_command = np.arcsin(_clip(lateral_speed_command / speed_nz, -1, 1))
+        heading_ref = future_heading + _clip(heading_command, -_QUARTER_PI, _QUARTER_PI)
+        heading_rate = p["KP_HEADING"] * geometry.wrap_to_pi(heading_ref - self.heading)
+        slip = np.arcsin(_clip(self.length / 2 / speed_nz * heading_rate, -1, 1))
+        steering = np.arctan(2 * np.tan(slip))
+        max_steer = p["MAX_STEERING_ANGLE"]
+        steering = _clip(steering, -max_steer, max_steer)
+        # IDM on the current lane, and on the target lane while changing lanes
+        e, i = self.e_flat, self.i_flat
+        front = self._neighbours(e, i, self.lane.ravel())[0].reshape(self.E, self.V)
+        acc = self._own_accelerations(front)
+        changing = self.idm & (self.lane != tgt)
+        if changing.any():
+            ce, ci = np.nonzero(changing)
+            acc_t = self._accelerations(ce, ci, ci, self._neighbours(ce, ci, tgt[ce, ci])[0])
+            acc[ce, ci] = np.where(acc_t < acc[ce, ci], acc_t, acc[ce, ci])
+        acc = _clip(acc, -p["ACC_MAX"], p["ACC_MAX"])
+        acc = np.where(self.controlled, p["KP_A"] * (self.target_speed - speed), acc)
+        self.steer = np.where(acting, steering, self.steer)
+        self.acc = np.where(acting, acc, self.acc)
+
+    def _step(self, dt: float) -> None:
+        veh = self.vehicle
+        self.timer = np.where(self.idm, self.timer + dt, self.timer)
+        crashed = self.crashed
+        steer = np.where(crashed, 0.0, self.steer)
+        speed = self.speed
+        acc = np.where(crashed, -1.0 * speed, self.acc)
+        acc = np.where(
+            speed > self.max_speed,
+            np.minimum(acc, 1.0 * (self.max_speed - speed)),
+            np.where(speed < self.min_speed, np.maximum(acc, 1.0 * (self.min_speed - speed)), acc),
+        )
+        self.steer, self.acc = steer, acc
+        beta = np.arctan(1 / 2 * np.tan(steer))
+        angle = self.heading + beta
+        v = speed[:, :, None] * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+        pos = self.pos + v * dt
+        impact = self.has_impact
+        if impact.any():
+            pos = np.where(impact[:, :, None], pos + self.impact, pos)
+            self.crashed = crashed | impact
+            self.has_impact = np.zeros_like(impact)
+        self.pos = np.where(veh[:, :, None], pos, self.pos)
+        heading = self.heading + speed * np.sin(beta) / (self.length / 2) * dt
+        self.heading = np.where(veh, heading, self.heading)
+        self.speed = np.where(veh, speed + acc * dt, speed)
+        # on_state_update: the closest lane of every vehicle
+        m = self.veh_flat
+        dist = self.lanes.table.distances_many(self.pos.reshape(-1, 2)[m], self.heading.ravel()[m])
+        lane = self.lane.ravel().copy()
+        lane[m] = np.argmin(dist, axis=1)
+        self.lane = lane.reshape(self.E, self.V)
+        self._collide(dt)
+
+    def _collide(self, dt: float) -> None:
+        """``Road.step``'s collision loop (each vehicle with the later vehicles, then the
+        objects): upstream's sphere pre-check for all pairs at once, then a rectangle test with
+        a margin; the pairs neither rules out go to upstream's ``handle_collisions``, in
+        upstream's order."""
+        d = self.pos[:, None, :, :] - self.pos[:, :, None, :]  # [e, i, j] = p_j - p_i
+        dist = np.sqrt(np.vecdot(d, d))  # np.linalg.norm of a 2-vector
+        reach = (self.diagonal[:, :, None] + self.diagonal[:, None, :]) / 2
+        reach = reach + self.speed[:, :, None] * dt
+        near = ~(dist > reach) & self.pair_mask
+        if not near.any():
+            return
+        e, i, j = np.nonzero(near)
+        keep = self._maybe_touching(e, i, j, dt)
+        for k in np.flatnonzero(keep).tolist():
+            self._collide_pair(int(e[k]), int(i[k]), int(j[k]), dt)
+
+    def _maybe_touching(self, e: np.ndarray, i: np.ndarray, j: np.ndarray, dt: float) -> np.ndarray:
+        """False where the two rectangles, i's swept by the pair's relative displacement over
+        dt, are apart by more than a margin along one of their four axes (upstream's polygon
+        test then finds neither an intersection nor a future one)."""
+        h = np.stack([self.heading[e, i], self.heading[e, j]], axis=1)  # (P, 2)
+        c, sn = np.cos(h), np.sin(h)
+        u = np.stack([c, sn], axis=-1)  # (P, 2 rects, 2): heading directions
+        n = np.stack([-sn, c], axis=-1)  # normals
+        axes = np.concatenate([u, n], axis=1)  # (P, 4, 2)
+        half_l = np.stack([self.length[e, i], self.length[e, j]], axis=1)[:, :, None] / 2
+        half_w = np.stack([self.width[e, i], self.width[e, j]], axis=1)[:, :, None] / 2
+        # radius of each rectangle projected on each axis: (P, 2 rects, 4 axes)
+        radius = half_l * np.abs(np.einsum("prk,pak->pra", u, axes)) + half_w * np.abs(
+            np.einsum("prk,pak->pra", n, axes)
+        )
+        centre = np.einsum("prk,pak->pra", np.stack([self.pos[e, i], self.pos[e, j]], 1), axes)
+        speed = np.stack([self.speed[e, i], self.speed[e, j]], axis=1)[:, :, None]
+        disp = ((speed * u)[:, 0] - (speed * u)[:, 1]) * dt  # (P, 2)
+        sweep = np.einsum("pk,pak->pa", disp, axes)
+        low_i = centre[:, 0] - radius[:, 0] + np.minimum(sweep, 0)
+        high_i = centre[:, 0] + radius[:, 0] + np.maximum(sweep, 0)
+        gap = np.maximum(centre[:, 1] - radius[:, 1] - high_i, low_i - centre[:, 1] - radius[:, 1])
+        return ~(gap > 1e-6).any(axis=1)
+
+    def _sync_object(self, e: int, i: int) -> Any:
+        o = self.objects[e][i]
+        o.position[:] = self.pos[e, i]
+        o.heading = self.heading[e, i]
+        o.speed = self.speed[e, i]
+        if self.vehicle[e, i]:
+            o.crashed = bool(self.crashed[e, i])
+            o.impact = self.impact[e, i].copy() if self.has_impact[e, i] else None
+        return o
+
+    def _read_object(self, e: int, i: int, o: Any) -> None:
+        if self.vehicle[e, i]:
+            self.crashed[e, i] = o.crashed
+            if o.impact is not None:
+                self.has_impact[e, i] = True
+                self.impact[e, i] = o.impact
+            else:
+                self.has_impact[e, i] = False
+
+    def _collide_pair(self, e: int, i: int, j: int, dt: float) -> None:
+        a, b = self._sync_object(e, i), self._sync_object(e, j)
+        a.handle_collisions(b, dt)
+        self._read_object(e, i, a)
+        self._read_object(e, j, b)
+
+    # ---------------------------------------------------------------- back to the objects
+
+    def store(self) -> None:
+        """Write the arrays back to the road's vehicles (what rewards, observations and
+        rendering read)."""
+        indexes = self.lanes.indexes
+        for e, objs in enumerate(self.objects):
+            network = self.roads[e].network
+            for i in range(self.nveh[e]):
+                o = objs[i]
+                o.position[:] = self.pos[e, i]
+                o.heading = self.heading[e, i]
+                o.speed = self.speed[e, i]
+                col = int(self.lane[e, i])
+                o.lane_index = indexes[col]
+                o.lane = network.get_lane(o.lane_index)
+                o.target_lane_index = self.targets[e][i]
+                o.crashed = bool(self.crashed[e, i])
+                o.impact = self.impact[e, i].copy() if self.has_impact[e, i] else None
+                o.action = {
+                    "steering": float(self.steer[e, i]),
+                    "acceleration": float(self.acc[e, i]),
+                }
+                if self.idm[e, i]:
+                    o.timer = float(self.timer[e, i])
+
+
+def simulate(envs: Sequence[Any], actions: Sequence[Any]) -> None:
+    """``AbstractEnv._simulate(action)`` of every env, all stepped as one batch.
+
+    The envs must share a scenario and its frequencies; each env's ego meta-action is applied
+    by the env's own action type first, as upstream does at the first simulation step.
+    """
+    if not envs:
+        return
+    freqs = {(env.config["simulation_frequency"], env.config["policy_frequency"]) for env in envs}
+    if len(freqs) != 1:
+        raise BatchedUnsupported("a batch needs the same simulation and policy frequencies")
+    sim_f, pol_f = freqs.pop()
+    frames = int(sim_f // pol_f)
+    for env, action in zip(envs, actions, strict=True):
+        if (
+            action is not None
+            and not env.config["manual_control"]
+            and env.steps % int(sim_f // pol_f) == 0
+        ):
+            env.action_type.act(action)
+    batch = Batch(envs)
+    dt = 1 / sim_f
+    with np.errstate(invalid="ignore", divide="ignore"):  # empty slots hold NaN
+        for _ in range(frames):
+            batch._act()
+            batch._step(dt)
+    batch.store()
+    for env in envs:
+        env.steps += frames
+        env.enable_auto_render = False
+
+
+def _unwrapped(env: Any) -> Any:
+    return getattr(env, "unwrapped", env)
+
+
+def presimulate(envs: Sequence[Any], actions: Sequence[Any]) -> None:
+    """Simulate one policy step of every env as one batch; each env's next ``step(action)`` (the
+    same action, through its wrappers) then only observes, rewards and reports."""
+    raw = [_unwrapped(env) for env in envs]
+    simulate(raw, actions)
+    for env in raw:
+        env._presimulated = True

@@ -1,0 +1,116 @@
+"""A gymnasium vector env whose envs are simulated as one batch (``simulation: "batched"``).
+
+``BatchedVectorEnv(fns)`` behaves like ``telldrive.rl.vecenv.VectorEnv(fns, local=len(fns))``
+(gymnasium's same-step autoreset: ``info["final_obs"]`` / ``info["final_info"]``, infos stacked
+as gymnasium stacks them), but one call steps the vehicles of every env together
+(``telldrive.driving.batched``): env i of a batch follows exactly the trajectory it follows alone.
+Each env keeps its wrappers, its own random generator, observation, reward and reset.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from telldrive.driving import batched
+
+__all__ = ["BatchedVectorEnv"]
+
+
+class BatchedVectorEnv(gym.vector.VectorEnv):
+    """``len(env_fns)`` envs of one scenario in this process, simulated as one batch."""
+
+    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]]) -> None:
+        if len(env_fns) < 1:
+            raise ValueError(
+                f"BatchedVectorEnv needs a batch size of at least 1, got {len(env_fns)}"
+            )
+        self.envs = [fn() for fn in env_fns]
+        raw = [env.unwrapped for env in self.envs]
+        for k, env in enumerate(raw):
+            if getattr(env, "config", {}).get("simulation") != "batched":
+                raise batched.BatchedUnsupported(
+                    f"env {k}: a BatchedVectorEnv needs env config simulation 'batched', got "
+                    f"{getattr(env, 'config', {}).get('simulation')!r}"
+                )
+        scenarios = {getattr(env, "scenario", type(env).__name__) for env in raw}
+        if len(scenarios) != 1:
+            raise batched.BatchedUnsupported(
+                f"a batch holds one scenario, got {', '.join(sorted(scenarios))}"
+            )
+        self.num_envs = len(self.envs)
+        self.single_observation_space = self.envs[0].observation_space
+        self.single_action_space = self.envs[0].action_space
+        self.observation_space = gym.vector.utils.batch_space(
+            self.single_observation_space, self.num_envs
+        )
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self.metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+        self.closed = False
+
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        if seed is None:
+            seeds: list[int | None] = [None] * self.num_envs
+        elif isinstance(seed, int):
+            seeds = [seed + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"{len(seeds)} seeds for {self.num_envs} envs")
+        infos: dict[str, Any] = {}
+        obs = []
+        for i, (env, s) in enumerate(zip(self.envs, seeds, strict=True)):
+            o, info = env.reset(seed=s, options=options)
+            obs.append(o)
+            infos = self._add_info(infos, info, i)
+        return np.stack(obs), infos
+
+    def step(
+        self, actions: Any
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        actions = list(actions)
+        if len(actions) != self.num_envs:
+            raise ValueError(f"{len(actions)} actions for {self.num_envs} envs")
+        batched.presimulate(self.envs, actions)
+        obs, rewards, terms, truncs = [], [], [], []
+        infos: dict[str, Any] = {}
+        for i, (env, action) in enumerate(zip(self.envs, actions, strict=True)):
+            o, r, term, trunc, info = env.step(action)
+            if term or trunc:  # same-step autoreset, as gymnasium's AutoresetMode.SAME_STEP
+                final_obs, final_info = o, info
+                o, reset_info = env.reset()
+                info = {"final_info": final_info, "final_obs": final_obs, **reset_info}
+            obs.append(o)
+            rewards.append(r)
+            terms.append(term)
+            truncs.append(trunc)
+            infos = self._add_info(infos, info, i)
+        return (
+            np.stack(obs),
+            np.array(rewards, dtype=np.float64),
+            np.array(terms, dtype=np.bool_),
+            np.array(truncs, dtype=np.bool_),
+            infos,
+        )
+
+    def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
+        out = []
+        for env in self.envs:
+            attr = env.get_wrapper_attr(name)
+            out.append(attr(*args, **kwargs) if callable(attr) else attr)
+        return tuple(out)
+
+    def close(self, **kwargs: Any) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        for env in self.envs:
+            env.close()
