@@ -1,16 +1,22 @@
-"""Environment throughput: stock highway-env vs telldrive's fast simulation (issue 3).
+"""Environment throughput: stock highway-env, the fast path and the batched simulator (issue 17).
 
-For each scenario, the same env class and config run with ``"simulation": "stock"`` (upstream
-Road/RoadNetwork/vehicle/observation code) and ``"fast"`` (telldrive.driving.fast, the default),
-measured side by side in one run, interleaved in rounds so that machine noise hits both alike:
+For each scenario, the same env class and config run with ``"simulation"`` set to ``"stock"``
+(upstream code), ``"fast"`` (telldrive.driving.fast, per-vehicle objects) and ``"batched"``
+(telldrive.driving.batched, structure of arrays; merge and highway), measured side by side in one
+run, interleaved in rounds so that machine noise hits all alike:
 
-- single process: policy steps per second of one env, random actions from a seeded generator;
-- async: gymnasium's AsyncVectorEnv over 2 worker processes (env steps per second, both envs).
+- single env: policy steps per second of one env;
+- a batch of 16 in one process: env steps per second of 16 envs (stock and fast: stepped one
+  after the other, ``telldrive.rl.vecenv.VectorEnv(local=16)``; batched: one
+  ``BatchedVectorEnv`` of 16);
+- 2 processes: two processes, each stepping 8 envs that way (env steps per second, both).
 
-With ``--profile``, cProfile excerpts (top functions by own time) of both variants and the
-breakdown of the fast variant's step time by code area are added to the report.
+Random actions from a seeded generator, the project's scenario configs with the default
+observation (Kinematics rows plus the ego-state rows); ``--no-ego-state`` measures the
+Kinematics rows alone. With ``--profile``, the batched simulator's batch-of-16 step is profiled
+(cProfile own time by code area).
 
-    .venv/bin/python bench/env_throughput.py --steps 200 --async-steps 100 --profile \\
+    .venv/bin/python bench/env_throughput.py --steps 60 --batch-steps 12 --profile \\
         --output bench/results/env-throughput.md
 """
 
@@ -19,8 +25,7 @@ from __future__ import annotations
 import argparse
 import cProfile
 import datetime as dt
-import functools
-import io
+import multiprocessing as mp
 import os
 import platform
 import pstats
@@ -30,232 +35,281 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from telldrive.driving import make_env
+from telldrive.driving import batched, make_env  # noqa: E402
 
 SCENARIOS = ("intersection", "merge", "highway")
-MODES = ("stock", "fast")
+MODES = ("stock", "fast", "batched")
+BATCH = 16
 
 
-def _make(scenario: str, mode: str) -> gym.Env:
-    # The simulation alone: the ego-state rows (on by default) are the same telldrive code on
-    # both sides and would only dilute the ratio; bench/ego_state_cost.py measures them.
-    return make_env(scenario, {"simulation": mode, "ego_state": False})
+def _config(mode: str, ego_state: bool) -> dict[str, Any]:
+    return {"simulation": mode, "ego_state": ego_state}
 
 
-def run_single(env: gym.Env, steps: int, seed: int) -> float:
-    """Policy steps per second over ``steps`` steps (episodes reset with the next seed)."""
+def _modes(scenario: str) -> list[str]:
+    return [m for m in MODES if m != "batched" or scenario in batched.supported_scenarios()]
+
+
+def _vector(scenario: str, mode: str, n: int, ego_state: bool) -> Any:
+    from telldrive.driving.vector import BatchedVectorEnv
+    from telldrive.rl.vecenv import VectorEnv
+
+    fns = [lambda: make_env(scenario, _config(mode, ego_state))] * n
+    return BatchedVectorEnv(fns) if mode == "batched" else VectorEnv(fns, local=n)
+
+
+def run_single(scenario: str, mode: str, steps: int, seed: int, ego_state: bool) -> float:
+    """Policy steps per second of one env (episodes reset with the next seed)."""
+    env = make_env(scenario, _config(mode, ego_state))
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
-    n_actions = int(env.action_space.n)  # type: ignore[attr-defined]
+    env.step(0)  # warm-up
     episode = 0
     start = time.perf_counter()
     for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(int(rng.integers(n_actions)))
+        _, _, terminated, truncated, _ = env.step(int(rng.integers(5)))
         if terminated or truncated:
             episode += 1
             env.reset(seed=seed + 1000 * episode)
-    return steps / (time.perf_counter() - start)
+    rate = steps / (time.perf_counter() - start)
+    env.close()
+    return rate
 
 
-def run_async(scenario: str, mode: str, steps: int, seed: int, workers: int = 2) -> float:
-    """Env steps per second (all workers together) of an AsyncVectorEnv."""
-    fns = [functools.partial(_make, scenario, mode) for _ in range(workers)]
-    venv = gym.vector.AsyncVectorEnv(fns)
+def run_vector(scenario: str, mode: str, n: int, steps: int, seed: int, ego_state: bool) -> float:
+    """Env steps per second of ``n`` envs in this process (same-step autoreset)."""
+    vec = _vector(scenario, mode, n, ego_state)
     try:
-        venv.reset(seed=[seed + i for i in range(workers)])
+        vec.reset(seed=seed)
         rng = np.random.default_rng(seed)
-        n_actions = int(venv.single_action_space.n)  # type: ignore[attr-defined]
-        venv.step(rng.integers(n_actions, size=workers))  # warm-up
+        vec.step(rng.integers(5, size=n))  # warm-up
         start = time.perf_counter()
         for _ in range(steps):
-            venv.step(rng.integers(n_actions, size=workers))
-        return steps * workers / (time.perf_counter() - start)
+            vec.step(rng.integers(5, size=n))
+        return n * steps / (time.perf_counter() - start)
     finally:
-        venv.close()
+        vec.close()
 
 
-def measure(scenarios: list[str], steps: int, async_steps: int, rounds: int) -> dict[str, Any]:
-    single: dict[tuple[str, str], list[float]] = defaultdict(list)
-    vector: dict[tuple[str, str], list[float]] = defaultdict(list)
-    for scenario in scenarios:
-        envs = {mode: _make(scenario, mode) for mode in MODES}
-        for mode in MODES:  # warm-up (imports, caches)
-            run_single(envs[mode], 3, seed=99)
-        for r in range(rounds):
-            for mode in MODES:
-                single[scenario, mode].append(run_single(envs[mode], steps // rounds, seed=r))
-        for env in envs.values():
-            env.close()
-        if async_steps:
-            async_rounds = min(rounds, 2)
-            for r in range(async_rounds):
-                for mode in MODES:
-                    vector[scenario, mode].append(
-                        run_async(scenario, mode, async_steps // async_rounds, seed=7 + r)
-                    )
-        print(
-            scenario,
-            {m: round(float(np.median(single[scenario, m])), 1) for m in MODES},
-            {m: round(float(np.median(vector[scenario, m])), 1) for m in MODES if vector},
-            flush=True,
-        )
-    return {"single": single, "async": vector}
+def _worker(args: tuple[str, str, int, int, int, bool]) -> tuple[float, float, int]:
+    scenario, mode, n, steps, seed, ego_state = args
+    vec = _vector(scenario, mode, n, ego_state)
+    vec.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    vec.step(rng.integers(5, size=n))
+    start = time.time()
+    for _ in range(steps):
+        vec.step(rng.integers(5, size=n))
+    end = time.time()
+    vec.close()
+    return start, end, n * steps
 
 
-AREAS = (
-    ("telldrive/driving/fast/vehicles.py", "vehicle models (IDM/MOBIL, steering, kinematics)"),
-    ("highway_env/vehicle/", "vehicle models (IDM/MOBIL, steering, kinematics)"),
-    ("telldrive/driving/fast/observation.py", "observation"),
-    ("highway_env/envs/common/observation.py", "observation"),
-    ("highway_env/road/lane.py", "lane geometry (per-point upstream calls)"),
-    ("telldrive/driving/fast/", "fast road queries (closest lane, neighbours, collisions)"),
-    ("highway_env/road/", "upstream road code"),
-    ("highway_env/utils.py", "upstream utils (polygons, wrap_to_pi)"),
-    ("highway_env/envs/", "env step, observation, reward"),
-    ("telldrive/", "scenario code (rewards, info)"),
-    ("pandas", "pandas"),
-    ("numpy", "numpy Python wrappers"),
-)
+def run_processes(
+    scenario: str, mode: str, n: int, steps: int, seed: int, ego_state: bool, procs: int = 2
+) -> float:
+    """Env steps per second of ``procs`` processes of ``n`` envs each, together."""
+    ctx = mp.get_context("spawn")
+    jobs = [(scenario, mode, n, steps, seed + 100 * k, ego_state) for k in range(procs)]
+    with ctx.Pool(procs) as pool:
+        results = pool.map(_worker, jobs)
+    start = max(r[0] for r in results)  # both running: from the later start to the later end
+    end = max(r[1] for r in results)
+    return sum(r[2] for r in results) / (end - start)
 
 
-def _area(filename: str) -> str:
-    for prefix, name in AREAS:
-        if prefix in filename:
-            return name
-    return "other (builtins, C calls)"
+AREAS = {
+    "_decide": "decisions at their times (lane ends, MOBIL, abort rule)",
+    "_mobil_all": "decisions at their times (lane ends, MOBIL, abort rule)",
+    "_abort": "decisions at their times (lane ends, MOBIL, abort rule)",
+    "_neighbours": "neighbour search (front/rear on a lane)",
+    "_accelerations": "IDM accelerations",
+    "_own_accelerations": "IDM accelerations",
+    "_act": "steering controller",
+    "_step": "bicycle model and lane update",
+    "distances_many": "bicycle model and lane update",
+    "_combine": "bicycle model and lane update",
+    "_coordinates": "lane coordinates of every vehicle",
+    "coordinates_many": "lane coordinates of every vehicle",
+    "_collide": "collisions",
+    "_maybe_touching": "collisions",
+    "_collide_pair": "collisions (upstream's exact test)",
+    "handle_collisions": "collisions (upstream's exact test)",
+    "_is_colliding": "collisions (upstream's exact test)",
+    "are_polygons_intersecting": "collisions (upstream's exact test)",
+    "project_polygon": "collisions (upstream's exact test)",
+    "polygon": "collisions (upstream's exact test)",
+    "__init__": "load the objects into arrays, write them back",
+    "store": "load the objects into arrays, write them back",
+    "_sync_object": "collisions (upstream's exact test)",
+    "_read_object": "collisions (upstream's exact test)",
+}
 
 
-def profile(scenario: str, mode: str, steps: int) -> tuple[str, dict[str, float], float]:
-    env = _make(scenario, mode)
-    run_single(env, 3, seed=99)
+def _area(filename: str, func: str) -> str:
+    if "telldrive/driving/batched.py" in filename or "fast/geometry.py" in filename:
+        if "fast/geometry.py" in filename and func.startswith("position"):
+            return "Scene (ego-state rows)"
+        return AREAS.get(func, "simulator, other")
+    if "highway_env/utils.py" in filename or "highway_env/vehicle/objects.py" in filename:
+        return AREAS.get(func, "upstream, other")
+    if "telldrive/driving/scene.py" in filename or "telldrive/driving/risk.py" in filename:
+        return "Scene (ego-state rows)"
+    if "pydantic" in filename:
+        return "Scene (ego-state rows)"
+    if "observation" in filename:
+        return "Kinematics observation"
+    if "highway_env" in filename or "telldrive/driving" in filename:
+        return "env step, reward, info (upstream and scenario code)"
+    if "numpy" in filename:
+        return "numpy Python wrappers"
+    return "builtins and C calls (numpy kernels, list ops)"
+
+
+def profile(scenario: str, steps: int, ego_state: bool) -> tuple[dict[str, float], float, str]:
+    vec = _vector(scenario, "batched", BATCH, ego_state)
+    vec.reset(seed=5)
+    rng = np.random.default_rng(5)
+    vec.step(rng.integers(5, size=BATCH))
     prof = cProfile.Profile()
     prof.enable()
-    run_single(env, steps, seed=0)
+    for _ in range(steps):
+        vec.step(rng.integers(5, size=BATCH))
     prof.disable()
-    env.close()
-    out = io.StringIO()
-    stats = pstats.Stats(prof, stream=out)
-    stats.strip_dirs().sort_stats("tottime").print_stats(12)
-    text = out.getvalue()
-    lines = text.splitlines()
-    head = next(i for i, line in enumerate(lines) if "ncalls" in line)
-    excerpt = "\n".join([lines[head - 3].strip(), *lines[head : head + 13]])
+    vec.close()
     areas: dict[str, float] = defaultdict(float)
-    raw = pstats.Stats(prof)
     total = 0.0
-    for (filename, _, _), (_, _, tottime, _, _) in raw.stats.items():  # type: ignore[attr-defined]
-        areas[_area(filename)] += tottime
+    raw = pstats.Stats(prof)
+    for (filename, _, func), (_, _, tottime, _, _) in raw.stats.items():  # type: ignore[attr-defined]
+        areas[_area(filename, func)] += tottime
         total += tottime
-    return excerpt, dict(areas), total
+    import io
+
+    out = io.StringIO()
+    pstats.Stats(prof, stream=out).strip_dirs().sort_stats("tottime").print_stats(12)
+    lines = out.getvalue().splitlines()
+    head = next(i for i, line in enumerate(lines) if "ncalls" in line)
+    return dict(areas), total, "\n".join(lines[head : head + 13])
 
 
-def report(args: argparse.Namespace, results: dict[str, Any], profiles: dict[str, Any]) -> str:
-    single, vector = results["single"], results["async"]
+def measure(args: argparse.Namespace) -> dict[str, Any]:
+    res: dict[str, Any] = {"single": defaultdict(list), "batch": defaultdict(list), "procs": {}}
+    ego = not args.no_ego_state
+    for scenario in args.scenarios:
+        modes = _modes(scenario)
+        for r in range(args.rounds):
+            for mode in modes:
+                res["single"][scenario, mode].append(
+                    run_single(scenario, mode, args.steps // args.rounds, r, ego)
+                )
+                res["batch"][scenario, mode].append(
+                    run_vector(scenario, mode, BATCH, args.batch_steps // args.rounds, 10 + r, ego)
+                )
+        if args.processes:
+            for mode in modes:
+                res["procs"][scenario, mode] = run_processes(
+                    scenario, mode, BATCH // 2, args.batch_steps, 20, ego
+                )
+        print(
+            scenario,
+            {m: round(float(np.median(res["single"][scenario, m])), 1) for m in modes},
+            {m: round(float(np.median(res["batch"][scenario, m])), 1) for m in modes},
+            {m: round(res["procs"].get((scenario, m), 0.0), 1) for m in modes},
+            flush=True,
+        )
+    return res
+
+
+def _cell(value: float | None, base: float | None) -> str:
+    if value is None:
+        return "-"
+    ratio = f" ({value / base:.1f}x)" if base else ""
+    return f"{value:.1f}{ratio}"
+
+
+def report(args: argparse.Namespace, res: dict[str, Any], profiles: dict[str, Any]) -> str:
     cpu = platform.processor() or platform.machine()
+    import highway_env
+
+    obs = "Kinematics rows only" if args.no_ego_state else "default (Kinematics + ego-state rows)"
     lines = [
-        "# Environment throughput: stock highway-env vs telldrive.driving.fast",
+        "# Environment throughput: stock highway-env, the fast path, the batched simulator",
         "",
         f"- Date: {dt.datetime.now(dt.UTC).strftime('%Y-%m-%d %H:%M UTC')}",
         f"- Machine: {os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, "
-        f"numpy {np.__version__}, highway-env 1.12.1 (shared machine: numbers are noisy)",
+        f"numpy {np.__version__}, highway-env {highway_env.__version__}",
         f"- Command: `{' '.join(['.venv/bin/python', *sys.argv])}`",
-        f"- Single process: {args.steps} policy steps per scenario and variant, in "
-        f"{args.rounds} interleaved rounds (median of the rounds); async: "
-        f"AsyncVectorEnv, 2 workers, {args.async_steps} vector steps in "
-        f"{min(args.rounds, 2)} interleaved rounds (env steps/s, both "
-        "workers together). Random actions from a seeded generator; the same scenario config "
-        "(project defaults, without the ego-state rows) for both variants, which differ only in "
-        "`simulation`.",
+        f"- Observation: {obs}. Random actions from seeded generators, the same scenario "
+        "config for every variant, which differ only in `simulation`; interleaved rounds "
+        f"({args.rounds}), medians. Single: {args.steps} policy steps; batch of {BATCH}: "
+        f"{args.batch_steps} vector steps; 2 processes: {BATCH // 2} envs each, "
+        f"{args.batch_steps} vector steps each. Ratios are to stock in the same column.",
         "",
-        "| scenario | stock steps/s | fast steps/s | speedup | stock async (2 workers) "
-        "| fast async (2 workers) | async speedup |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        "| scenario | variant | single env (steps/s) | batch of 16, one process (env steps/s) "
+        "| 2 processes x 8 (env steps/s) |",
+        "|---|---|---:|---:|---:|",
     ]
     for scenario in args.scenarios:
-        s = float(np.median(single[scenario, "stock"]))
-        f = float(np.median(single[scenario, "fast"]))
-        row = f"| {scenario} | {s:.1f} | {f:.1f} | **{f / s:.2f}x** |"
-        if vector:
-            sa = float(np.median(vector[scenario, "stock"]))
-            fa = float(np.median(vector[scenario, "fast"]))
-            row += f" {sa:.1f} | {fa:.1f} | {fa / sa:.2f}x |"
-        else:
-            row += " - | - | - |"
-        lines.append(row)
+        modes = _modes(scenario)
+        base_s = float(np.median(res["single"][scenario, "stock"]))
+        base_b = float(np.median(res["batch"][scenario, "stock"]))
+        base_p = res["procs"].get((scenario, "stock"))
+        for mode in modes:
+            s = float(np.median(res["single"][scenario, mode]))
+            b = float(np.median(res["batch"][scenario, mode]))
+            p = res["procs"].get((scenario, mode))
+            lines.append(
+                f"| {scenario} | {mode} | {_cell(s, base_s)} | {_cell(b, base_s)} "
+                f"| {_cell(p, base_p)} |"
+            )
+    lines += [
+        "",
+        "The batch column's ratio is to stock's single-env steps/s (the issue's target: a batch of "
+        "16 in one process at 100x a stock env); the 2-process column's ratio is to stock on 2 "
+        "processes.",
+    ]
     if profiles:
-        lines += ["", "## Where a fast step's time goes now (cProfile own time, by code area)", ""]
-        names = sorted({a for p in profiles.values() for a in p[1]})
-        lines.append("| area | " + " | ".join(args.scenarios) + " |")
-        lines.append("|---|" + "---:|" * len(args.scenarios))
-        for name in names:
-            cells = []
-            for scenario in args.scenarios:
-                _, areas, total = profiles[scenario, "fast"]
-                cells.append(f"{100 * areas.get(name, 0.0) / total:.0f}%")
-            lines.append(f"| {name} | " + " | ".join(cells) + " |")
-        vm = "vehicle models (IDM/MOBIL, steering, kinematics)"
-        rq = "fast road queries (closest lane, neighbours, collisions)"
-        share = {
-            sc: {
-                key: 100 * profiles[sc, "fast"][1].get(key, 0.0) / profiles[sc, "fast"][2]
-                for key in (vm, rq, "numpy Python wrappers", "other (builtins, C calls)")
-            }
-            for sc in args.scenarios
-        }
         lines += [
             "",
-            "## The floor, and where the next factor would come from",
+            f"## Where a batched step's time goes (batch of {BATCH}, cProfile own time)",
             "",
-            "What is left is per-vehicle Python: the IDM/MOBIL decision, the steering "
-            "controller and the kinematic update of each vehicle at each of the 15 simulation "
-            "steps per policy step, now "
-            + ", ".join(f"{sc} {share[sc][vm]:.0f}%" for sc in args.scenarios)
-            + " of a step (own time in the vehicle model code; most of the 'numpy Python "
-            "wrappers' and 'builtins' rows are its scalar numpy calls too). The vectorized road "
-            "queries are "
-            + ", ".join(f"{sc} {share[sc][rq]:.0f}%" for sc in args.scenarios)
-            + ", mostly numpy's fixed per-call cost on arrays of 10-20 rows.",
-            "",
-            "The next factor would come from stepping all vehicles as arrays (structure of "
-            "arrays: one vectorized IDM, steering and bicycle-model update for every vehicle "
-            "per simulation step, MOBIL only at its 1 s decision times), which removes the "
-            "per-vehicle Python and the per-call numpy overhead together. It can stay "
-            "bit-identical: numpy's array and scalar paths of sin/cos/tan/arctan/arcsin/"
-            "arctan2 agree bit for bit here, and `np.vecdot` reproduces `np.dot`; the work is "
-            "in the branches (crashed vehicles, lane changes, route following, yielding). "
-            "That needs overriding `Road.act`/`Road.step` wholesale rather than per-vehicle "
-            "hot paths. Beyond that, a compiled kernel (numba/C) would be needed.",
         ]
-        lines += ["", "## Profiles (top functions by own time)", ""]
-        for scenario in args.scenarios:
-            for mode, label in (("stock", "before (stock)"), ("fast", "after (fast)")):
-                excerpt = profiles[scenario, mode][0]
-                lines += [f"### {scenario}, {label}", "", "```", excerpt, "```", ""]
+        names = sorted({a for p in profiles.values() for a in p[0]})
+        scen = list(profiles)
+        lines.append("| area | " + " | ".join(scen) + " |")
+        lines.append("|---|" + "---:|" * len(scen))
+        for name in names:
+            cells = [f"{100 * profiles[s][0].get(name, 0.0) / profiles[s][1]:.0f}%" for s in scen]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines += ["", "### Top functions by own time", ""]
+        for s in scen:
+            lines += [f"#### {s}", "", "```", profiles[s][2], "```", ""]
     return "\n".join(lines) + "\n"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--steps", type=int, default=200, help="single-process policy steps")
+    parser.add_argument("--steps", type=int, default=60, help="single-env policy steps")
+    parser.add_argument("--batch-steps", type=int, default=12, help="vector steps per batch run")
     parser.add_argument("--rounds", type=int, default=2, help="interleaved rounds")
-    parser.add_argument("--async-steps", type=int, default=100, help="0: skip AsyncVectorEnv")
-    parser.add_argument("--profile", action="store_true", help="add cProfile excerpts")
-    parser.add_argument("--profile-steps", type=int, default=40)
+    parser.add_argument("--no-processes", dest="processes", action="store_false")
+    parser.add_argument("--no-ego-state", action="store_true", help="Kinematics rows only")
+    parser.add_argument("--profile", action="store_true", help="profile the batched step")
+    parser.add_argument("--profile-steps", type=int, default=10)
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=SCENARIOS)
     parser.add_argument("--output", type=Path, default=None, help="write the markdown report")
     args = parser.parse_args()
-    results = measure(args.scenarios, args.steps, args.async_steps, args.rounds)
-    profiles: dict[tuple[str, str], Any] = {}
+    res = measure(args)
+    profiles: dict[str, Any] = {}
     if args.profile:
         for scenario in args.scenarios:
-            for mode in MODES:
-                profiles[scenario, mode] = profile(scenario, mode, args.profile_steps)
-    text = report(args, results, profiles)
+            if scenario in batched.supported_scenarios():
+                profiles[scenario] = profile(scenario, args.profile_steps, not args.no_ego_state)
+    text = report(args, res, profiles)
     if args.output:
         args.output.parent.mkdir(parents=True, exist_ok=True)
         args.output.write_text(text)
