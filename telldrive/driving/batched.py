@@ -37,8 +37,8 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from highway_env import utils
 from highway_env.road.regulation import RegulatedRoad
-from highway_env.road.road import Road
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
@@ -46,7 +46,8 @@ from highway_env.vehicle.objects import Landmark, RoadObject
 
 from telldrive.driving.fast import geometry
 from telldrive.driving.fast import vehicles as fast_vehicles
-from telldrive.driving.fast.road import FastRoadNetwork
+from telldrive.driving.fast.road import FastRegulatedRoad, FastRoad, FastRoadNetwork
+from telldrive.driving.fast.road import _ROUTE_PREDICTION
 
 __all__ = ["BatchedUnsupported", "simulate", "supported_scenarios"]
 
@@ -56,7 +57,7 @@ _QUARTER_PI = np.pi / 4
 # np.power(x, y) with a scalar y takes these shortcuts (x*x for 2, ...) instead of pow()
 _POWER_FAST = (-1.0, 0.0, 0.5, 1.0, 2.0)
 
-_SUPPORTED = ("merge", "highway")
+_SUPPORTED = ("intersection", "merge", "highway")
 
 KIND_NONE, KIND_IDM, KIND_CONTROLLED = 0, 1, 2
 
@@ -123,13 +124,11 @@ def vehicle_kind(cls: type) -> int | None:
 def check_road(road: Any, where: str = "") -> None:
     """Raise ``BatchedUnsupported`` for what the batched simulator does not reproduce."""
     prefix = f"{where}: " if where else ""
-    if isinstance(road, RegulatedRoad):
+    if type(road) not in (FastRoad, FastRegulatedRoad):
         raise BatchedUnsupported(
-            f"{prefix}simulation 'batched' does not simulate a regulated road (intersection "
-            "yielding) yet; use simulation 'fast' (same trajectories) for this scenario"
+            f"{prefix}simulation 'batched' simulates highway-env's Road and RegulatedRoad, "
+            f"not {type(road).__name__}"
         )
-    if not isinstance(road, Road):
-        raise BatchedUnsupported(f"{prefix}unknown road class {type(road).__name__}")
     if road.record_history:
         raise BatchedUnsupported(
             f"{prefix}simulation 'batched' does not record vehicle histories "
@@ -142,17 +141,22 @@ def check_road(road: Any, where: str = "") -> None:
     if not isinstance(road.network, FastRoadNetwork):
         raise BatchedUnsupported(f"{prefix}the road network was not accelerated")
     table, _ = road.network._lane_table()
-    if table.other or len(table.ci_idx):
+    if table.other:
+        kinds = sorted({type(lane).__name__ for _, lane in table.other})
         raise BatchedUnsupported(
-            f"{prefix}simulation 'batched' supports straight and sine lanes only"
+            f"{prefix}simulation 'batched' supports straight, sine and circular lanes, "
+            f"not {', '.join(kinds)}"
         )
     for v in road.vehicles:
         if vehicle_kind(type(v)) is None:
-            raise BatchedUnsupported(
-                f"{prefix}simulation 'batched' cannot drive vehicles of class "
-                f"{type(v).__name__} (other_vehicles_type must be an IDMVehicle subclass "
-                "that keeps upstream's behaviour)"
-            )
+            raise BatchedUnsupported(prefix + _unsupported_vehicle(v))
+
+
+def _unsupported_vehicle(v: Any) -> str:
+    return (
+        f"simulation 'batched' cannot drive vehicles of class {type(v).__name__} "
+        "(other_vehicles_type must be an IDMVehicle subclass that keeps upstream's behaviour)"
+    )
 
 
 class _Lanes:
@@ -198,6 +202,28 @@ class _Lanes:
             self.puls[cols] = table.sine_puls
             self.phase[cols] = table.sine_phase
         self.any_sine = bool(self.is_sine.any())
+        # straight and sine lanes: start, direction and lateral direction per column
+        self.start = np.zeros((n, 2))
+        self.dir = np.zeros((n, 2))
+        self.lat = np.zeros((n, 2))
+        self.start[table.st_idx] = table.st_start
+        self.dir[table.st_idx] = table.st_dir
+        self.lat[table.st_idx] = table.st_lat
+        self.c_center = np.zeros((n, 2))
+        if len(table.ci_idx):
+            self.c_center[table.ci_idx] = table.ci_center
+        # circular lanes: phi = direction * s / radius + start_phase; heading phi + pi/2 * dir
+        self.is_circle = np.zeros(n, dtype=bool)
+        self.c_dir = np.zeros(n)
+        self.c_radius = np.ones(n)
+        self.c_phase = np.zeros(n)
+        if len(table.ci_idx):
+            cols = table.ci_idx
+            self.is_circle[cols] = True
+            self.c_dir[cols] = table.ci_dir
+            self.c_radius[cols] = table.ci_radius
+            self.c_phase[cols] = table.ci_phase0
+        self.any_circle = bool(self.is_circle.any())
 
     def same_as(self, network: FastRoadNetwork) -> bool:
         table, indexes = network._lane_table()
@@ -205,8 +231,42 @@ class _Lanes:
             return True
         return list(indexes) == self.indexes and all(
             np.array_equal(getattr(table, k), getattr(self.table, k))
-            for k in ("st_start", "st_dir", "st_lat", "st_len", "sine_amp", "sine_puls")
+            for k in (
+                "st_start",
+                "st_dir",
+                "st_lat",
+                "st_len",
+                "sine_amp",
+                "sine_puls",
+                "sine_phase",
+                "ci_center",
+                "ci_radius",
+                "ci_phase0",
+                "ci_dir",
+            )
         )
+
+    def position_heading(self, col: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``lane.position(s, 0)`` and ``lane.heading_at(s)`` of lane column ``col`` at every s
+        (any shape), evaluated per lane kind as upstream does."""
+        pos = np.empty((*s.shape, 2))
+        straight = ~(self.is_sine[col] | self.is_circle[col])
+        for mask, sine in ((straight, False), (self.is_sine[col], True)):
+            if not mask.any():
+                continue
+            c, sv = col[mask], s[mask]
+            lateral: Any = 0
+            if sine:
+                lateral = (0 + self.amp[c] * np.sin(self.puls[c] * sv + self.phase[c]))[:, None]
+            pos[mask] = self.start[c] + sv[:, None] * self.dir[c] + lateral * self.lat[c]
+        circle = self.is_circle[col]
+        if circle.any():
+            c, sv = col[circle], s[circle]
+            direction = self.c_dir[c]
+            phi = direction * sv / self.c_radius[c] + self.c_phase[c]
+            radius = (self.c_radius[c] - 0 * direction)[:, None]
+            pos[circle] = self.c_center[c] + radius * np.stack([np.cos(phi), np.sin(phi)], -1)
+        return pos, self.heading_at(col, s)
 
     def heading_at(self, col: np.ndarray, s: np.ndarray) -> np.ndarray:
         h = self.heading[col]
@@ -216,6 +276,14 @@ class _Lanes:
                 a, w, p = self.amp[col[sine]], self.puls[col[sine]], self.phase[col[sine]]
                 h = h.copy()
                 h[sine] = h[sine] + np.arctan(a * w * np.cos(w * s[sine] + p))
+        if self.any_circle:
+            circle = self.is_circle[col]
+            if circle.any():
+                c = col[circle]
+                direction = self.c_dir[c]
+                phi = direction * s[circle] / self.c_radius[c] + self.c_phase[c]
+                h = h.copy()
+                h[circle] = phi + np.pi / 2 * direction
         return h
 
 
@@ -227,6 +295,36 @@ def _clip(x: np.ndarray, low: Any, high: Any) -> np.ndarray:
     """``np.clip`` of each element as upstream's scalar call (NaN passes through)."""
     x = np.where(x < low, low, x)
     return np.where(x > high, high, x)
+
+
+def _apart(
+    c1: np.ndarray,
+    h1: np.ndarray,
+    l1: np.ndarray,
+    w1: np.ndarray,
+    c2: np.ndarray,
+    h2: np.ndarray,
+    l2: np.ndarray,
+    w2: np.ndarray,
+) -> np.ndarray:
+    """Whether rectangles (centre (P, 2), heading, length, width) are apart by more than 1e-6
+    along one of their four axes (the separating axis test, for filtering only)."""
+    h = np.stack([h1, h2], axis=1)
+    c, sn = np.cos(h), np.sin(h)
+    u = np.stack([c, sn], axis=-1)  # (P, 2 rectangles, 2)
+    nrm = np.stack([-sn, c], axis=-1)
+    axes = np.concatenate([u, nrm], axis=1)  # (P, 4 axes, 2)
+    half_l = np.stack([l1, l2], axis=1)[:, :, None] / 2
+    half_w = np.stack([w1, w2], axis=1)[:, :, None] / 2
+    radius = half_l * np.abs(np.einsum("prk,pak->pra", u, axes)) + half_w * np.abs(
+        np.einsum("prk,pak->pra", nrm, axes)
+    )
+    centre = np.einsum("prk,pak->pra", np.stack([c1, c2], axis=1), axes)
+    gap = np.maximum(
+        centre[:, 1] - radius[:, 1] - (centre[:, 0] + radius[:, 0]),
+        centre[:, 0] - radius[:, 0] - (centre[:, 1] + radius[:, 1]),
+    )
+    return np.asarray((gap > 1e-6).any(axis=1))
 
 
 _PARAMS = (
@@ -244,6 +342,66 @@ _PARAMS = (
 _CONTROL = ("TAU_PURSUIT", "KP_LATERAL", "KP_HEADING", "KP_A", "MAX_STEERING_ANGLE")
 
 
+_STATIC = (
+    "valid",
+    "vehicle",
+    "searchable",
+    "kind",
+    "lane_change",
+    "diagonal",
+    "LENGTH",
+    "WIDTH",
+    "MAX_SPEED",
+    "MIN_SPEED",
+    *_PARAMS,
+    *_CONTROL,
+)
+_DYNAMIC = (
+    "steering",
+    "acceleration",
+    "x",
+    "y",
+    "heading",
+    "speed",
+    "lane",
+    "target",
+    "target_speed",
+    "crashed",
+    "timer",
+    "has_impact",
+    "impact_x",
+    "impact_y",
+)
+
+
+def _static(o: Any, vehicle: bool) -> tuple[float, ...]:
+    """An object's parameters (fixed once it drives: drawn when the env creates it), cached on
+    the object."""
+    cached = o.__dict__.get("_batched_static")
+    if cached is not None and cached[0] == vehicle:
+        return cached[1]  # type: ignore[no-any-return]
+    kind = vehicle_kind(type(o)) if vehicle else None
+    if vehicle and kind is None:
+        raise BatchedUnsupported(_unsupported_vehicle(o))
+    idm = kind == KIND_IDM
+    row = (
+        1.0,
+        float(vehicle),
+        float(not isinstance(o, Landmark)),
+        float(kind or KIND_NONE),
+        float(idm and o.enable_lane_change),
+        o.diagonal,
+        o.LENGTH,
+        o.WIDTH,
+        o.MAX_SPEED if vehicle else np.inf,
+        o.MIN_SPEED if vehicle else -np.inf,
+        *(getattr(o, name) if idm else 0.0 for name in _PARAMS),
+        *(getattr(o, name) if vehicle else 0.0 for name in _CONTROL),
+    )
+    o.__dict__["_batched_static"] = (vehicle, row)
+    return row
+
+
 class Batch:
     """The state of every vehicle and object of ``envs`` as (E, V) arrays (V: the most slots)."""
 
@@ -251,83 +409,99 @@ class Batch:
         self.envs = list(envs)
         self.roads = [env.road for env in self.envs]
         for k, road in enumerate(self.roads):
-            check_road(road, f"env {k}" if len(self.roads) > 1 else "")
-        lanes = getattr(self.roads[0].network, "_batched_lanes", None)
-        if lanes is None or not lanes.same_as(self.roads[0].network):
+            if road.__dict__.get("_batched_checked") is not road.network:
+                check_road(road, f"env {k}" if len(self.roads) > 1 else "")
+                road.__dict__["_batched_checked"] = road.network
+        lanes = self.roads[0].network.__dict__.get("_batched_lanes")
+        if lanes is None:
             lanes = _Lanes(self.roads[0].network)
-            self.roads[0].network._batched_lanes = lanes
+            self.roads[0].network.__dict__["_batched_lanes"] = lanes
         for k, road in enumerate(self.roads[1:], start=1):
+            if road.network.__dict__.get("_batched_lanes") is lanes:
+                continue
             if not lanes.same_as(road.network):
                 raise BatchedUnsupported(
                     f"env {k}: a batch needs the same road network in all envs"
                 )
+            road.network.__dict__["_batched_lanes"] = lanes
         self.lanes = lanes
         self.objects: list[list[Any]] = [list(r.vehicles) + list(r.objects) for r in self.roads]
         self.nveh = [len(r.vehicles) for r in self.roads]
         E = len(self.envs)
         V = max(1, max(len(o) for o in self.objects))
         self.E, self.V = E, V
-        nan = np.nan
-        self.valid = np.zeros((E, V), dtype=bool)
-        self.vehicle = np.zeros((E, V), dtype=bool)
-        self.searchable = np.zeros((E, V), dtype=bool)
-        self.kind = np.zeros((E, V), dtype=np.int8)
-        self.pos = np.full((E, V, 2), nan)
-        self.heading = np.zeros((E, V))
-        self.speed = np.zeros((E, V))
-        self.lane = np.zeros((E, V), dtype=np.intp)
-        self.target = np.zeros((E, V), dtype=np.intp)
-        self.target_speed = np.zeros((E, V))
-        self.timer = np.zeros((E, V))
-        self.crashed = np.zeros((E, V), dtype=bool)
-        self.impact = np.zeros((E, V, 2))
-        self.has_impact = np.zeros((E, V), dtype=bool)
-        self.lane_change = np.zeros((E, V), dtype=bool)
-        self.length = np.full((E, V), 5.0)
-        self.width = np.full((E, V), 2.0)
-        self.diagonal = np.zeros((E, V))
-        self.max_speed = np.full((E, V), np.inf)
-        self.min_speed = np.full((E, V), -np.inf)
-        self.p = {name: np.zeros((E, V)) for name in _PARAMS + _CONTROL}
-        self.steer = np.zeros((E, V))
-        self.acc = np.zeros((E, V))
+        self.p: dict[str, np.ndarray] = {}
         #: the target lane tuples as upstream holds them (ids may be numpy ints)
         self.targets: list[list[Any]] = [[None] * V for _ in range(E)]
         column = lanes.column
+        static = np.zeros((E, V, len(_STATIC)))
+        static[:, :, _STATIC.index("LENGTH")] = 5.0
+        static[:, :, _STATIC.index("WIDTH")] = 2.0
+        dynamic = np.zeros((E, V, len(_DYNAMIC)))
+        dynamic[:, :, 2:4] = np.nan  # empty slots: no position
         for e, objs in enumerate(self.objects):
             nv = self.nveh[e]
-            for i, o in enumerate(objs):
-                self.valid[e, i] = True
-                self.pos[e, i] = o.position
-                self.heading[e, i] = o.heading
-                self.speed[e, i] = o.speed
-                self.diagonal[e, i] = o.diagonal
-                self.length[e, i] = o.LENGTH
-                self.width[e, i] = o.WIDTH
-                self.searchable[e, i] = not isinstance(o, Landmark)
-                if i >= nv:
-                    continue
-                self.vehicle[e, i] = True
-                kind = vehicle_kind(type(o))
-                self.kind[e, i] = kind or KIND_NONE
-                self.lane[e, i] = column[o.lane_index]
-                self.targets[e][i] = o.target_lane_index
-                self.target[e, i] = column[o.target_lane_index]
-                self.target_speed[e, i] = o.target_speed
-                self.crashed[e, i] = o.crashed
-                if o.impact is not None:
-                    self.has_impact[e, i] = True
-                    self.impact[e, i] = o.impact
-                self.max_speed[e, i] = o.MAX_SPEED
-                self.min_speed[e, i] = o.MIN_SPEED
-                for name in _CONTROL:
-                    self.p[name][e, i] = getattr(o, name)
-                if kind == KIND_IDM:
-                    self.timer[e, i] = o.timer
-                    self.lane_change[e, i] = o.enable_lane_change
-                    for name in _PARAMS:
-                        self.p[name][e, i] = getattr(o, name)
+            if objs:
+                ids = tuple(map(id, objs))
+                cached = self.roads[e].__dict__.get("_batched_static")
+                if cached is None or cached[0] != ids or cached[2] != nv:
+                    block = np.array([_static(o, i < nv) for i, o in enumerate(objs)])
+                    cached = (ids, block, nv, objs)  # objs: keeps the ids' objects alive
+                    self.roads[e].__dict__["_batched_static"] = cached
+                static[e, : len(objs)] = cached[1]
+                rows = []
+                for i, o in enumerate(objs):
+                    x, y = o.position
+                    if i < nv:
+                        impact = o.impact
+                        self.targets[e][i] = o.target_lane_index
+                        action = o.action
+                        rows.append(
+                            (
+                                action.get("steering", 0.0),
+                                action.get("acceleration", 0.0),
+                                x,
+                                y,
+                                o.heading,
+                                o.speed,
+                                column[o.lane_index],
+                                column[o.target_lane_index],
+                                o.target_speed,
+                                o.crashed,
+                                getattr(o, "timer", 0.0),
+                                impact is not None,
+                                0.0 if impact is None else impact[0],
+                                0.0 if impact is None else impact[1],
+                            )
+                        )
+                    else:
+                        rows.append((0, 0, x, y, o.heading, o.speed, 0, 0, 0, 0, 0, 0, 0, 0))
+                dynamic[e, : len(objs)] = rows
+        st = {name: static[:, :, k] for k, name in enumerate(_STATIC)}
+        self.valid = st["valid"] > 0
+        self.vehicle = st["vehicle"] > 0
+        self.searchable = st["searchable"] > 0
+        self.kind = st["kind"].astype(np.int8)
+        self.lane_change = st["lane_change"] > 0
+        self.diagonal, self.length, self.width = st["diagonal"], st["LENGTH"], st["WIDTH"]
+        self.max_speed, self.min_speed = st["MAX_SPEED"], st["MIN_SPEED"]
+        for name in _PARAMS + _CONTROL:
+            self.p[name] = np.ascontiguousarray(st[name])
+        dy = {name: dynamic[:, :, k] for k, name in enumerate(_DYNAMIC)}
+        self.pos = np.ascontiguousarray(dynamic[:, :, 2:4])
+        self.heading = np.ascontiguousarray(dy["heading"])
+        self.speed = np.ascontiguousarray(dy["speed"])
+        self.lane = dy["lane"].astype(np.intp)
+        self.target = dy["target"].astype(np.intp)
+        self.target_speed = np.ascontiguousarray(dy["target_speed"])
+        self.crashed = dy["crashed"] > 0
+        self.timer = np.ascontiguousarray(dy["timer"])
+        self.has_impact = dy["has_impact"] > 0
+        self.impact = np.ascontiguousarray(dynamic[:, :, 12:14])
+        self.steer = np.ascontiguousarray(dy["steering"])  # the stored actions (Vehicle.act)
+        self.acc = np.ascontiguousarray(dy["acceleration"])
         self.idm = self.kind == KIND_IDM
+        self.regulated = any(isinstance(r, FastRegulatedRoad) for r in self.roads)
         self.controlled = self.kind == KIND_CONTROLLED
         self.ab_sqrt2 = 2 * np.sqrt(-self.p["COMFORT_ACC_MAX"] * self.p["COMFORT_ACC_MIN"])
         self.delta_fast = np.isin(self.p["DELTA"], _POWER_FAST) & self.vehicle
@@ -626,7 +800,141 @@ class Batch:
         self.steer = np.where(acting, steering, self.steer)
         self.acc = np.where(acting, acc, self.acc)
 
+    def _regulate(self, dt: float) -> None:
+        """``RegulatedRoad.step``'s road rules, every ``1 / dt / REGULATION_FREQUENCY`` steps,
+        on the vehicles written back first; the yielding they decide (target speeds) is read
+        back."""
+        for e, road in enumerate(self.roads):
+            if not isinstance(road, FastRegulatedRoad):
+                continue
+            road.steps += 1
+            if road.steps % int(1 / dt / road.REGULATION_FREQUENCY) == 0:
+                self.store_env(e)
+                if not self._enforce_road_rules(e, road):
+                    road.enforce_road_rules()  # upstream's (fast path's) own
+                for i, o in enumerate(self.objects[e][: self.nveh[e]]):
+                    self.target_speed[e, i] = o.target_speed
+
+    def _enforce_road_rules(self, e: int, road: Any) -> bool:
+        """``RegulatedRoad.enforce_road_rules`` with every vehicle's constant-speed prediction
+        along its route computed in one pass and the conflict test of all pairs at once; the
+        rectangle test of the pairs that come close, the priorities and the yielding stay
+        upstream's own code, in upstream's order. False (nothing done) where a vehicle predicts
+        otherwise or a lane is of another kind."""
+        vehicles = road.vehicles
+        if any(type(v).predict_trajectory_constant_speed is not _ROUTE_PREDICTION for v in vehicles):
+            return False
+        pred = self._predictions(e, road)
+        if pred is None:
+            return False
+        positions, headings = pred
+        n = len(vehicles)
+        # Unfreeze previous yielding vehicles (upstream's loop, as it is)
+        for v in vehicles:
+            if getattr(v, "is_yielding", False):
+                if v.yield_timer >= road.YIELD_DURATION * road.REGULATION_FREQUENCY:
+                    v.target_speed = v.lane.speed_limit
+                    delattr(v, "color")
+                    v.is_yielding = False
+                else:
+                    v.yield_timer += 1
+        delta = positions[None, :, :, :] - positions[:, None, :, :]  # [i, j] = p_j - p_i
+        length = self.length[e, :n]
+        close = ~(np.sqrt(np.vecdot(delta, delta)) > length[:, None, None])
+        close &= np.triu(np.ones((n, n), dtype=bool), 1)[:, :, None]
+        pairs: dict[tuple[int, int], list[int]] = {}
+        ii, jj, tt = np.nonzero(close)
+        if len(ii):
+            keep = self._rectangles_may_meet(positions, headings, ii, jj, tt, length, e)
+            for i, j, t in zip(ii[keep].tolist(), jj[keep].tolist(), tt[keep].tolist(), strict=True):
+                pairs.setdefault((i, j), []).append(t)
+        for (i, j), steps in sorted(pairs.items()):
+            v1, v2 = vehicles[i], vehicles[j]
+            if not any(
+                utils.rotated_rectangles_intersect(
+                    (positions[i, t], 1.5 * v1.LENGTH, 0.9 * v1.WIDTH, headings[i, t]),
+                    (positions[j, t], 1.5 * v2.LENGTH, 0.9 * v2.WIDTH, headings[j, t]),
+                )
+                for t in steps
+            ):
+                continue
+            yielding = RegulatedRoad.respect_priorities(v1, v2)
+            if (
+                yielding is not None
+                and isinstance(yielding, ControlledVehicle)
+                and not isinstance(yielding, MDPVehicle)
+            ):
+                yielding.color = road.YIELDING_COLOR
+                yielding.target_speed = 0
+                yielding.is_yielding = True
+                yielding.yield_timer = 0
+        return True
+
+    def _predictions(self, e: int, road: Any) -> tuple[np.ndarray, np.ndarray] | None:
+        """``v.predict_trajectory_constant_speed(np.arange(0.25, 3, 0.25))`` of every vehicle of
+        env e (ControlledVehicle's: along its route at constant speed), all at once."""
+        lanes, network = self.lanes, road.network
+        times = np.arange(0.25, 3, 0.25)  # is_conflict_possible(horizon=3, step=0.25)
+        n = self.nveh[e]
+        routes: list[list[int]] = []
+        for i, v in enumerate(road.vehicles):
+            current = lanes.indexes[self.lane[e, i]]
+            cols = []
+            for index in v.route or [current]:
+                if index[2] is None:  # position_heading_along_route's hypothesis
+                    _from, _to, _id = current
+                    index = (index[0], index[1], _id if _id < len(network.graph[_from][_to]) else 0)
+                col = lanes.column.get(index)
+                if col is None:
+                    return None
+                cols.append(col)
+            routes.append(cols)
+        depth = max(len(r) for r in routes)
+        table = np.array([r + [r[-1]] * (depth - len(r)) for r in routes], dtype=np.intp)
+        count = np.array([len(r) for r in routes])
+        idx = np.arange(n)
+        s0 = self.s[e, idx, self.lane[e, :n]]  # v.lane.local_coordinates(v.position)[0]
+        s = s0[:, None] + self.speed[e, :n][:, None] * times
+        k = np.zeros(s.shape, dtype=np.intp)
+        for step in range(depth - 1):
+            length = lanes.length[table[:, step]][:, None]
+            move = (k == step) & (step < count - 1)[:, None] & (s > length)
+            if not move.any():
+                break
+            s = np.where(move, s - length, s)
+            k = np.where(move, step + 1, k)
+        col = np.take_along_axis(table, k, axis=1)
+        return lanes.position_heading(col, s)
+
+    def _rectangles_may_meet(
+        self,
+        positions: np.ndarray,
+        headings: np.ndarray,
+        i: np.ndarray,
+        j: np.ndarray,
+        t: np.ndarray,
+        length: np.ndarray,
+        e: int,
+    ) -> np.ndarray:
+        """False where upstream's ``rotated_rectangles_intersect`` of the regulation's
+        rectangles (1.5 L x 0.9 W) of i and j at time t cannot be true.
+
+        Upstream tests the corners of one rectangle (turned by its heading) against the other
+        rotated the other way (``point_in_rotated_rectangle`` turns ``point - center`` by
+        +angle): both orders are ruled out when those rectangles are apart by more than a
+        margin along one of their axes."""
+        width = self.width[e, : len(length)]
+        c1, c2 = positions[i, t], positions[j, t]
+        h1, h2 = headings[i, t], headings[j, t]
+        l1, l2 = 1.5 * length[i], 1.5 * length[j]
+        w1, w2 = 0.9 * width[i], 0.9 * width[j]
+        first = _apart(c1, h1, l1, w1, c2, -h2, l2, w2)
+        second = _apart(c2, h2, l2, w2, c1, -h1, l1, w1)
+        return ~(first & second)
+
     def _step(self, dt: float) -> None:
+        if self.regulated:
+            self._regulate(dt)
         veh = self.vehicle
         self.timer = np.where(self.idm, self.timer + dt, self.timer)
         crashed = self.crashed
@@ -731,26 +1039,30 @@ class Batch:
     def store(self) -> None:
         """Write the arrays back to the road's vehicles (what rewards, observations and
         rendering read)."""
+        for e in range(self.E):
+            self.store_env(e)
+
+    def store_env(self, e: int) -> None:
         indexes = self.lanes.indexes
-        for e, objs in enumerate(self.objects):
-            network = self.roads[e].network
-            for i in range(self.nveh[e]):
-                o = objs[i]
-                o.position[:] = self.pos[e, i]
-                o.heading = self.heading[e, i]
-                o.speed = self.speed[e, i]
-                col = int(self.lane[e, i])
-                o.lane_index = indexes[col]
-                o.lane = network.get_lane(o.lane_index)
-                o.target_lane_index = self.targets[e][i]
-                o.crashed = bool(self.crashed[e, i])
-                o.impact = self.impact[e, i].copy() if self.has_impact[e, i] else None
-                o.action = {
-                    "steering": float(self.steer[e, i]),
-                    "acceleration": float(self.acc[e, i]),
-                }
-                if self.idm[e, i]:
-                    o.timer = float(self.timer[e, i])
+        objs = self.objects[e]
+        network = self.roads[e].network
+        for i in range(self.nveh[e]):
+            o = objs[i]
+            o.position[:] = self.pos[e, i]
+            o.heading = self.heading[e, i]
+            o.speed = self.speed[e, i]
+            col = int(self.lane[e, i])
+            o.lane_index = indexes[col]
+            o.lane = network.get_lane(o.lane_index)
+            o.target_lane_index = self.targets[e][i]
+            o.crashed = bool(self.crashed[e, i])
+            o.impact = self.impact[e, i].copy() if self.has_impact[e, i] else None
+            o.action = {
+                "steering": float(self.steer[e, i]),
+                "acceleration": float(self.acc[e, i]),
+            }
+            if self.idm[e, i]:
+                o.timer = float(self.timer[e, i])
 
 
 def simulate(envs: Sequence[Any], actions: Sequence[Any]) -> None:

@@ -70,7 +70,7 @@ def _resolve_lanes(route: list[Any], network: Any) -> list[tuple[str, str, int]]
     current = int(route[0][2] or 0)
     for _from, _to, _id in route:
         n = len(network.graph[_from][_to])
-        lane_id = int(np.clip(current if _id is None else _id, 0, n - 1))
+        lane_id = int(_clip(current if _id is None else _id, 0, n - 1))
         out.append((_from, _to, lane_id))
         current = lane_id
     return out
@@ -81,7 +81,7 @@ def sample_path(vehicle: Any, network: Any) -> tuple[np.ndarray, np.ndarray]:
     route = _resolve_lanes(_route_from_here(vehicle), network)
     lane = network.get_lane(route[0])
     s0 = float(lane.local_coordinates(vehicle.position)[0])
-    length = float(np.clip(vehicle.speed * PATH_HORIZON_S, MIN_PATH, MAX_PATH))
+    length = float(_clip(vehicle.speed * PATH_HORIZON_S, MIN_PATH, MAX_PATH))
     arcs = np.arange(0.0, length + 1e-9, PATH_STEP)
     # network.position_heading_along_route at every s0 + arc, vectorized (same values)
     points = geometry.positions_along_route(network, route, s0 + arcs)
@@ -92,7 +92,7 @@ def sample_path(vehicle: Any, network: Any) -> tuple[np.ndarray, np.ndarray]:
 
 def _accel(vehicle: Any) -> float:
     a = float(getattr(vehicle, "action", {}).get("acceleration", 0.0))
-    return float(np.clip(a, -3.0, 3.0))
+    return float(_clip(a, -3.0, 3.0))
 
 
 def _v_max(vehicle: Any) -> float:
@@ -100,6 +100,21 @@ def _v_max(vehicle: Any) -> float:
     target = getattr(vehicle, "target_speed", None)
     cands = [x for x in (limit, target) if x is not None]
     return float(max(cands)) if cands else risk.INF
+
+
+def _clip(x: Any, low: Any, high: Any) -> Any:
+    """``np.clip`` of a scalar (the same value), without the ufunc machinery."""
+    return low if x < low else high if x > high else x
+
+
+def _apart(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether every point of a is at least CONFLICT_WIDTH from every point of b, judged from
+    their bounding boxes with a margin (then no pair is close and ``find_conflict`` finds
+    nothing; the distances need not be computed)."""
+    lo_a, hi_a = a.min(axis=0), a.max(axis=0)
+    lo_b, hi_b = b.min(axis=0), b.max(axis=0)
+    gap = np.maximum(lo_b - hi_a, lo_a - hi_b)
+    return bool((gap > CONFLICT_WIDTH + 1e-6).any())
 
 
 def find_conflict(
@@ -110,7 +125,12 @@ def find_conflict(
 ) -> Conflict | None:
     e_pts, e_s = ego_path
     o_pts, o_s = other_path
-    d = np.linalg.norm(e_pts[:, None, :] - o_pts[None, :, :], axis=-1)
+    if _apart(e_pts, o_pts):
+        return None
+    # np.linalg.norm(e_pts[:, None] - o_pts[None], axis=-1), the same operations
+    dx = e_pts[:, 0][:, None] - o_pts[:, 0][None, :]
+    dy = e_pts[:, 1][:, None] - o_pts[:, 1][None, :]
+    d = np.sqrt(dx * dx + dy * dy)
     close = d < CONFLICT_WIDTH
     if not close.any():
         return None
@@ -296,11 +316,10 @@ def build_scene(env: Any) -> Scene:
     net = road.network
     ego_path = sample_path(ego, net)
     c, s = math.cos(ego.heading), math.sin(ego.heading)
-    others = [
-        v
-        for v in road.vehicles
-        if v is not ego and np.linalg.norm(v.position - ego.position) < SCENE_RADIUS
-    ]
+    # np.linalg.norm(v.position - ego.position) of every vehicle at once (the same dot kernel)
+    delta = np.array([v.position for v in road.vehicles]).reshape(-1, 2) - ego.position
+    near = (np.sqrt(np.vecdot(delta, delta)) < SCENE_RADIUS).tolist()
+    others = [v for v, close in zip(road.vehicles, near, strict=True) if close and v is not ego]
     vehicles: list[VehicleState] = []
     zones: list[ConflictZone] = []
     for v in others:

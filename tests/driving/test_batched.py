@@ -18,7 +18,7 @@ from telldrive.driving.batched import BatchedUnsupported
 from telldrive.driving.vector import BatchedVectorEnv
 from telldrive.rl.vecenv import VectorEnv
 
-SUPPORTED = ("merge", "highway")
+SUPPORTED = ("intersection", "merge", "highway")
 
 
 def _states(envs: list[Any]) -> list[np.ndarray]:
@@ -58,10 +58,9 @@ def test_env_i_of_a_batch_is_env_i_alone(scenario: str) -> None:
     stepped one by one on the fast path: every observation, reward, flag, final observation and
     vehicle state is equal."""
     n, steps = 3, 40
-    batch = BatchedVectorEnv(
-        [lambda: make_env(scenario, {"simulation": "batched", "duration": 8})] * n
-    )
-    alone = VectorEnv([lambda: make_env(scenario, {"duration": 8})] * n, local=n)
+    short = {"duration": 8}
+    batch = BatchedVectorEnv([lambda: make_env(scenario, {"simulation": "batched", **short})] * n)
+    alone = VectorEnv([lambda: make_env(scenario, short)] * n, local=n)
     try:
         got = _run(batch, batch.envs, steps, seed=7)
         want = _run(alone, alone._envs, steps, seed=7)
@@ -103,11 +102,6 @@ def test_a_batch_below_one_env_is_refused() -> None:
 def test_a_batch_needs_the_batched_simulation() -> None:
     with pytest.raises(BatchedUnsupported, match="simulation 'batched'"):
         BatchedVectorEnv([lambda: make_env("merge")])
-
-
-def test_intersection_is_refused_naming_the_key() -> None:
-    with pytest.raises(BatchedUnsupported, match=r"simulation .batched..*intersection"):
-        make_env("intersection", {"simulation": "batched"})
 
 
 def test_unsupported_drivers_are_refused_naming_the_key() -> None:

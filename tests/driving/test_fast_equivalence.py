@@ -5,7 +5,7 @@ code) and the default fast classes, with the same seeds (0..19) and the same ran
 for 50 steps each; every vehicle's position, speed, heading, lane and crash flag, the
 observation, reward, termination flags and info must agree at every step to 1e-6 (in practice
 they are bit-identical, which is asserted too). The batched simulator (``"simulation":
-"batched"``, merge and highway) is compared with the same stock runs. The runs go to two worker
+"batched"``) is compared with the same stock runs. The runs go to two worker
 processes.
 """
 
@@ -25,7 +25,7 @@ from telldrive.driving.fast import FastKinematicObservation, FastRoad, FastRoadN
 from telldrive.driving.fast.check import compare, record
 
 SCENARIOS = ("intersection", "merge", "highway")
-BATCHED = ("merge", "highway")  # telldrive.driving.batched.supported_scenarios()
+BATCHED = ("intersection", "merge", "highway")  # batched.supported_scenarios()
 SEEDS = 20
 STEPS_PER_SEED = 50
 TOL = 1e-6

@@ -239,3 +239,55 @@ def positions_along_route(
         if m.any():
             out[m] = positions(lane, s[m], lateral)
     return out
+
+
+def headings(lane: AbstractLane, longitudinal: np.ndarray) -> np.ndarray:
+    """``lane.heading_at(s)`` of every s, evaluated as upstream does per point."""
+    kind = type(lane)
+    if kind is StraightLane:
+        return np.full(longitudinal.shape, lane.heading)
+    if kind is SineLane:
+        sl: Any = lane
+        return sl.heading + np.arctan(
+            sl.amplitude * sl.pulsation * np.cos(sl.pulsation * longitudinal + sl.phase)
+        )
+    if kind is CircularLane:
+        c: Any = lane
+        phi = c.direction * longitudinal / c.radius + c.start_phase
+        return phi + PI / 2 * c.direction
+    raise TypeError(f"no vectorized geometry for {kind.__name__}")
+
+
+def along_route(
+    network: Any, route: list[Any], longitudinal: np.ndarray, current_lane_index: Any
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``network.position_heading_along_route(route, s, 0, current_lane_index)`` of every s:
+    positions (n, 2) and headings (n,), the same values; None where a lane is of another kind
+    (then use upstream's)."""
+
+    def head(index: Any) -> Any:
+        if index[2] is None:  # upstream's hypothesis: the current lane id, if that road has it
+            _from, _to, _id = current_lane_index
+            id_ = _id if _id < len(network.graph[_from][_to]) else 0
+            return (index[0], index[1], id_)
+        return index
+
+    lanes = [network.get_lane(head(index)) for index in route]
+    if not all(supported(lane) for lane in lanes):
+        return None
+    s = np.array(longitudinal, dtype=np.float64)
+    k = np.zeros(s.shape, dtype=np.intp)
+    for step, lane in enumerate(lanes[:-1]):
+        move = (k == step) & (s > lane.length)
+        if not move.any():
+            break
+        s = np.where(move, s - lane.length, s)
+        k = np.where(move, step + 1, k)
+    pos = np.empty((s.size, 2))
+    hdg = np.empty(s.size)
+    for step, lane in enumerate(lanes):
+        m = k == step
+        if m.any():
+            pos[m] = positions(lane, s[m], 0)
+            hdg[m] = headings(lane, s[m])
+    return pos, hdg
