@@ -39,7 +39,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from telldrive.driving import batched, make_env  # noqa: E402
+from telldrive.driving import batched, make_env
 
 SCENARIOS = ("intersection", "merge", "highway")
 MODES = ("stock", "fast", "batched")
@@ -256,7 +256,6 @@ def report(args: argparse.Namespace, res: dict[str, Any], profiles: dict[str, An
     for scenario in args.scenarios:
         modes = _modes(scenario)
         base_s = float(np.median(res["single"][scenario, "stock"]))
-        base_b = float(np.median(res["batch"][scenario, "stock"]))
         base_p = res["procs"].get((scenario, "stock"))
         for mode in modes:
             s = float(np.median(res["single"][scenario, mode]))

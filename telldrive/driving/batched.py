@@ -46,8 +46,12 @@ from highway_env.vehicle.objects import Landmark, RoadObject
 
 from telldrive.driving.fast import geometry
 from telldrive.driving.fast import vehicles as fast_vehicles
-from telldrive.driving.fast.road import FastRegulatedRoad, FastRoad, FastRoadNetwork
-from telldrive.driving.fast.road import _ROUTE_PREDICTION
+from telldrive.driving.fast.road import (
+    _ROUTE_PREDICTION,
+    FastRegulatedRoad,
+    FastRoad,
+    FastRoadNetwork,
+)
 
 __all__ = ["BatchedUnsupported", "simulate", "supported_scenarios"]
 
@@ -379,7 +383,7 @@ def _static(o: Any, vehicle: bool) -> tuple[float, ...]:
     the object."""
     cached = o.__dict__.get("_batched_static")
     if cached is not None and cached[0] == vehicle:
-        return cached[1]  # type: ignore[no-any-return]
+        return cached[1]
     kind = vehicle_kind(type(o)) if vehicle else None
     if vehicle and kind is None:
         raise BatchedUnsupported(_unsupported_vehicle(o))
@@ -449,7 +453,7 @@ class Batch:
                     cached = (ids, block, nv, objs)  # objs: keeps the ids' objects alive
                     self.roads[e].__dict__["_batched_static"] = cached
                 static[e, : len(objs)] = cached[1]
-                rows = []
+                rows: list[tuple[Any, ...]] = []
                 for i, o in enumerate(objs):
                     x, y = o.position
                     if i < nv:
@@ -822,7 +826,9 @@ class Batch:
         upstream's own code, in upstream's order. False (nothing done) where a vehicle predicts
         otherwise or a lane is of another kind."""
         vehicles = road.vehicles
-        if any(type(v).predict_trajectory_constant_speed is not _ROUTE_PREDICTION for v in vehicles):
+        if any(
+            type(v).predict_trajectory_constant_speed is not _ROUTE_PREDICTION for v in vehicles
+        ):
             return False
         pred = self._predictions(e, road)
         if pred is None:
@@ -846,7 +852,9 @@ class Batch:
         ii, jj, tt = np.nonzero(close)
         if len(ii):
             keep = self._rectangles_may_meet(positions, headings, ii, jj, tt, length, e)
-            for i, j, t in zip(ii[keep].tolist(), jj[keep].tolist(), tt[keep].tolist(), strict=True):
+            for i, j, t in zip(
+                ii[keep].tolist(), jj[keep].tolist(), tt[keep].tolist(), strict=True
+            ):
                 pairs.setdefault((i, j), []).append(t)
         for (i, j), steps in sorted(pairs.items()):
             v1, v2 = vehicles[i], vehicles[j]

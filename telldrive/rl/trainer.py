@@ -86,10 +86,18 @@ def _env_fn(scenario: str, env_config: dict[str, Any]) -> Callable[[], gym.Env]:
     return make
 
 
-def make_vector_env(cfg: TrainConfig, local: int = 1) -> VectorEnv:
-    """``cfg.num_envs`` envs, the first ``local`` in this process (see telldrive.rl.vecenv)."""
+def make_vector_env(cfg: TrainConfig, local: int | None = None) -> VectorEnv:
+    """``cfg.num_envs`` envs, the first ``local`` in this process (see telldrive.rl.vecenv).
+
+    One env per worker process (``local`` default 1); with ``simulation: "batched"`` the envs
+    are simulated in batches instead: by default half in this process and half in one worker
+    (two cores), each half one batch."""
     fns = [_env_fn(cfg.scenario, cfg.env_config) for _ in range(cfg.num_envs)]
-    return VectorEnv(fns, local=local, context="fork")
+    if cfg.env_config.get("simulation") == "batched":
+        here = -(-cfg.num_envs // 2) if local is None else local
+        rest = max(cfg.num_envs - here, 1)
+        return VectorEnv(fns, local=here, context="fork", group=rest, batched=True)
+    return VectorEnv(fns, local=1 if local is None else local, context="fork")
 
 
 @dataclass

@@ -13,7 +13,10 @@ It behaves like ``gym.vector.AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.SA
 What it leaves out: shared memory (observations are small and travel pickled with the rest of
 the step, one message each way per env), space checks, the async state machine, rendering.
 The first ``local`` envs live in the main process and are stepped there while the workers step
-theirs, so one env per vector env costs no process, pipe or pickling at all.
+theirs, so one env per vector env costs no process, pipe or pickling at all. Each worker holds
+``group`` envs (default 1). With ``batched=True`` (envs with ``simulation: "batched"``), the
+local envs and each worker's envs are simulated as one batch (``telldrive.driving.batched``),
+which gives each env exactly the trajectory it has alone.
 """
 
 from __future__ import annotations
@@ -50,24 +53,40 @@ def _call(env: gym.Env, name: str, args: Sequence[Any], kwargs: dict[str, Any]) 
     return attr(*args, **kwargs) if callable(attr) else attr
 
 
-def _worker(index: int, fn: Callable[[], gym.Env], conn: Connection, parent: Connection) -> None:
+def _step_group(envs: list[gym.Env], actions: Sequence[Any], batched: bool) -> list[Any]:
+    """One step of a group of envs: simulated as one batch first when ``batched``
+    (telldrive.driving.batched), then each env's own step, same-step autoreset included."""
+    if batched:
+        from telldrive.driving.batched import presimulate
+
+        presimulate(envs, actions)
+    return [_step(env, a) for env, a in zip(envs, actions, strict=True)]
+
+
+def _worker(
+    index: int,
+    fns: list[Callable[[], gym.Env]],
+    batched: bool,
+    conn: Connection,
+    parent: Connection,
+) -> None:
     # Ctrl-C and SIGTERM are the main process's to handle: it stops and then closes us. A worker
     # whose main process died reads EOF and ends.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     parent.close()
-    env = None
+    envs: list[gym.Env] = []
     try:
-        env = fn()
+        envs = [fn() for fn in fns]
         conn.send((True, None))
         while True:
             cmd, data = conn.recv()
             if cmd == "step":
-                conn.send((True, _step(env, data)))
+                conn.send((True, _step_group(envs, data, batched)))
             elif cmd == "reset":
-                conn.send((True, env.reset(**data)))
+                conn.send((True, [env.reset(**d) for env, d in zip(envs, data, strict=True)]))
             elif cmd == "call":
-                conn.send((True, _call(env, *data)))
+                conn.send((True, [_call(env, *d) for env, d in zip(envs, data, strict=True)]))
             elif cmd == "close":
                 conn.send((True, None))
                 break
@@ -77,9 +96,10 @@ def _worker(index: int, fn: Callable[[], gym.Env], conn: Connection, parent: Con
         pass  # the main process went away
     except Exception as exc:
         with contextlib.suppress(BrokenPipeError, OSError):
-            conn.send((False, f"env {index}: {exc!r}\n{traceback.format_exc()}"))
+            where = f"env {index}" if len(fns) == 1 else f"envs {index}-{index + len(fns) - 1}"
+            conn.send((False, f"{where}: {exc!r}\n{traceback.format_exc()}"))
     finally:
-        if env is not None:
+        for env in envs:
             env.close()
         conn.close()
 
@@ -92,20 +112,31 @@ class VectorEnv(gym.vector.VectorEnv):
         env_fns: Sequence[Callable[[], gym.Env]],
         local: int = 1,
         context: str = "fork",
+        group: int = 1,
+        batched: bool = False,
     ) -> None:
         if not env_fns:
             raise ValueError("VectorEnv needs at least one env")
+        if group < 1:
+            raise ValueError(f"group: envs per worker must be at least 1, got {group}")
         self.num_envs = len(env_fns)
         self.local = max(0, min(local, self.num_envs))
+        self.batched = batched
         self._envs: list[gym.Env] = []
         self._conns: list[Connection] = []
         self._procs: list[Any] = []
+        #: envs per worker, in env order after the local ones
+        self._sizes: list[int] = []
         ctx: Any = mp.get_context(context)
         try:
-            for i, fn in enumerate(env_fns[self.local :], start=self.local):
+            for i in range(self.local, self.num_envs, group):
+                fns = list(env_fns[i : i + group])
+                self._sizes.append(len(fns))
                 parent, child = ctx.Pipe()
                 proc = ctx.Process(
-                    target=_worker, args=(i, fn, child, parent), name=f"telldrive-env-{i}"
+                    target=_worker,
+                    args=(i, fns, batched, child, parent),
+                    name=f"telldrive-env-{i}",
                 )
                 proc.daemon = True
                 proc.start()
@@ -131,17 +162,19 @@ class VectorEnv(gym.vector.VectorEnv):
         self.closed = False
 
     def _remote_spaces(self) -> tuple[gym.Space, gym.Space]:
-        self._conns[0].send(("call", ("observation_space", (), {})))
-        obs_space = self._recv(0)
-        self._conns[0].send(("call", ("action_space", (), {})))
-        return obs_space, self._recv(0)
+        n = self._sizes[0]
+        self._conns[0].send(("call", [("observation_space", (), {})] * n))
+        obs_space = self._recv(0)[0]
+        self._conns[0].send(("call", [("action_space", (), {})] * n))
+        return obs_space, self._recv(0)[0]
 
     def _recv(self, k: int) -> Any:
-        """The answer of worker k (env ``local + k``); a worker's error is raised here."""
+        """The answer of worker k; a worker's error is raised here."""
         try:
             ok, payload = self._conns[k].recv()
         except EOFError:
-            raise VecEnvError(f"env {self.local + k}: the worker process died") from None
+            first = self.local + sum(self._sizes[:k])
+            raise VecEnvError(f"env {first}: the worker process died") from None
         if not ok:
             raise VecEnvError(payload)
         return payload
@@ -160,10 +193,16 @@ class VectorEnv(gym.vector.VectorEnv):
     def _broadcast(
         self, cmd: str, data: Sequence[Any], local: Callable[[gym.Env, Any], Any]
     ) -> list[Any]:
-        for conn, d in zip(self._conns, data[self.local :], strict=True):
-            conn.send((cmd, d))
-        here = [local(env, d) for env, d in zip(self._envs, data[: self.local], strict=True)]
-        return here + self._recv_all()
+        start = self.local
+        for conn, size in zip(self._conns, self._sizes, strict=True):
+            conn.send((cmd, list(data[start : start + size])))
+            start += size
+        mine = list(data[: self.local])
+        if cmd == "step":
+            here = _step_group(self._envs, mine, self.batched) if self._envs else []
+        else:
+            here = [local(env, d) for env, d in zip(self._envs, mine, strict=True)]
+        return here + [r for group in self._recv_all() for r in group]
 
     def reset(
         self,

@@ -85,3 +85,49 @@ def test_worker_error_is_raised_with_its_env_and_close_still_works() -> None:
         envs.step(np.array([1, 1]))
     envs.close()
     assert envs.closed
+
+
+def _record(venv: VectorEnv, steps: int) -> list[Any]:
+    out: list[Any] = [venv.reset(seed=3)]
+    rng = np.random.default_rng(0)
+    for _ in range(steps):
+        out.append(venv.step(rng.integers(5, size=venv.num_envs)))
+    venv.close()
+    return out
+
+
+@pytest.mark.parametrize("local", [0, 2])
+def test_batched_groups_step_like_single_envs(local: int) -> None:
+    """Envs simulated in batches (issue 17): here 2 in this process and the rest in workers of 2
+    (one batch each) give every env exactly the steps, infos and autoresets it has alone."""
+
+    def batched() -> gym.Env:
+        return SceneInfo(make_env("intersection", {**CONFIG, "simulation": "batched"}))
+
+    def fast() -> gym.Env:
+        return SceneInfo(make())
+
+    got = _record(VectorEnv([batched] * 5, local=local, group=2, batched=True), 8)
+    want = _record(VectorEnv([fast] * 5, local=5), 8)
+    assert any(np.any(step[2] | step[3]) for step in got[1:])  # episodes ended and reset
+    assert same(got, want)
+
+
+def test_a_worker_group_below_one_env_is_refused() -> None:
+    with pytest.raises(ValueError, match="group: envs per worker must be at least 1, got 0"):
+        VectorEnv([make], local=0, group=0)
+
+
+def test_the_trainer_batches_envs_with_the_batched_simulation() -> None:
+    from telldrive.rl.config import TrainConfig
+    from telldrive.rl.trainer import make_vector_env
+
+    cfg = TrainConfig(scenario="merge", num_envs=5, env_config={"simulation": "batched"})
+    venv = make_vector_env(cfg)
+    try:
+        assert (venv.local, venv._sizes, venv.batched) == (3, [2], True)
+        venv.reset(seed=0)
+        obs, *_ = venv.step(np.zeros(5, dtype=int))
+        assert obs.shape[0] == 5
+    finally:
+        venv.close()
