@@ -74,7 +74,7 @@ bench-teachers: setup
 	$(PY) bench/teachers.py --episodes 100 --seed 0
 
 bench-env: setup
-	$(PY) bench/env_throughput.py --steps 240 --rounds 4 --async-steps 120 --profile --profile-steps 40 --output bench/results/env-throughput.md
+	$(PY) bench/env_throughput.py --steps 60 --batch-steps 12 --rounds 2 --profile --profile-steps 6 --output bench/results/env-throughput.md
 
 bench-memory: setup
 	$(PY) bench/memory_search.py --sizes 1000,10000,100000

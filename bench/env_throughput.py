@@ -196,6 +196,26 @@ def profile(scenario: str, steps: int, ego_state: bool) -> tuple[dict[str, float
     return dict(areas), total, "\n".join(lines[head : head + 13])
 
 
+def scaling(scenario: str, sizes: list[int], steps: int) -> dict[int, float]:
+    """Milliseconds of simulation (``batched.simulate``: load, 15 simulation steps, store) per
+    env step, for batches of each size (no observation, reward or reset)."""
+    out: dict[int, float] = {}
+    for n in sizes:
+        envs = [make_env(scenario, _config("batched", True)) for _ in range(n)]
+        for k, env in enumerate(envs):
+            env.reset(seed=300 + k)
+        raw = [env.unwrapped for env in envs]
+        rng = np.random.default_rng(n)
+        batched.simulate(raw, rng.integers(5, size=n).tolist())  # warm-up
+        start = time.perf_counter()
+        for _ in range(steps):
+            batched.simulate(raw, rng.integers(5, size=n).tolist())
+        out[n] = 1e3 * (time.perf_counter() - start) / (steps * n)
+        for env in envs:
+            env.close()
+    return out
+
+
 def measure(args: argparse.Namespace) -> dict[str, Any]:
     res: dict[str, Any] = {"single": defaultdict(list), "batch": defaultdict(list), "procs": {}}
     ego = not args.no_ego_state
@@ -271,6 +291,34 @@ def report(args: argparse.Namespace, res: dict[str, Any], profiles: dict[str, An
         "16 in one process at 100x a stock env); the 2-process column's ratio is to stock on 2 "
         "processes.",
     ]
+    if res.get("scaling"):
+        sizes = sorted(next(iter(res["scaling"].values())))
+        lines += [
+            "",
+            "## The floor: fixed cost per batch step vs work per env",
+            "",
+            "Simulation only (`batched.simulate`: load the objects, 15 simulation steps, write "
+            f"back; no observation, reward or reset), ms per env step, {args.scaling_steps} "
+            "policy steps per size. With t(N) = fixed / N + per_env (least squares over the "
+            "sizes): *fixed* is what a batch step costs whatever its size (numpy's per-call "
+            "cost and the Python around it), *per_env* the work that grows with the envs "
+            "(array arithmetic, the per-vehicle Python of loading, writing back and the "
+            "decisions at their times).",
+            "",
+            "| scenario | " + " | ".join(f"N={n}" for n in sizes) + " | fixed (ms) "
+            "| per env (ms) | fixed share at N=16 |",
+            "|---|" + "---:|" * (len(sizes) + 3),
+        ]
+        for scenario, times in res["scaling"].items():
+            x = np.array([1.0 / n for n in sizes])
+            y = np.array([times[n] for n in sizes])
+            fixed, per_env = np.polyfit(x, y, 1)
+            share = (fixed / 16) / (fixed / 16 + per_env)
+            lines.append(
+                f"| {scenario} | "
+                + " | ".join(f"{times[n]:.2f}" for n in sizes)
+                + f" | {fixed:.1f} | {per_env:.2f} | {100 * share:.0f}% |"
+            )
     if profiles:
         lines += [
             "",
@@ -299,6 +347,10 @@ def main() -> None:
     parser.add_argument("--no-ego-state", action="store_true", help="Kinematics rows only")
     parser.add_argument("--profile", action="store_true", help="profile the batched step")
     parser.add_argument("--profile-steps", type=int, default=10)
+    parser.add_argument(
+        "--scaling", default="1,4,16,64", help="batch sizes of the simulation-only timing"
+    )
+    parser.add_argument("--scaling-steps", type=int, default=4)
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS), choices=SCENARIOS)
     parser.add_argument("--output", type=Path, default=None, help="write the markdown report")
     args = parser.parse_args()
@@ -308,6 +360,13 @@ def main() -> None:
         for scenario in args.scenarios:
             if scenario in batched.supported_scenarios():
                 profiles[scenario] = profile(scenario, args.profile_steps, not args.no_ego_state)
+    res["scaling"] = {}
+    if args.scaling:
+        sizes = [int(x) for x in args.scaling.split(",")]
+        for scenario in args.scenarios:
+            if scenario in batched.supported_scenarios():
+                res["scaling"][scenario] = scaling(scenario, sizes, args.scaling_steps)
+                print(scenario, res["scaling"][scenario], flush=True)
     text = report(args, res, profiles)
     if args.output:
         args.output.parent.mkdir(parents=True, exist_ok=True)

@@ -19,9 +19,10 @@ from telldrive.driving.actions import available_action_names
 from telldrive.schemas import ACTIONS, SCENARIOS
 
 
+@pytest.mark.parametrize("simulation", ["fast", "batched"])
 @pytest.mark.parametrize("scenario", SCENARIOS)
-def test_check_env_passes(scenario: str) -> None:
-    check_env(make_env(scenario).unwrapped, skip_render_check=True)
+def test_check_env_passes(scenario: str, simulation: str) -> None:
+    check_env(make_env(scenario, {"simulation": simulation}).unwrapped, skip_render_check=True)
 
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
