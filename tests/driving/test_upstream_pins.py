@@ -1,6 +1,7 @@
-"""telldrive.driving.fast reproduces highway-env 1.12.1 by overriding some of its code and
-relying on the exact arithmetic of more: if any of it changes, the fast classes must be
-re-checked (tests/driving/test_fast_equivalence.py) and these hashes updated (issue 3).
+"""telldrive.driving.fast and telldrive.driving.batched reproduce highway-env 1.12.1 by
+overriding or reimplementing some of its code and relying on the exact arithmetic of more: if any
+of it changes, they must be re-checked (tests/driving/test_fast_equivalence.py) and these hashes
+updated (issues 3 and 17).
 """
 
 from __future__ import annotations
@@ -72,6 +73,25 @@ PINNED: dict[str, str] = {
     "highway_env.envs.highway_env:HighwayEnv._create_road": "0af08c25507d6dec",
     "highway_env.vehicle.controller:ControlledVehicle.follow_road": "64dcd58fe8bf5f73",
     "highway_env.road.lane:AbstractLane.after_end": "e3abae0b2fd4d84f",
+    # what telldrive.driving.batched reimplements on arrays, or calls at decision times
+    "highway_env.vehicle.behavior:IDMVehicle.desired_gap": "fe6699a416db83f2",
+    "highway_env.vehicle.behavior:IDMVehicle.change_lane_policy": "fd17bcecf4e9a6d3",
+    "highway_env.vehicle.behavior:IDMVehicle.mobil": "b5735ff10b6cde58",
+    "highway_env.vehicle.controller:ControlledVehicle.act": "0112c74c240362c5",
+    "highway_env.vehicle.controller:ControlledVehicle.speed_control": "7f396ad3b09632bd",
+    "highway_env.vehicle.controller:MDPVehicle.act": "8641588076a2069d",
+    "highway_env.vehicle.kinematics:Vehicle.clip_actions": "fe72ee0bf6986dac",
+    "highway_env.road.road:RoadNetwork.next_lane": "36662f15cd1ea4ff",
+    "highway_env.road.road:RoadNetwork.side_lanes": "aca319c3ce6dd489",
+    "highway_env.road.road:RoadNetwork.position_heading_along_route": "4e3e9c1163b5d775",
+    "highway_env.road.lane:AbstractLane.is_reachable_from": "75ae04d01e5a7427",
+    "highway_env.road.lane:StraightLane.position": "526516b42bbb4d3d",
+    "highway_env.road.lane:SineLane.position": "1097d806e7f4f40e",
+    "highway_env.road.lane:CircularLane.position": "3e644cd63eda8d18",
+    "highway_env.utils:do_every": "6bc9a36388d1e424",
+    "highway_env.utils:rotated_rectangles_intersect": "2e2b315f059725d2",
+    "highway_env.utils:are_polygons_intersecting": "4f6d96ef2346ff70",
+    "highway_env.vehicle.objects:RoadObject.polygon": "2ff76f380e68c8f9",
 }
 
 
