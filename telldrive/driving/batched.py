@@ -1,34 +1,36 @@
 """A structure-of-arrays simulator: every vehicle of N envs stepped as one set of arrays.
 
-``simulation: "batched"`` (env config). For the same seed, config and actions it reproduces
-highway-env 1.12.1 bit for bit (positions, speeds, headings, lane indices, crashes), like
-``simulation: "fast"``, but a simulation step is a fixed number of numpy calls for all vehicles
-of all envs of a batch instead of Python per vehicle:
+``simulation: "batched"`` (env config; docs/simulation.md). For the same seed, config and
+actions it reproduces highway-env 1.12.1 bit for bit (positions, speeds, headings, lane indices,
+crashes), like ``simulation: "fast"``, but a simulation step is a fixed set of numpy calls for
+all vehicles of all envs of a batch instead of Python per vehicle:
 
 - one lane-coordinate pass (every vehicle on every lane), one front-vehicle search per lane
-  query (a (E, V, V) comparison), one vectorized steering controller, one IDM, one
-  bicycle-model update and one closest-lane search;
-- MOBIL, the lane-change abort rule and road following at a lane's end run at their decision
-  times only (a vehicle whose timer fired, that is changing lanes or that reached the end of
-  its lane), in upstream's vehicle order, as scalar code on the same arrays;
-- collisions: a loose sphere pre-check over all pairs at once; the pairs it keeps go to
-  upstream's own ``handle_collisions``, in upstream's order.
+  query (every slot against every slot of its env), one vectorized steering controller, one IDM,
+  one bicycle-model update and one closest-lane search;
+- at their decision times only: MOBIL (vectorized over the vehicles whose timer fired), the
+  lane-change abort rule and road following at a lane's end (scalar code, in upstream's
+  vehicle order);
+- the regulated road's rules (intersection) every 7 simulation steps: the predictions along
+  routes and the distance test of all pairs at once, upstream's rectangle test, priorities and
+  yielding on the pairs that come close;
+- collisions: upstream's sphere pre-check over all pairs at once, a separating-axis filter with
+  a margin, and upstream's own ``handle_collisions`` on the pairs left, in upstream's order.
 
 What keeps it identical on any x86-64 CPU: every expression follows upstream's evaluation
 order; numpy's transcendental functions take the same inner loop for a 0-d and an n-d operand
 (libm for sin/cos; SVML on AVX-512 machines, libm elsewhere, for arcsin/arctan/tan/pow,
 whatever the length), and ``np.power``'s fast paths for scalar exponents (x*x for 2) are taken
 exactly where upstream's call takes them; dot products of 2-vectors go through the same BLAS
-kernel as upstream's ``np.dot`` (``np.vecdot`` row by row, see ``fast/geometry.py``).
+kernel as upstream's ``np.dot`` (``np.vecdot`` row by row, see ``fast/geometry.py``); filters
+only skip pairs whose upstream test is certain to be negative.
 
 Environments reset with the scenario's own code (the same random draws); a policy step loads
 the road's objects into arrays, runs the simulation steps on the arrays and writes the state
 back to the objects, so rewards, observations, the Scene and rendering read what they read
-with the other simulations.
-
-Supported: the ``merge`` and ``highway`` scenarios (straight and sine lanes, IDM/MOBIL drivers,
-the controlled ego vehicle, obstacles). Not yet: ``intersection`` (its regulated road's
-yielding and conflict prediction); asking for it is an error naming the key.
+with the other simulations. Supported: the three scenarios (straight, sine and circular lanes,
+IDM/MOBIL drivers, the controlled ego vehicle, obstacles); what is not is refused with
+``BatchedUnsupported``, naming the config key.
 """
 
 from __future__ import annotations
