@@ -2,7 +2,7 @@
 
 For each scenario, the same env class and config run with ``"simulation"`` set to ``"stock"``
 (upstream code), ``"fast"`` (telldrive.driving.fast, per-vehicle objects) and ``"batched"``
-(telldrive.driving.batched, structure of arrays; merge and highway), measured side by side in one
+(telldrive.driving.batched, structure of arrays), measured side by side in one
 run, interleaved in rounds so that machine noise hits all alike:
 
 - single env: policy steps per second of one env;
@@ -14,7 +14,8 @@ run, interleaved in rounds so that machine noise hits all alike:
 Random actions from a seeded generator, the project's scenario configs with the default
 observation (Kinematics rows plus the ego-state rows); ``--no-ego-state`` measures the
 Kinematics rows alone. With ``--profile``, the batched simulator's batch-of-16 step is profiled
-(cProfile own time by code area).
+(cProfile own time by code area); ``--scaling`` times the simulation alone for several batch
+sizes (fixed cost per batch step vs work per env).
 
     .venv/bin/python bench/env_throughput.py --steps 60 --batch-steps 12 --profile \\
         --output bench/results/env-throughput.md
@@ -48,10 +49,6 @@ BATCH = 16
 
 def _config(mode: str, ego_state: bool) -> dict[str, Any]:
     return {"simulation": mode, "ego_state": ego_state}
-
-
-def _modes(scenario: str) -> list[str]:
-    return [m for m in MODES if m != "batched" or scenario in batched.supported_scenarios()]
 
 
 def _vector(scenario: str, mode: str, n: int, ego_state: bool) -> Any:
@@ -220,7 +217,7 @@ def measure(args: argparse.Namespace) -> dict[str, Any]:
     res: dict[str, Any] = {"single": defaultdict(list), "batch": defaultdict(list), "procs": {}}
     ego = not args.no_ego_state
     for scenario in args.scenarios:
-        modes = _modes(scenario)
+        modes = list(MODES)
         for r in range(args.rounds):
             for mode in modes:
                 res["single"][scenario, mode].append(
@@ -274,7 +271,7 @@ def report(args: argparse.Namespace, res: dict[str, Any], profiles: dict[str, An
         "|---|---|---:|---:|---:|",
     ]
     for scenario in args.scenarios:
-        modes = _modes(scenario)
+        modes = list(MODES)
         base_s = float(np.median(res["single"][scenario, "stock"]))
         base_p = res["procs"].get((scenario, "stock"))
         for mode in modes:
@@ -358,15 +355,13 @@ def main() -> None:
     profiles: dict[str, Any] = {}
     if args.profile:
         for scenario in args.scenarios:
-            if scenario in batched.supported_scenarios():
-                profiles[scenario] = profile(scenario, args.profile_steps, not args.no_ego_state)
+            profiles[scenario] = profile(scenario, args.profile_steps, not args.no_ego_state)
     res["scaling"] = {}
     if args.scaling:
         sizes = [int(x) for x in args.scaling.split(",")]
         for scenario in args.scenarios:
-            if scenario in batched.supported_scenarios():
-                res["scaling"][scenario] = scaling(scenario, sizes, args.scaling_steps)
-                print(scenario, res["scaling"][scenario], flush=True)
+            res["scaling"][scenario] = scaling(scenario, sizes, args.scaling_steps)
+            print(scenario, res["scaling"][scenario], flush=True)
     text = report(args, res, profiles)
     if args.output:
         args.output.parent.mkdir(parents=True, exist_ok=True)

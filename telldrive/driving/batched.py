@@ -55,21 +55,15 @@ from telldrive.driving.fast.road import (
     FastRoadNetwork,
 )
 
-__all__ = ["BatchedUnsupported", "simulate", "supported_scenarios"]
+__all__ = ["BatchedUnsupported", "presimulate", "simulate"]
 
 EPS = 1e-2  # highway_env.utils.not_zero
-_PI = np.pi
 _QUARTER_PI = np.pi / 4
 # np.power(x, y) with a scalar y takes these shortcuts (x*x for 2, ...) instead of pow()
 _POWER_FAST = (-1.0, 0.0, 0.5, 1.0, 2.0)
 
-_SUPPORTED = ("intersection", "merge", "highway")
 
 KIND_NONE, KIND_IDM, KIND_CONTROLLED = 0, 1, 2
-
-
-def supported_scenarios() -> tuple[str, ...]:
-    return _SUPPORTED
 
 
 class BatchedUnsupported(ValueError):
@@ -1089,11 +1083,13 @@ def simulate(envs: Sequence[Any], actions: Sequence[Any]) -> None:
     sim_f, pol_f = freqs.pop()
     frames = int(sim_f // pol_f)
     for env, action in zip(envs, actions, strict=True):
-        if (
-            action is not None
-            and not env.config["manual_control"]
-            and env.steps % int(sim_f // pol_f) == 0
-        ):
+        if env.steps % frames:
+            # upstream would apply the action at a later simulation step of this policy step
+            raise BatchedUnsupported(
+                f"simulation 'batched' steps whole policy steps; the env is at simulation step "
+                f"{env.steps}, not a multiple of {frames} (simulation_frequency changed?)"
+            )
+        if action is not None and not env.config["manual_control"]:
             env.action_type.act(action)
     batch = Batch(envs)
     dt = 1 / sim_f

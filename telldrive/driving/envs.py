@@ -140,14 +140,6 @@ class TellDriveMixin:
     def _accelerate_road(self) -> None:
         if self._fast():
             fast.accelerate(self.road)
-        if self._batched():
-            from telldrive.driving import batched
-
-            if self.scenario not in batched.supported_scenarios():
-                raise batched.BatchedUnsupported(
-                    f"simulation 'batched' supports {', '.join(batched.supported_scenarios())}; "
-                    f"{self.scenario} needs simulation 'fast' (same trajectories)"
-                )
 
     def define_spaces(self) -> None:
         super().define_spaces()  # type: ignore[misc]

@@ -16,6 +16,7 @@ from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 from telldrive.driving import risk
 from telldrive.driving.actions import available_action_names
 from telldrive.driving.fast import geometry
+from telldrive.driving.fast.vehicles import clip as _clip
 from telldrive.schemas import (
     Conflict,
     ConflictZone,
@@ -100,11 +101,6 @@ def _v_max(vehicle: Any) -> float:
     target = getattr(vehicle, "target_speed", None)
     cands = [x for x in (limit, target) if x is not None]
     return float(max(cands)) if cands else risk.INF
-
-
-def _clip(x: Any, low: Any, high: Any) -> Any:
-    """``np.clip`` of a scalar (the same value), without the ufunc machinery."""
-    return low if x < low else high if x > high else x
 
 
 def _apart(a: np.ndarray, b: np.ndarray) -> bool:

@@ -17,7 +17,56 @@ import numpy as np
 
 from telldrive.driving import batched
 
-__all__ = ["BatchedVectorEnv"]
+__all__ = ["BatchedVectorEnv", "same_step", "seed_list", "stack_steps", "step_group"]
+
+
+def seed_list(seed: int | Sequence[int | None] | None, n: int) -> list[int | None]:
+    """Per-env reset seeds: an int seeds env i with ``seed + i``, None leaves them unseeded."""
+    if seed is None:
+        seeds: list[int | None] = [None] * n
+    elif isinstance(seed, int):
+        seeds = [seed + i for i in range(n)]
+    else:
+        seeds = list(seed)
+    if len(seeds) != n:
+        raise ValueError(f"{len(seeds)} seeds for {n} envs")
+    return seeds
+
+
+def same_step(env: gym.Env, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+    """``env.step(action)``, and a reset in the same step when the episode ended (gymnasium's
+    AutoresetMode.SAME_STEP: the reset observation, the ended one in ``info["final_obs"]``)."""
+    obs, reward, terminated, truncated, info = env.step(action)
+    if terminated or truncated:
+        final_obs, final_info = obs, info
+        obs, reset_info = env.reset()
+        info = {"final_info": final_info, "final_obs": final_obs, **reset_info}
+    return obs, reward, terminated, truncated, info
+
+
+def step_group(envs: list[gym.Env], actions: Sequence[Any], batched: bool) -> list[Any]:
+    """``same_step`` of every env of a group, simulated as one batch first when ``batched``."""
+    if batched:
+        from telldrive.driving.batched import presimulate
+
+        presimulate(envs, actions)
+    return [same_step(env, a) for env, a in zip(envs, actions, strict=True)]
+
+
+def stack_steps(
+    vec: gym.vector.VectorEnv, results: list[Any]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    """The per-env step results as a vector env returns them (infos stacked as gymnasium's)."""
+    infos: dict[str, Any] = {}
+    for i, r in enumerate(results):
+        infos = vec._add_info(infos, r[4], i)
+    return (
+        np.stack([r[0] for r in results]),
+        np.array([r[1] for r in results], dtype=np.float64),
+        np.array([r[2] for r in results], dtype=np.bool_),
+        np.array([r[3] for r in results], dtype=np.bool_),
+        infos,
+    )
 
 
 class BatchedVectorEnv(gym.vector.VectorEnv):
@@ -57,14 +106,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         seed: int | Sequence[int | None] | None = None,
         options: dict[str, Any] | None = None,
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        if seed is None:
-            seeds: list[int | None] = [None] * self.num_envs
-        elif isinstance(seed, int):
-            seeds = [seed + i for i in range(self.num_envs)]
-        else:
-            seeds = list(seed)
-        if len(seeds) != self.num_envs:
-            raise ValueError(f"{len(seeds)} seeds for {self.num_envs} envs")
+        seeds = seed_list(seed, self.num_envs)
         infos: dict[str, Any] = {}
         obs = []
         for i, (env, s) in enumerate(zip(self.envs, seeds, strict=True)):
@@ -79,27 +121,7 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         actions = list(actions)
         if len(actions) != self.num_envs:
             raise ValueError(f"{len(actions)} actions for {self.num_envs} envs")
-        batched.presimulate(self.envs, actions)
-        obs, rewards, terms, truncs = [], [], [], []
-        infos: dict[str, Any] = {}
-        for i, (env, action) in enumerate(zip(self.envs, actions, strict=True)):
-            o, r, term, trunc, info = env.step(action)
-            if term or trunc:  # same-step autoreset, as gymnasium's AutoresetMode.SAME_STEP
-                final_obs, final_info = o, info
-                o, reset_info = env.reset()
-                info = {"final_info": final_info, "final_obs": final_obs, **reset_info}
-            obs.append(o)
-            rewards.append(r)
-            terms.append(term)
-            truncs.append(trunc)
-            infos = self._add_info(infos, info, i)
-        return (
-            np.stack(obs),
-            np.array(rewards, dtype=np.float64),
-            np.array(terms, dtype=np.bool_),
-            np.array(truncs, dtype=np.bool_),
-            infos,
-        )
+        return stack_steps(self, step_group(self.envs, actions, batched=True))
 
     def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
         out = []

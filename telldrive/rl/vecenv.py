@@ -32,6 +32,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from telldrive.driving.vector import seed_list, stack_steps, step_group
+
 __all__ = ["VecEnvError", "VectorEnv"]
 
 
@@ -39,28 +41,9 @@ class VecEnvError(RuntimeError):
     """An env raised in a worker; the message carries the worker's traceback."""
 
 
-def _step(env: gym.Env, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
-    obs, reward, terminated, truncated, info = env.step(action)
-    if terminated or truncated:  # same-step autoreset, as gymnasium's AutoresetMode.SAME_STEP
-        final_obs, final_info = obs, info
-        obs, reset_info = env.reset()
-        info = {"final_info": final_info, "final_obs": final_obs, **reset_info}
-    return obs, reward, terminated, truncated, info
-
-
 def _call(env: gym.Env, name: str, args: Sequence[Any], kwargs: dict[str, Any]) -> Any:
     attr = env.get_wrapper_attr(name)
     return attr(*args, **kwargs) if callable(attr) else attr
-
-
-def _step_group(envs: list[gym.Env], actions: Sequence[Any], batched: bool) -> list[Any]:
-    """One step of a group of envs: simulated as one batch first when ``batched``
-    (telldrive.driving.batched), then each env's own step, same-step autoreset included."""
-    if batched:
-        from telldrive.driving.batched import presimulate
-
-        presimulate(envs, actions)
-    return [_step(env, a) for env, a in zip(envs, actions, strict=True)]
 
 
 def _worker(
@@ -82,7 +65,7 @@ def _worker(
         while True:
             cmd, data = conn.recv()
             if cmd == "step":
-                conn.send((True, _step_group(envs, data, batched)))
+                conn.send((True, step_group(envs, data, batched)))
             elif cmd == "reset":
                 conn.send((True, [env.reset(**d) for env, d in zip(envs, data, strict=True)]))
             elif cmd == "call":
@@ -191,16 +174,22 @@ class VectorEnv(gym.vector.VectorEnv):
         return out
 
     def _broadcast(
-        self, cmd: str, data: Sequence[Any], local: Callable[[gym.Env, Any], Any]
+        self,
+        cmd: str,
+        data: Sequence[Any],
+        local: Callable[[gym.Env, Any], Any] | None = None,
     ) -> list[Any]:
+        """``cmd`` on every env, one item of ``data`` each (here: ``local(env, item)``; a step:
+        the group's step)."""
         start = self.local
         for conn, size in zip(self._conns, self._sizes, strict=True):
             conn.send((cmd, list(data[start : start + size])))
             start += size
         mine = list(data[: self.local])
         if cmd == "step":
-            here = _step_group(self._envs, mine, self.batched) if self._envs else []
+            here = step_group(self._envs, mine, self.batched) if self._envs else []
         else:
+            assert local is not None
             here = [local(env, d) for env, d in zip(self._envs, mine, strict=True)]
         return here + [r for group in self._recv_all() for r in group]
 
@@ -210,14 +199,7 @@ class VectorEnv(gym.vector.VectorEnv):
         seed: int | Sequence[int | None] | None = None,
         options: dict[str, Any] | None = None,
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        if seed is None:
-            seeds: list[int | None] = [None] * self.num_envs
-        elif isinstance(seed, int):
-            seeds = [seed + i for i in range(self.num_envs)]
-        else:
-            seeds = list(seed)
-        if len(seeds) != self.num_envs:
-            raise ValueError(f"{len(seeds)} seeds for {self.num_envs} envs")
+        seeds = seed_list(seed, self.num_envs)
         kwargs = [{"seed": s, "options": options} for s in seeds]
         results = self._broadcast("reset", kwargs, lambda env, kw: env.reset(**kw))
         infos: dict[str, Any] = {}
@@ -228,17 +210,7 @@ class VectorEnv(gym.vector.VectorEnv):
     def step(
         self, actions: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        results = self._broadcast("step", list(actions), _step)
-        infos: dict[str, Any] = {}
-        for i, r in enumerate(results):
-            infos = self._add_info(infos, r[4], i)
-        return (
-            np.stack([r[0] for r in results]),
-            np.array([r[1] for r in results], dtype=np.float64),
-            np.array([r[2] for r in results], dtype=np.bool_),
-            np.array([r[3] for r in results], dtype=np.bool_),
-            infos,
-        )
+        return stack_steps(self, self._broadcast("step", list(actions)))
 
     def call(self, name: str, *args: Any, **kwargs: Any) -> tuple[Any, ...]:
         data = [(name, args, kwargs)] * self.num_envs

@@ -116,3 +116,11 @@ def test_unsupported_drivers_are_refused_naming_the_key() -> None:
 def test_trajectory_history_is_refused() -> None:
     with pytest.raises(BatchedUnsupported, match="show_trajectories"):
         make_env("merge", {"simulation": "batched", "show_trajectories": True}).reset(seed=0)
+
+
+def test_a_step_that_starts_mid_policy_step_is_refused() -> None:
+    env = make_env("merge", {"simulation": "batched"}, seed=0)
+    env.reset()
+    env.unwrapped.steps += 1  # as if simulation_frequency had changed mid-episode
+    with pytest.raises(BatchedUnsupported, match="not a multiple of 15"):
+        env.step(1)

@@ -25,7 +25,6 @@ from telldrive.driving.fast import FastKinematicObservation, FastRoad, FastRoadN
 from telldrive.driving.fast.check import compare, record
 
 SCENARIOS = ("intersection", "merge", "highway")
-BATCHED = ("intersection", "merge", "highway")  # batched.supported_scenarios()
 SEEDS = 20
 STEPS_PER_SEED = 50
 TOL = 1e-6
@@ -36,7 +35,7 @@ def runs() -> Any:
     # Longest first (stock highway-env is the slow side); spawn: no fork of a threaded parent.
     jobs = [(s, "stock") for s in ("highway", "intersection", "merge")]
     jobs += [(s, "fast") for s in ("highway", "intersection", "merge")]
-    jobs += [(s, "batched") for s in BATCHED]
+    jobs += [(s, "batched") for s in ("highway", "intersection", "merge")]
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=2, mp_context=ctx) as pool:
         futures: dict[tuple[str, str], Future[Any]] = {
@@ -56,19 +55,13 @@ def test_fast_simulation_matches_stock(runs: Any, scenario: str) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scenario", BATCHED)
+@pytest.mark.parametrize("scenario", SCENARIOS)
 def test_batched_simulation_matches_stock(runs: Any, scenario: str) -> None:
     """The structure-of-arrays simulator (issue 17), single env: bit-identical to stock."""
     summary = compare(runs[scenario, "stock"], runs[scenario, "batched"], tol=TOL)
     assert summary["steps"] == SEEDS * STEPS_PER_SEED
     assert summary["max_state_diff"] == 0.0
     assert summary["max_obs_diff"] == 0.0
-
-
-def test_batched_scenarios_are_listed() -> None:
-    from telldrive.driving.batched import supported_scenarios
-
-    assert supported_scenarios() == BATCHED
 
 
 def test_fast_is_the_default() -> None:

@@ -215,30 +215,16 @@ def positions(lane: AbstractLane, longitudinal: np.ndarray, lateral: float) -> n
 def positions_along_route(
     network: Any, route: list[Any], longitudinal: np.ndarray, lateral: float = 0.0
 ) -> np.ndarray:
-    """``network.position_heading_along_route(route, s, lateral, route[0])[0]`` of every s, for a
-    route whose lane ids are all given: the same lane lengths subtracted in the same order."""
-    lanes = [network.get_lane(index) for index in route]
-    if not all(supported(lane) for lane in lanes):
-        return np.array(
-            [
-                network.position_heading_along_route(route, s, lateral, route[0])[0]
-                for s in longitudinal
-            ]
-        ).reshape(-1, 2)
-    s = np.array(longitudinal, dtype=np.float64)
-    k = np.zeros(s.shape, dtype=np.intp)
-    for step, lane in enumerate(lanes[:-1]):
-        move = (k == step) & (s > lane.length)
-        if not move.any():
-            break
-        s = np.where(move, s - lane.length, s)
-        k = np.where(move, step + 1, k)
-    out = np.empty((s.size, 2))
-    for step, lane in enumerate(lanes):
-        m = k == step
-        if m.any():
-            out[m] = positions(lane, s[m], lateral)
-    return out
+    """``network.position_heading_along_route(route, s, 0, route[0])[0]`` of every s, for a
+    route whose lane ids are all given (upstream's, point by point, where a lane is of another
+    kind)."""
+    assert lateral == 0.0, "along_route computes lateral 0 only"
+    found = along_route(network, route, longitudinal, route[0])
+    if found is not None:
+        return found[0]
+    return np.array(
+        [network.position_heading_along_route(route, s, 0.0, route[0])[0] for s in longitudinal]
+    ).reshape(-1, 2)
 
 
 def headings(lane: AbstractLane, longitudinal: np.ndarray) -> np.ndarray:
