@@ -215,52 +215,16 @@ def positions(lane: AbstractLane, longitudinal: np.ndarray, lateral: float) -> n
 def positions_along_route(
     network: Any, route: list[Any], longitudinal: np.ndarray, lateral: float = 0.0
 ) -> np.ndarray:
-    """``network.position_heading_along_route(route, s, 0, route[0])[0]`` of every s, for a
-    route whose lane ids are all given (upstream's, point by point, where a lane is of another
-    kind)."""
-    assert lateral == 0.0, "along_route computes lateral 0 only"
-    found = along_route(network, route, longitudinal, route[0])
-    if found is not None:
-        return found[0]
-    return np.array(
-        [network.position_heading_along_route(route, s, 0.0, route[0])[0] for s in longitudinal]
-    ).reshape(-1, 2)
-
-
-def headings(lane: AbstractLane, longitudinal: np.ndarray) -> np.ndarray:
-    """``lane.heading_at(s)`` of every s, evaluated as upstream does per point."""
-    kind = type(lane)
-    if kind is StraightLane:
-        return np.full(longitudinal.shape, lane.heading)
-    if kind is SineLane:
-        sl: Any = lane
-        return sl.heading + np.arctan(
-            sl.amplitude * sl.pulsation * np.cos(sl.pulsation * longitudinal + sl.phase)
-        )
-    if kind is CircularLane:
-        c: Any = lane
-        phi = c.direction * longitudinal / c.radius + c.start_phase
-        return phi + PI / 2 * c.direction
-    raise TypeError(f"no vectorized geometry for {kind.__name__}")
-
-
-def along_route(
-    network: Any, route: list[Any], longitudinal: np.ndarray, current_lane_index: Any
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """``network.position_heading_along_route(route, s, 0, current_lane_index)`` of every s:
-    positions (n, 2) and headings (n,), the same values; None where a lane is of another kind
-    (then use upstream's)."""
-
-    def head(index: Any) -> Any:
-        if index[2] is None:  # upstream's hypothesis: the current lane id, if that road has it
-            _from, _to, _id = current_lane_index
-            id_ = _id if _id < len(network.graph[_from][_to]) else 0
-            return (index[0], index[1], id_)
-        return index
-
-    lanes = [network.get_lane(head(index)) for index in route]
+    """``network.position_heading_along_route(route, s, lateral, route[0])[0]`` of every s, for a
+    route whose lane ids are all given: the same lane lengths subtracted in the same order."""
+    lanes = [network.get_lane(index) for index in route]
     if not all(supported(lane) for lane in lanes):
-        return None
+        return np.array(
+            [
+                network.position_heading_along_route(route, s, lateral, route[0])[0]
+                for s in longitudinal
+            ]
+        ).reshape(-1, 2)
     s = np.array(longitudinal, dtype=np.float64)
     k = np.zeros(s.shape, dtype=np.intp)
     for step, lane in enumerate(lanes[:-1]):
@@ -269,11 +233,9 @@ def along_route(
             break
         s = np.where(move, s - lane.length, s)
         k = np.where(move, step + 1, k)
-    pos = np.empty((s.size, 2))
-    hdg = np.empty(s.size)
+    out = np.empty((s.size, 2))
     for step, lane in enumerate(lanes):
         m = k == step
         if m.any():
-            pos[m] = positions(lane, s[m], 0)
-            hdg[m] = headings(lane, s[m])
-    return pos, hdg
+            out[m] = positions(lane, s[m], lateral)
+    return out
