@@ -6,8 +6,8 @@ PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.installed
 
 .PHONY: demo test test-fast setup system-deps lint typecheck unit fuzz clean \
-	bench-teachers bench-env bench-memory bench-teacher bench-train bench-learning \
-	bench-learning-kinematics bench-distill
+	bench-teachers bench-teacher-loop bench-loop-cost bench-env bench-memory bench-teacher \
+	bench-train bench-learning bench-learning-kinematics bench-distill
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -72,6 +72,15 @@ demo: setup
 
 bench-teachers: setup
 	$(PY) bench/teachers.py --episodes 100 --seed 0
+
+# The teacher's closed loop vs the loop off, K=5 rounds: bench/results/teacher-loop.md
+bench-teacher-loop: setup
+	$(PY) bench/teacher_loop.py --configs intersection,intersection-dense,merge,highway \
+		--rounds 5 --episodes 100 --validation 100 --eval 200
+
+# What la-ppo's in-process teacher loop costs per training step: bench/results/loop-cost.md
+bench-loop-cost: setup
+	$(PY) bench/loop_cost.py --scenario intersection --iterations 7
 
 bench-env: setup
 	$(PY) bench/env_throughput.py --steps 60 --batch-steps 12 --rounds 2 --profile --profile-steps 6 --output bench/results/env-throughput.md

@@ -65,6 +65,8 @@ class EpisodeTrace:
     actions: list[ActionName] = field(default_factory=list)
     rewards: list[float] = field(default_factory=list)
     infractions: list[bool] = field(default_factory=list)
+    #: the observation o_t the policy saw at each step (for corrections into D_T)
+    observations: list[Any] = field(default_factory=list)
     crashed: bool = False
     success: bool = False
 
@@ -161,6 +163,8 @@ def _episodes(
                 d = critical_delta_ttcp(scene)
                 if d is not None and math.isfinite(d):
                     deltas.append(d)
+                if trace is not None:
+                    trace.observations.append(obs)
                 obs, reward, terminated, truncated, info = env.step(action)
                 ret += float(reward)
                 speeds.append(float(info["speed"]))

@@ -57,7 +57,13 @@ class TeacherMetrics:
         )
         self.retrieval_errors = Counter(
             "telldrive_teacher_retrieval_errors",
-            "memory service lookups that failed (the prompt went without them)",
+            "memory service lookups that failed (the prompt, or the rule teacher, went without "
+            "them)",
+            registry=r,
+        )
+        self.lessons_refused = Counter(
+            "telldrive_teacher_lessons_refused",
+            "stored constraint lessons whose rule-parameter change did not validate (skipped)",
             registry=r,
         )
         self.reflections = Counter(

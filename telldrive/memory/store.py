@@ -511,7 +511,22 @@ class MemoryStore:
             updated_at=_dt(row.updated_at),
         )
 
+    @staticmethod
+    def _check_lesson(scenario: str, kind: str, text: str) -> None:
+        """A constraint lesson that carries a rule-parameter change must name a known parameter
+        and a value within its bounds (``telldrive.teachers.params``)."""
+        if kind != "constraint":
+            return
+        from telldrive.teachers.params import InvalidLesson, parse_param_lesson
+
+        try:
+            parse_param_lesson(scenario, text)  # type: ignore[arg-type]
+        except InvalidLesson as exc:
+            log.warning("lesson refused: %s", exc)
+            raise InvalidInput(f"text: {exc}") from exc
+
     def add_lesson(self, lesson: LessonCreate) -> LessonPublic:
+        self._check_lesson(lesson.scenario, lesson.kind, lesson.text)
         now = time.time()
         with Session(self.writer) as s, s.begin():
             row = Lesson(**lesson.model_dump(), created_at=now, updated_at=now)
@@ -534,6 +549,9 @@ class MemoryStore:
             row = s.get(Lesson, lesson_id)
             if row is None:
                 raise NotFound(f"no lesson with id {lesson_id}")
+            self._check_lesson(
+                row.scenario, changes.get("kind", row.kind), changes.get("text", row.text)
+            )
             for key, value in changes.items():
                 setattr(row, key, value)
             row.updated_at = time.time()

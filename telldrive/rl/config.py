@@ -80,6 +80,35 @@ class TrainConfig(BaseModel):
         default=10.0, gt=0, description="per POST /reflect, and the wait for the last at the end"
     )
 
+    reflect_local: bool = Field(
+        default=True,
+        description="la-ppo without reflect_url: reflect on flagged evaluation episodes "
+        "in-process (memory, corrections into D_T, teacher parameters, sigma)",
+    )
+    reflect_validation_episodes: int = Field(
+        default=20, ge=1, description="seeds a teacher-parameter lesson is validated on"
+    )
+    reflect_validation_seed: int = Field(
+        default=20_000, description="validation episodes use reflect_validation_seed + k"
+    )
+    memory_capacity: int = Field(
+        default=200,
+        ge=0,
+        description="records the run's memory keeps (least used evicted first); 0: unlimited",
+    )
+    memory_writes: int = Field(
+        default=16,
+        ge=0,
+        description="new scenes of each guided rollout written to the run's memory, with the "
+        "action taken and its outcome (every episode end first)",
+    )
+    reflect_sigma_factor: float = Field(
+        default=0.8,
+        gt=0,
+        le=1,
+        description="sigma's scale per lesson that names the student (never below 0.25)",
+    )
+
     @model_validator(mode="after")
     def _check(self) -> TrainConfig:
         if self.algo == "la-ppo" and self.teacher not in TEACHERS:

@@ -16,9 +16,13 @@ slow or absent teacher never blocks or stops training: what cannot be sent is co
 from __future__ import annotations
 
 import math
+import os
 import queue
+import sqlite3
 import threading
 import time
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from telldrive.driving.risk import DEFAULT_BETA, omega
@@ -167,3 +171,96 @@ class Reflector:
         except queue.Full:
             return
         self._thread.join(max(0.0, deadline - time.monotonic()))
+
+
+@dataclass
+class LocalReflection:
+    """What one evaluation's in-process reflection produced."""
+
+    flagged: int = 0
+    memory_records: int = 0
+    #: (observation, corrected action name) pairs for D_T
+    corrections: list[tuple[Any, str]] = field(default_factory=list)
+    #: mistakes the teacher would not have made: sigma is tightened
+    student_lessons: int = 0
+    #: rule-parameter proposals (parameter, direction, why) for mistakes the teacher shares
+    proposals: list[tuple[str, int, str]] = field(default_factory=list)
+
+
+class LocalReflector:
+    """The Reflective Evaluator in the trainer's process: la-ppo's default without a
+    ``reflect_url``.
+
+    Flagged evaluation episodes (the same test, budget and de-duplication as ``Reflector``) are
+    queued by ``offer`` and reflected on by ``reflect`` after the evaluation:
+
+    - the crash's risky segment enters the run's memory (``telldrive.teachers.loop``), which the
+      in-process rule teacher reads from then on;
+    - reflection's corrected state-action pair enters the student's teacher-labelled set D_T;
+    - the lesson names the student when the teacher would have acted otherwise at the mistake
+      (the KL bound sigma is tightened), and the teacher when it would have done the same (a
+      rule-parameter proposal, which the trainer validates before keeping it).
+    """
+
+    def __init__(self, store: Any, expert: Any, per_eval: int = 2, delta: float = 1.0) -> None:
+        self.store = store
+        self.expert = expert
+        self.per_eval = per_eval
+        self.delta = delta
+        self._pending: list[EpisodeTrace] = []
+        self._seen: set[tuple[int, tuple[str, ...]]] = set()
+        self._budget = per_eval
+
+    def begin_evaluation(self) -> None:
+        self._budget = self.per_eval
+        self._pending.clear()
+
+    def offer(self, trace: EpisodeTrace) -> bool:
+        if not is_flagged(trace, self.delta):
+            return False
+        key = (trace.seed, tuple(trace.actions))
+        if key in self._seen or self._budget <= 0:
+            return False
+        self._seen.add(key)
+        self._budget -= 1
+        self._pending.append(trace)
+        return True
+
+    def reflect(self, step: int, teacher: Any) -> LocalReflection:
+        """Reflect on what ``offer`` queued; memory records carry ``episode=step``."""
+        from telldrive.teachers.loop import propose_constraint, reflect_corrections
+
+        out = LocalReflection(flagged=len(self._pending))
+        for trace in self._pending:
+            records, corrections = reflect_corrections(trace, self.expert, episode=step)
+            if records:
+                self.store.add(records)
+                out.memory_records += len(records)
+            for i, action in corrections:
+                out.corrections.append((trace.observations[i], action))
+                # Would the teacher itself have done what the student did here?
+                advice = teacher.advise_one(trace.scenes[i]) if teacher is not None else None
+                if advice is not None and advice.action != trace.actions[i]:
+                    out.student_lessons += 1
+                elif teacher is not None and hasattr(teacher, "params"):
+                    proposal = propose_constraint(trace, teacher.params)
+                    if proposal is not None:
+                        out.proposals.append(proposal)
+        self._pending.clear()
+        return out
+
+    def snapshot(self, directory: Path, name: str) -> str:
+        """A consistent copy of the memory as ``directory/name`` (SQLite's backup API, hit
+        counts flushed first); returns ``name``."""
+        directory.mkdir(parents=True, exist_ok=True)
+        self.store.flush_hits()
+        tmp = directory / (name + ".tmp")
+        src = sqlite3.connect(self.store.config.db_path)
+        dst = sqlite3.connect(tmp)
+        try:
+            src.backup(dst)
+        finally:
+            dst.close()
+            src.close()
+        os.replace(tmp, directory / name)
+        return name

@@ -88,6 +88,8 @@ class RolloutShard:
     teacher_probs: np.ndarray  # [T, E, A]
     ep_return: np.ndarray  # [T, E] return of the episode that ended at (t, e), else NaN
     ep_success: np.ndarray  # [T, E] its success (0/1), else NaN
+    #: [T, E] whether the episode that ended at (t, e) crashed (0/1), else NaN
+    ep_crashed: np.ndarray | None = None
     #: Teacher requests and misses of a remote worker's step-wise labelling (the local backend
     #: counts its own).
     teacher_requests: int = 0
@@ -131,6 +133,9 @@ def merge_shards(shards: Sequence[RolloutShard]) -> RolloutShard:
         teacher_probs=cat(lambda s: s.teacher_probs),
         ep_return=cat(lambda s: s.ep_return),
         ep_success=cat(lambda s: s.ep_success),
+        ep_crashed=None
+        if any(s.ep_crashed is None for s in shards)
+        else cat(lambda s: s.ep_crashed),  # type: ignore[arg-type,return-value]
         teacher_requests=sum(s.teacher_requests for s in shards),
         teacher_misses=sum(s.teacher_misses for s in shards),
     )
@@ -240,6 +245,7 @@ def collect_rollout(
     teacher_probs = np.zeros((T, n, n_actions), np.float32)
     ep_return = np.full((T, n), np.nan)
     ep_success = np.full((T, n), np.nan)
+    ep_crashed = np.full((T, n), np.nan)
     running = np.zeros(n)
     for t in range(T):
         if should_stop is not None and should_stop():
@@ -275,6 +281,7 @@ def collect_rollout(
         for k in np.flatnonzero(done):
             ep_return[t, k] = running[k]
             ep_success[t, k] = float(info["final_info"]["success"][k])
+            ep_crashed[t, k] = float(info["final_info"]["crashed"][k])
             running[k] = 0.0
     _, last_values = forward(policy, obs, env_ids)
     return RolloutShard(
@@ -285,6 +292,7 @@ def collect_rollout(
         teacher_probs=teacher_probs,
         ep_return=ep_return,
         ep_success=ep_success,
+        ep_crashed=ep_crashed,
     )
 
 

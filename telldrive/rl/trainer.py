@@ -12,8 +12,10 @@ truncation, not a termination.
 from __future__ import annotations
 
 import contextlib
+import copy
 import json
 import math
+import shutil
 import signal
 import time
 from collections.abc import Callable
@@ -27,12 +29,14 @@ import torch
 from torch.distributions import Categorical
 
 from telldrive.driving import action_names, make_env, scene_from_env
+from telldrive.driving.risk import DEFAULT_BETA
 from telldrive.evaluation import EpisodeTrace, run_episodes, summarize
 from telldrive.rl import losses
 from telldrive.rl.buffer import Rollout, TeacherBuffer, compute_gae, minibatches
 from telldrive.rl.checkpoint import ObservationSpec, load_checkpoint, run_dir, save_checkpoint
 from telldrive.rl.config import TrainConfig
 from telldrive.rl.networks import StudentPolicy
+from telldrive.rl.reflect import LocalReflector, Reflector
 from telldrive.rl.rollout import (
     LocalRollouts,
     RolloutTask,
@@ -45,6 +49,7 @@ from telldrive.rl.rollout import (
 from telldrive.rl.vecenv import VectorEnv
 from telldrive.schemas import ACTIONS, Advice, Scene
 from telldrive.teachers import RuleTeacher, Teacher
+from telldrive.teachers.params import RuleParams
 
 #: The info keys a training env passes on (highway-env's per-step info is much larger, and every
 #: key costs pickling and stacking in the vector env on every step).
@@ -112,9 +117,17 @@ class TrainState:
     last_success: float | None = None
     elapsed_s: float = 0.0
     learn_s: float = 0.0
+    # The in-process teacher loop (telldrive.rl.reflect.LocalReflector); its memory is the
+    # run's memory.sqlite3.
+    sigma_scale: float = 1.0
+    teacher_params: dict[str, float] = field(default_factory=dict)
+    lessons: list[dict[str, Any]] = field(default_factory=list)
+    reflect_counts: dict[str, int] = field(default_factory=dict)
+    #: the checkpoint's copy of the run's memory (a file next to meta.json)
+    memory_snapshot: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
+        return copy.deepcopy(self.__dict__)
 
 
 @dataclass
@@ -138,6 +151,7 @@ class Trainer:
     num_workers: int = 1
     ray_address: str | None = None
     _reflector: Any = field(default=None, init=False, repr=False)
+    _resumed_from: Path | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -176,6 +190,7 @@ class Trainer:
         trainer.policy.load_state_dict(policy.state_dict())
         trainer.state = TrainState(**state)
         trainer._load_optimizer(extra)
+        trainer._resumed_from = out / "checkpoints" / "last"
         if "teacher.obs" in extra:
             trainer.teacher_data.load(
                 {
@@ -206,18 +221,24 @@ class Trainer:
                 }
 
     def save(self, name: str) -> Path:
+        directory = self.out / "checkpoints" / name
+        if isinstance(self._reflector, LocalReflector):
+            # Snapshot first, under a new name; meta.json then names it: a crash in between
+            # leaves the previous pair intact.
+            self.state.memory_snapshot = self._reflector.snapshot(
+                directory, f"memory-{self.state.iteration}.sqlite3"
+            )
         tensors = self._optimizer_tensors()
         data = self.teacher_data.state()
         if len(data["actions"]):
             tensors.update({f"teacher.{k}": torch.as_tensor(v) for k, v in data.items()})
-        return save_checkpoint(
-            self.out / "checkpoints" / name,
-            self.policy,
-            self.cfg,
-            self.spec,
-            self.state.as_dict(),
-            tensors,
+        saved = save_checkpoint(
+            directory, self.policy, self.cfg, self.spec, self.state.as_dict(), tensors
         )
+        for old in directory.glob("memory-*.sqlite3"):
+            if old.name != self.state.memory_snapshot:
+                old.unlink()
+        return saved
 
     def _log(self, record: dict[str, Any]) -> None:
         with (self.out / "log.jsonl").open("a") as f:
@@ -242,7 +263,7 @@ class Trainer:
         rollouts = self._make_rollouts()
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         bar = _bar(self.cfg.steps, self.state.global_step, self.progress)
-        self._reflector = _make_reflector(self.cfg, self.reflect_token)
+        self._reflector = _make_reflector(self.cfg, self.reflect_token) or self._local_loop()
         try:
             while self.state.iteration < stop_at and not self._stop:
                 t0 = time.perf_counter()
@@ -252,7 +273,7 @@ class Trainer:
                 self.state.elapsed_s += time.perf_counter() - t0
                 record["sps"] = self.state.global_step / max(self.state.elapsed_s, 1e-9)
                 record["learn_share"] = self.state.learn_s / max(self.state.elapsed_s, 1e-9)
-                if self._reflector is not None:  # what the evaluations so far sent to /reflect
+                if isinstance(self._reflector, Reflector):  # what evaluations sent to /reflect
                     record.update(self._reflector.counts())
                 if self.backend == "ray":  # workers replaced so far; this rollout's overhead
                     record["workers_replaced"] = rollouts.replaced
@@ -287,10 +308,166 @@ class Trainer:
             raise ValueError(f"unknown backend {self.backend!r}; expected local, ray")
         return LocalRollouts(make_vector_env(self.cfg), len(self.names))
 
+    def _local_loop(self) -> LocalReflector | None:
+        """la-ppo's in-process Reflective Evaluator, on the run's own memory file."""
+        cfg = self.cfg
+        if cfg.algo != "la-ppo" or not cfg.reflect_local:
+            return None
+        from telldrive.memory import MemoryStore, StoreConfig
+
+        live = self.out / "memory.sqlite3"
+        snap = self.state.memory_snapshot
+        if self._resumed_from is not None:
+            # Resumed: the memory as it was at the checkpoint (or none yet), not as the
+            # interrupted process left it.
+            for path in (
+                live,
+                live.with_name(live.name + "-wal"),
+                live.with_name(live.name + "-shm"),
+            ):
+                path.unlink(missing_ok=True)
+            if snap is not None:
+                shutil.copyfile(self._resumed_from / snap, live)
+        store = MemoryStore(
+            StoreConfig(db_path=str(live), capacity=cfg.memory_capacity, synchronous="NORMAL")
+        ).open()
+        reflector = LocalReflector(store, RuleTeacher(), cfg.reflect_per_eval, cfg.reflect_delta)
+        if isinstance(self.teacher, RuleTeacher):
+            self.teacher = self._rule_teacher(store, RuleParams(**self.state.teacher_params))
+        return reflector
+
+    def _rule_teacher(self, store: Any, params: RuleParams) -> RuleTeacher:
+        texts = [x["text"] for x in self.state.lessons if x["status"] == "kept"]
+        return RuleTeacher(params=params, memory=store, lessons=texts)
+
+    def _remember(self, shard: Any) -> None:
+        """New scenes of a guided rollout into the run's memory, with the action taken and its
+        outcome: every step that ended an episode, and evenly spaced others, at most
+        ``memory_writes`` in all. Near-duplicates update a record; capacity evicts."""
+        from telldrive.driving.risk import omega
+        from telldrive.driving.scene import scene_features
+        from telldrive.driving.text import describe_scene
+        from telldrive.schemas import MemoryCreate
+
+        cfg, st, ro = self.cfg, self.state, shard.rollout
+        cells = [(t, e) for t, col in enumerate(shard.scenes) for e, x in enumerate(col) if x]
+        ends = [c for c in cells if ro.dones[c]]
+        rest = [c for c in cells if not ro.dones[c]]
+        room = max(cfg.memory_writes - len(ends), 0)
+        chosen = ends[: cfg.memory_writes] + rest[:: max(len(rest) // max(room, 1), 1)][:room]
+        records = []
+        for t, e in sorted(chosen):
+            scene = Scene.model_validate_json(shard.scenes[t][e])
+            crashed = bool(
+                shard.ep_crashed is not None and ro.dones[t, e] and shard.ep_crashed[t, e] == 1
+            )
+            tau = math.inf if scene.tau_min is None else scene.tau_min
+            action = self.names[int(ro.actions[t, e])]
+            records.append(
+                MemoryCreate(
+                    scenario=cfg.scenario,
+                    z=scene_features(scene).tolist(),
+                    scene_text=describe_scene(scene),
+                    action=action,
+                    reasoning=f"{action} in training" + (", then a crash" if crashed else ""),
+                    reward=float(ro.rewards[t, e]),
+                    crashed=crashed,
+                    omega=omega(tau, crashed, DEFAULT_BETA),
+                    source="episode",
+                    episode=st.global_step,
+                )
+            )
+        if records:
+            self._reflector.store.add(records)
+            st.reflect_counts["memory_scenes"] = st.reflect_counts.get("memory_scenes", 0) + len(
+                records
+            )
+
+    def _reflect_locally(self, reflector: LocalReflector) -> None:
+        cfg, st = self.cfg, self.state
+        teacher = self.teacher if isinstance(self.teacher, RuleTeacher) else None
+        out = reflector.reflect(st.global_step, teacher)
+        if out.corrections:  # Delta Policy: the corrected pairs join D_T
+            obs = np.stack([np.asarray(o, np.float32).reshape(-1) for o, _ in out.corrections])
+            idx = np.array([self.names.index(a) for _, a in out.corrections])  # type: ignore[arg-type]
+            self.teacher_data.add(obs, np.eye(len(self.names), dtype=np.float32)[idx], idx)
+        for _ in range(out.student_lessons):  # Delta Constraint on the student
+            st.sigma_scale = max(st.sigma_scale * cfg.reflect_sigma_factor, 0.25)
+        kept = None
+        # Delta Constraint on the teacher: only while it still labels, and validated first.
+        if teacher is not None and out.proposals and st.global_step < cfg.teacher_steps:
+            kept = self._try_lesson(teacher, reflector.store, out.proposals)
+        counts = st.reflect_counts
+        for key, n in (
+            ("reflect_flagged", out.flagged),
+            ("reflect_memory", out.memory_records),
+            ("reflect_corrections", len(out.corrections)),
+            ("reflect_student_lessons", out.student_lessons),
+        ):
+            counts[key] = counts.get(key, 0) + n
+        if out.flagged:
+            self._log(
+                {
+                    "type": "reflect_local",
+                    "step": st.global_step,
+                    **counts,
+                    "sigma_scale": st.sigma_scale,
+                    "teacher_lesson": kept,
+                }
+            )
+
+    def _try_lesson(
+        self, teacher: RuleTeacher, store: Any, proposals: list[tuple[str, int, str]]
+    ) -> str | None:
+        """The most voted proposal, kept when the teacher does better with it on the validation
+        seeds (paired), rolled back otherwise; returns its status."""
+        from telldrive.teachers.loop import candidate_lessons, drive, paired
+
+        cfg, st = self.cfg, self.state
+        rolled_back = [x["lesson"] for x in st.lessons if x["status"] == "rolled_back"]
+        found = candidate_lessons(
+            cfg.scenario,
+            [(*p, st.global_step) for p in proposals],
+            teacher.params,
+            rolled_back,
+            len(st.lessons),
+            len(proposals),
+        )
+        if not found:
+            return None
+        lesson = found[0]
+        seeds = range(
+            cfg.reflect_validation_seed,
+            cfg.reflect_validation_seed + cfg.reflect_validation_episodes,
+        )
+        before = drive(teacher, cfg.scenario, seeds, cfg.env_config)
+        candidate = self._rule_teacher(store, lesson.apply(teacher.params))
+        after = drive(candidate, cfg.scenario, seeds, cfg.env_config)
+        diff, ci = paired(after, before)
+        status = "kept" if diff > 0 else "rolled_back"
+        st.lessons.append(
+            {
+                "version": len(st.lessons) + 1,
+                "step": st.global_step,
+                "text": lesson.text(),
+                "lesson": lesson.model_dump(),
+                "status": status,
+                "paired_diff": diff,
+                "ci95": list(ci),
+            }
+        )
+        if status == "kept":
+            st.teacher_params = lesson.apply(teacher.params).model_dump(exclude_defaults=True)
+            self.teacher = self._rule_teacher(store, lesson.apply(teacher.params))
+        return status
+
     def _close_reflector(self) -> None:
         """Let the last reflections go out (bounded wait), then log what was sent in total."""
         reflector, self._reflector = self._reflector, None
         if reflector is None:
+            return
+        if isinstance(reflector, LocalReflector):
+            reflector.store.close()
             return
         reflector.close(self.cfg.reflect_timeout_s)
         record = {"type": "reflect", "step": self.state.global_step, **reflector.counts()}
@@ -332,6 +509,8 @@ class Trainer:
         steps = T * cfg.num_envs
         if guided and guide_p == 0:
             self._label_rollout(scenes, advice_mask, teacher_probs)
+        if isinstance(self._reflector, LocalReflector) and scenes:
+            self._remember(shard)
         if advice_mask.any():
             idx = np.flatnonzero(advice_mask.reshape(-1))
             self.teacher_data.add(
@@ -358,7 +537,7 @@ class Trainer:
             "teacher_coverage": float(advice_mask.mean()) if guided else 0.0,
             "teacher_misses": st.teacher_misses,
             "guide_prob": guide_p,
-            "sigma": cfg.sigma(st.global_step),
+            "sigma": cfg.sigma(st.global_step) * st.sigma_scale,
             "lagrange_multiplier": st.multiplier,
             "clip_range": cfg.clip(st.global_step - steps),
             **metrics,
@@ -406,7 +585,7 @@ class Trainer:
     ) -> dict[str, float]:
         cfg, st = self.cfg, self.state
         clip = cfg.clip(st.global_step)
-        sigma = cfg.sigma(st.global_step)
+        sigma = cfg.sigma(st.global_step) * st.sigma_scale
         use_teacher = cfg.algo == "la-ppo" and self.teacher_data.size > 0
         sums: dict[str, float] = {}
         n = 0
@@ -485,6 +664,8 @@ class Trainer:
         )
         st.last_success = summary["success_rate"]
         self._log({"type": "eval", "step": st.global_step, **summary})
+        if isinstance(reflector, LocalReflector):
+            self._reflect_locally(reflector)
         if summary["success_rate"] > st.best_success:
             st.best_success = summary["success_rate"]
             best = self.save("best")

@@ -31,6 +31,11 @@ class EngineConfig(BaseModel):
     memory_timeout_s: float = Field(default=2.0, gt=0.0, description="per memory request [s]")
     k_memories: int = Field(default=3, ge=0, le=20, description="few-shot examples per prompt")
     lessons_ttl_s: float = Field(default=5.0, ge=0.0, description="lesson cache lifetime [s]")
+    rule_memory: bool = Field(
+        default=True,
+        description="the rule backend learns from the memory service: similar past scenes "
+        "(crashes, reflection's corrections) and the rule-parameter changes of constraint lessons",
+    )
     retrieve_for_rule: bool = Field(
         default=False, description="build prompts (retrieval included) with the rule backend too"
     )

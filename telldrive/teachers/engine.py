@@ -17,19 +17,21 @@ import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
+from typing import Any
 
 import httpx
 
 from telldrive.driving.scene import scene_features
 from telldrive.memory_client import AsyncMemoryClient, MemoryServiceError
-from telldrive.schemas import Advice, LessonPublic, MemoryPublic, ScenarioName, Scene
+from telldrive.schemas import Advice, LessonPublic, MemoryPublic, ScenarioName, Scene, SearchHit
 from telldrive.teachers.backends import BackendError, FallbackCause, Message, OpenAIBackend
 from telldrive.teachers.cache import AdviceCache, scene_key
 from telldrive.teachers.config import EngineConfig
 from telldrive.teachers.metrics import EngineMetrics, NullMetrics
+from telldrive.teachers.params import DEFAULT_PARAMS, InvalidLesson, parse_param_lesson
 from telldrive.teachers.parse import Decision, parse_decision
 from telldrive.teachers.prompt import build_messages, load_templates, repair_message
-from telldrive.teachers.rule import RuleTeacher
+from telldrive.teachers.rule import MEMORY_K, MEMORY_SIMILARITY, RuleTeacher
 
 log = logging.getLogger("telldrive.teacher")
 
@@ -56,6 +58,7 @@ class TeacherEngine:
         self.rule = RuleTeacher()
         self.cache = AdviceCache(config.cache_size)
         self._lessons: dict[ScenarioName, _Lessons] = {}
+        self._rules: dict[ScenarioName, tuple[Any, RuleTeacher]] = {}
 
     @property
     def prompt_version(self) -> str:
@@ -116,13 +119,59 @@ class TeacherEngine:
         if self.llm is None:
             if self.config.retrieve_for_rule:
                 await self.messages(scene)
-            advice = self.rule.advise_one(scene)
+            advice = await self._advise_rule(scene)
         else:
             advice = await self._advise_llm(scene, self.llm, t0)
         advice = advice.model_copy(update={"latency_ms": (time.perf_counter() - t0) * 1000.0})
         self.metrics.advice.labels(source=advice.source).inc()
         self.metrics.advise_seconds.observe(advice.latency_ms / 1000.0)
         return advice
+
+    async def recall(self, scene: Scene) -> list[SearchHit]:
+        """Past scenes similar enough for the rule teacher to learn from (``MEMORY_SIMILARITY``)."""
+        if self.memory is None:
+            return []
+        try:
+            found = await self.memory.search(
+                scene.scenario,
+                z=scene_features(scene).tolist(),
+                k=MEMORY_K,
+                min_similarity=MEMORY_SIMILARITY,
+            )
+        except MemoryServiceError as exc:
+            self.metrics.retrieval_errors.inc()
+            log.warning("memory search failed, the rule teacher advises without memory: %s", exc)
+            return []
+        return list(found.hits)
+
+    def rule_for(self, scenario: ScenarioName, lessons: list[LessonPublic]) -> RuleTeacher:
+        """The rule teacher with the parameters that a scenario's constraint lessons set (in
+        lesson order: a later lesson of the same parameter wins)."""
+        key = (scenario, tuple((x.id, x.updated_at) for x in lessons))
+        cached = self._rules.get(scenario)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        params, texts = DEFAULT_PARAMS, []
+        for x in lessons:
+            if x.kind != "constraint":
+                continue
+            try:
+                change = parse_param_lesson(scenario, x.text)
+                if change is not None:
+                    params = change.apply(params)
+                    texts.append(f"lesson #{x.id}: {x.text}")
+            except InvalidLesson as exc:
+                self.metrics.lessons_refused.inc()
+                log.warning("lesson #%s skipped: %s", x.id, exc)
+        teacher = RuleTeacher(params=params, lessons=texts)
+        self._rules[scenario] = (key, teacher)
+        return teacher
+
+    async def _advise_rule(self, scene: Scene) -> Advice:
+        if self.memory is None or not self.config.rule_memory:
+            return self.rule.advise_one(scene)
+        hits, lessons = await asyncio.gather(self.recall(scene), self.lessons(scene.scenario))
+        return self.rule_for(scene.scenario, lessons).advise_one(scene, recalled=hits)
 
     async def _advise_llm(self, scene: Scene, llm: OpenAIBackend, t0: float) -> Advice:
         messages = await self.messages(scene)

@@ -45,6 +45,8 @@ class EngineMetrics(Protocol):
     def retrieval_errors(self) -> CounterLike: ...
     @property
     def reflections(self) -> LabelledCounter: ...  # by outcome
+    @property
+    def lessons_refused(self) -> CounterLike: ...
 
 
 class _Nothing:
@@ -71,4 +73,4 @@ class NullMetrics:
         self.advice = self.fallbacks = self.backend_errors = nothing
         self.backend_state_changes = self.parse_stage = self.reflections = nothing
         self.backend_ready = self.advise_seconds = self.prompt_seconds = nothing
-        self.retrieval_errors = nothing
+        self.retrieval_errors = self.lessons_refused = nothing

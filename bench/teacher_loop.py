@@ -1,0 +1,256 @@
+"""The teacher's closed loop over K reflection rounds, against the same teacher with the loop off.
+
+    python bench/teacher_loop.py --configs intersection,intersection-dense,merge,highway \\
+        --rounds 5 --episodes 100 --validation 100 --eval 200
+
+Per config: the rule teacher drives ``--episodes`` sessions per round on reflection seeds,
+reflects and updates (``telldrive.teachers.loop``); after each round it is evaluated on
+``--eval`` fixed evaluation seeds that are never reflected on or validated on. The ablation is
+the same teacher with the loop off (no memory writes, no lessons): it does not change between
+rounds, so its evaluation is run once and compared, paired by seed, with every round.
+
+Seeds: reflection 100000 + round * episodes + k, validation 200000 + k, evaluation 300000 + k.
+Resumable: each config's loop state and per-round evaluations live in --runs/<config>/; a
+finished round is never run again. bench/results/teacher-loop.md and teacher-loop.json are
+written from them after every round.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from telldrive.teachers.loop import LoopConfig, Outcome, TeacherLoop, drive, paired, wilson
+from telldrive.teachers.rule import RuleTeacher
+
+EVAL_SEED = 300_000
+#: The configs a run may name: scenario and env overrides.
+CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
+    "intersection": ("intersection", {}),
+    # Denser than the default (10 initial vehicles, spawn 0.6) with the default driver mix; the
+    # paper-table issue's held-out traffic adds abnormal drivers instead.
+    "intersection-dense": ("intersection", {"initial_vehicle_count": 14, "spawn_probability": 0.8}),
+    "merge": ("merge", {}),
+    "highway": ("highway", {}),
+}
+
+
+def rates(outcomes: list[Outcome]) -> dict[str, Any]:
+    n = len(outcomes)
+    out: dict[str, Any] = {"episodes": n}
+    for label in ("success", "crash", "timeout"):
+        k = sum(o.label == label for o in outcomes)
+        out[label] = k / n
+        out[f"{label}_ci95"] = wilson(k, n)
+    return out
+
+
+def run_config(name: str, args: argparse.Namespace, log: Any) -> dict[str, Any]:
+    scenario, env_config = CONFIGS[name]
+    root = Path(args.runs) / name
+    root.mkdir(parents=True, exist_ok=True)
+    evals_path = root / "evals.json"
+    evals: dict[str, Any] = json.loads(evals_path.read_text()) if evals_path.exists() else {}
+    seeds = range(EVAL_SEED, EVAL_SEED + args.eval)
+
+    def save() -> None:
+        evals_path.write_text(json.dumps(evals))
+
+    if "off" not in evals:
+        t0 = time.time()
+        evals["off"] = [asdict(o) for o in drive(RuleTeacher(), scenario, seeds, env_config)]
+        evals["off_s"] = time.time() - t0
+        save()
+    off = [Outcome(**o) for o in evals["off"]]
+    config = LoopConfig(
+        scenario=scenario,  # type: ignore[arg-type]
+        env_config=env_config,
+        episodes=args.episodes,
+        validation_episodes=args.validation,
+    )
+    loop = TeacherLoop(config, root / "loop")
+    try:
+        while loop.state.rounds_done < args.rounds:
+            t0 = time.time()
+            before = loop.fingerprint()
+            summary = loop.run_round(log=lambda s: log(f"{name}: {s}"))
+            r = summary["round"]
+            previous = evals["off"] if r == 0 else evals[f"round{r}"]["outcomes"]
+            reused = loop.fingerprint() == before and loop.config.closed
+            if reused:  # nothing was kept: the same teacher drives the same seeds alike
+                outcomes = [Outcome(**o) for o in previous]
+            else:
+                outcomes = drive(loop.teacher(), scenario, seeds, env_config)
+            evals[f"round{r + 1}"] = {
+                "reused": reused,
+                "outcomes": [asdict(o) for o in outcomes],
+                "seconds": time.time() - t0,
+                "driven": dict(summary["driven"]),
+                "params": loop.state.params.model_dump(exclude_defaults=True),
+            }
+            save()
+            s = rates(outcomes)
+            log(
+                f"{name}: round {r + 1}: eval success {s['success']:.1%} ({time.time() - t0:.0f} s)"
+            )
+        lessons = [asdict(x) for x in loop.state.lessons]
+        params = loop.state.params.model_dump(exclude_defaults=True)
+        counts = loop.store.table_counts()
+    finally:
+        loop.close()
+    rounds = []
+    for r in range(args.rounds + 1):
+        outs = off if r == 0 else [Outcome(**o) for o in evals[f"round{r}"]["outcomes"]]
+        diff, ci = paired(outs, off)
+        row = {"round": r, **rates(outs), "vs_off": diff, "vs_off_ci95": ci}
+        if r:
+            row["seconds"] = evals[f"round{r}"]["seconds"]
+            row["params"] = evals[f"round{r}"]["params"]
+            row["reused"] = evals[f"round{r}"].get("reused", False)
+        rounds.append(row)
+    result = {
+        "config": name,
+        "scenario": scenario,
+        "env_config": env_config,
+        "off": rates(off),
+        "rounds": rounds,
+        "lessons": lessons,
+        "params": params,
+        "memory_records": counts,
+    }
+    (root / "result.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
+def pct(x: float) -> str:
+    return f"{100 * x:.1f}%"
+
+
+def ci(c: tuple[float, float] | list[float], signed: bool = False) -> str:
+    if signed:
+        return f"[{100 * c[0]:+.1f}, {100 * c[1]:+.1f}]"
+    return f"[{100 * c[0]:.1f}, {100 * c[1]:.1f}]"
+
+
+def report(results: list[dict[str, Any]], args: argparse.Namespace, wall: float) -> str:
+    lines = [
+        "# The teacher's closed loop: memory, reflection and lessons over rounds",
+        "",
+        f"Command: `python {' '.join(sys.argv)}`",
+        f"Date: {dt.datetime.now(dt.UTC).strftime('%Y-%m-%d %H:%M UTC')}",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python "
+        f"{platform.python_version()}; simulation: fast",
+        f"Wall time of this invocation: {wall:.0f} s (finished rounds are reused)",
+        "",
+        f"Per round: {args.episodes} reflection sessions (new seeds each round), updates tried "
+        f"on {args.validation} validation seeds, then {args.eval} evaluation seeds that are "
+        "never reflected or validated on. Round 0 is the teacher before any reflection, which "
+        "is also the loop-off ablation at every round (the rule teacher is deterministic and "
+        "the ablation never updates). 'vs off': paired success difference with the ablation on "
+        "the same evaluation seeds, 95% interval. Rates with 95% Wilson intervals. 'eval "
+        "reused': the round kept no update (the teacher's parameters and memory records are "
+        "unchanged), so the previous round's evaluation stands: the same deterministic teacher "
+        "on the same seeds. Round time: reflection sessions, validations and evaluation, on a "
+        "machine shared by up to four such runs.",
+        "",
+    ]
+    lines += ["## Targets", ""]
+    for res in results:
+        last = res["rounds"][-1]
+        lo, hi = last["vs_off_ci95"]
+        significant = lo > 0
+        if res["config"] == "intersection":
+            ok = last["success"] >= 0.88 and significant
+            lines.append(
+                f"- intersection: closed loop {pct(last['success'])} after round "
+                f"{last['round']} (target >= 88%, significantly above the loop off at "
+                f"{pct(res['off']['success'])}: paired {100 * last['vs_off']:+.1f} "
+                f"{ci(last['vs_off_ci95'], True)}): {'met' if ok else 'NOT met'}"
+            )
+        else:
+            ok = hi >= 0
+            lines.append(
+                f"- {res['config']}: closed loop {pct(last['success'])} vs off "
+                f"{pct(res['off']['success'])}, paired {100 * last['vs_off']:+.1f} "
+                f"{ci(last['vs_off_ci95'], True)}: "
+                f"{'no significant regression' if ok else 'significant REGRESSION'}"
+            )
+    lines.append("")
+    for res in results:
+        lines += [
+            f"## {res['config']}",
+            "",
+            f"Scenario `{res['scenario']}`, env overrides `{json.dumps(res['env_config'])}`.",
+            "",
+            "| round | success | crash | timeout | vs off | parameters changed | round time |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for row in res["rounds"]:
+            params = row.get("params", {})
+            lines.append(
+                f"| {row['round']} | {pct(row['success'])} {ci(row['success_ci95'])} | "
+                f"{pct(row['crash'])} | {pct(row['timeout'])} | "
+                f"{100 * row['vs_off']:+.1f} {ci(row['vs_off_ci95'], True)} | "
+                f"{', '.join(f'{k}={v:g}' for k, v in params.items()) or '-'} | "
+                + (
+                    "-"
+                    if not row["round"]
+                    else f"{row['seconds']:.0f} s" + (" (eval reused)" if row["reused"] else "")
+                )
+                + " |"
+            )
+        lines += ["", "Updates (versioned; kept or rolled back on the validation seeds):", ""]
+        for x in res["lessons"]:
+            lines.append(
+                f"- v{x['version']} (round {x['round']}, {x['kind']}) **{x['status']}**, paired "
+                f"{100 * x['paired_diff']:+.1f} {ci(x['ci95'], True)}: {x['text']}"
+            )
+        lines += ["", f"Memory records at the end: {res['memory_records']}", ""]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--configs", default="intersection,intersection-dense,merge,highway")
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--validation", type=int, default=100)
+    ap.add_argument("--eval", type=int, default=200)
+    ap.add_argument("--runs", default="runs/teacher-loop")
+    ap.add_argument("--out", default="bench/results/teacher-loop.md")
+    args = ap.parse_args()
+    for name in args.configs.split(","):
+        if name not in CONFIGS:
+            ap.error(f"--configs: unknown config {name!r}; expected {', '.join(CONFIGS)}")
+    for flag in ("rounds", "episodes", "validation", "eval"):
+        if getattr(args, flag) < 1:
+            ap.error(f"--{flag} must be at least 1")
+
+    def log(s: str) -> None:
+        print(s, flush=True)
+
+    t0 = time.time()
+    for name in args.configs.split(","):
+        run_config(name, args, log)
+    # Every finished config under --runs, so that parallel invocations write one report.
+    results = [
+        json.loads(p.read_text())
+        for name in CONFIGS
+        if (p := Path(args.runs) / name / "result.json").exists()
+    ]
+    out = Path(args.out)
+    out.write_text(report(results, args, time.time() - t0))
+    out.with_suffix(".json").write_text(json.dumps(results, indent=1))
+    print(out.read_text())
+
+
+if __name__ == "__main__":
+    main()

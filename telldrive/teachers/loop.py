@@ -1,0 +1,570 @@
+"""The teacher's closed loop (Algorithm 1 with the Reflective Evaluator): drive, reflect, update.
+
+One round:
+
+1. the teacher drives ``episodes`` sessions on fresh reflection seeds;
+2. each failed or risky session is reflected on (``reflect_episode``): Omega flags its risky
+   segment, the memory receives the segment's scenes with the actions taken and their outcome,
+   and reflection's corrected actions; a failure (a crash, or a timeout: the task not done) also
+   yields a Delta Constraint proposal, a ``ParamLesson`` for the parameter that limited the
+   decision (``propose_constraint``);
+3. the round's updates are tried one at a time on a fixed validation set of seeds, paired with
+   the teacher as it stands: the memory batch first, then the proposals, most frequent first,
+   until one is kept (at most ``MAX_TRIALS``). An update
+   is kept when it helps (mean paired success difference > 0; >= 0 for the memory batch, which
+   touches only the scenes it resembles), and rolled back otherwise, its paired difference and
+   95% interval recorded.
+
+The loop's state (parameters, the versioned lessons, the memory file) is a ``LoopState`` that
+``save``/``load`` as JSON next to the SQLite memory, so a run resumes at the round it stopped.
+Everything is seeded: the same config gives the same rounds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from telldrive.driving import action_index
+from telldrive.driving.risk import omega
+from telldrive.driving.scene import scene_features
+from telldrive.driving.text import describe_scene
+from telldrive.evaluation import EpisodeResult, EpisodeTrace, run_episodes
+from telldrive.memory import MemoryStore, StoreConfig
+from telldrive.schemas import ActionName, MemoryCreate, ScenarioName, Scene
+from telldrive.teachers.params import DEFAULT_PARAMS, ParamLesson, RuleParams
+from telldrive.teachers.reflection import CAUTIOUS
+from telldrive.teachers.rule import YIELD_REACH, RuleTeacher, assess
+
+#: How far one lesson moves a parameter, and in which direction a failure moves it.
+STEPS: dict[str, float] = {
+    "buffer_s": 0.1,
+    "zone_m": 0.5,
+    "yield_speed": 0.5,
+    "min_enter_ttcp_s": 0.5,
+    "commit_margin_m": 0.5,
+    "min_gap_m": 0.5,
+    "headway_s": 0.25,
+    "gap_accept": 0.1,
+}
+#: Omega's defaults (the Reflective Evaluator's beta and delta, ``EngineConfig``).
+BETA, DELTA = 10.0, 1.0
+#: Constraint proposals tried per round, most voted first, until one is kept.
+MAX_TRIALS = 3
+#: Steps up to the riskiest one that reflection reviews.
+WINDOW = 5
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One episode's result, by seed."""
+
+    seed: int
+    success: bool
+    crashed: bool
+    steps: int
+
+    @property
+    def label(self) -> str:
+        return "success" if self.success else "crash" if self.crashed else "timeout"
+
+
+@dataclass
+class LessonRecord:
+    """A versioned update: kept or rolled back on the validation seeds."""
+
+    version: int
+    round: int
+    kind: str  # "constraint" | "memory"
+    text: str
+    status: str  # "kept" | "rolled_back"
+    paired_diff: float
+    ci95: tuple[float, float]
+    lesson: dict[str, Any] | None = None  # the ParamLesson
+    memory_ids: list[int] = field(default_factory=list)
+
+
+@dataclass
+class LoopState:
+    params: RuleParams = DEFAULT_PARAMS
+    lessons: list[LessonRecord] = field(default_factory=list)
+    rounds_done: int = 0
+    #: validation outcomes of the teacher as it stands (None: not measured yet)
+    validation: list[Outcome] | None = None
+
+    def save(self, path: Path) -> None:
+        data = {
+            "params": self.params.model_dump(),
+            "lessons": [asdict(x) for x in self.lessons],
+            "rounds_done": self.rounds_done,
+            "validation": None if self.validation is None else [asdict(o) for o in self.validation],
+        }
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(data, indent=1))
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> LoopState:
+        data = json.loads(path.read_text())
+        lessons = [LessonRecord(**{**x, "ci95": tuple(x["ci95"])}) for x in data["lessons"]]
+        val = data["validation"]
+        return cls(
+            params=RuleParams.model_validate(data["params"]),
+            lessons=lessons,
+            rounds_done=int(data["rounds_done"]),
+            validation=None if val is None else [Outcome(**o) for o in val],
+        )
+
+    def kept_texts(self) -> list[str]:
+        return [x.text for x in self.lessons if x.status == "kept" and x.kind == "constraint"]
+
+
+def paired(new: list[Outcome], old: list[Outcome]) -> tuple[float, tuple[float, float]]:
+    """Mean paired success difference (new - old) over the same seeds, with its 95% interval."""
+    assert [o.seed for o in new] == [o.seed for o in old], "paired on the same seeds"
+    d = [float(a.success) - float(b.success) for a, b in zip(new, old, strict=True)]
+    n = len(d)
+    mean = sum(d) / n
+    var = sum((x - mean) ** 2 for x in d) / (n - 1) if n > 1 else 0.0
+    half = 1.96 * math.sqrt(var / n)
+    return mean, (mean - half, mean + half)
+
+
+def wilson(k: int, n: int) -> tuple[float, float]:
+    """95% Wilson interval of a rate k/n."""
+    if n == 0:
+        return (0.0, 1.0)
+    z, p = 1.96, k / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, mid - half), min(1.0, mid + half))
+
+
+# -- driving ----------------------------------------------------------------------------------
+
+
+def drive(
+    teacher: RuleTeacher,
+    scenario: ScenarioName,
+    seeds: Iterable[int],
+    env_config: dict[str, Any] | None = None,
+    traces: list[EpisodeTrace] | None = None,
+) -> list[Outcome]:
+    """The teacher drives one episode per seed; ``traces`` receives them when given."""
+
+    def chooser(env: Any, scene: Scene, obs: Any) -> int:
+        return action_index(env, teacher.advise_one(scene).action)
+
+    out = []
+    config = {"simulation": "fast", **(env_config or {})}
+    for seed in seeds:
+        got: list[EpisodeTrace] = []
+        sink: Callable[[EpisodeTrace], None] | None = got.append if traces is not None else None
+        (r,) = list(run_episodes(scenario, chooser, 1, seed, config, on_episode=sink))
+        out.append(_outcome(seed, r))
+        if traces is not None:
+            traces.extend(got)
+    return out
+
+
+def _outcome(seed: int, r: EpisodeResult) -> Outcome:
+    return Outcome(seed=seed, success=r.success, crashed=r.crashed, steps=r.steps)
+
+
+# -- reflection -------------------------------------------------------------------------------
+
+
+def omegas(trace: EpisodeTrace) -> list[float]:
+    return [
+        omega(math.inf if s.tau_min is None else s.tau_min, inf, BETA)
+        for s, inf in zip(trace.scenes, trace.infractions, strict=True)
+    ]
+
+
+def _corrected(expert: RuleTeacher, scene: Scene, taken: ActionName) -> ActionName:
+    a = expert.advise_one(scene).action
+    if a != taken:
+        return a
+    return next((x for x in CAUTIOUS if x in scene.available_actions and x != taken), taken)
+
+
+def reflect_episode(trace: EpisodeTrace, expert: RuleTeacher, episode: int) -> list[MemoryCreate]:
+    """``reflect_corrections`` without the corrections' steps."""
+    return reflect_corrections(trace, expert, episode)[0]
+
+
+def reflect_corrections(
+    trace: EpisodeTrace, expert: RuleTeacher, episode: int
+) -> tuple[list[MemoryCreate], list[tuple[int, ActionName]]]:
+    """Memory records of a crashed episode's risky segment: each scene with the action taken
+    and its outcome (a crash), and reflection's corrected action for the step before the crash.
+
+    Also returns the corrections as (step, action). Episodes that did not crash write nothing:
+    a near miss that ended well is no mistake, and a timeout is a matter of the teacher's
+    constraints (``propose_constraint``)."""
+    if not trace.crashed or not trace.scenes:
+        return [], []
+    values = omegas(trace)
+    peak = max(range(len(values)), key=lambda i: values[i])
+    if values[peak] < DELTA:
+        return [], []
+    first = max(0, peak - WINDOW + 1)
+    records = []
+    for i in range(first, peak + 1):
+        scene = trace.scenes[i]
+        z = scene_features(scene).tolist()
+        text = describe_scene(scene)
+        records.append(
+            MemoryCreate(
+                scenario=trace.scenario,  # type: ignore[arg-type]
+                z=z,
+                scene_text=text,
+                action=trace.actions[i],
+                reasoning=f"{trace.actions[i]} here was followed by a crash at step {peak}.",
+                reward=trace.rewards[i],
+                crashed=True,
+                omega=values[i],
+                source="episode",
+                seed=trace.seed,
+                episode=episode,
+            )
+        )
+    fix_step = max(first, peak - 1)
+    scene = trace.scenes[fix_step]
+    fix = _corrected(expert, scene, trace.actions[fix_step])
+    if fix != trace.actions[fix_step]:
+        records.append(
+            MemoryCreate(
+                scenario=trace.scenario,  # type: ignore[arg-type]
+                z=scene_features(scene).tolist(),
+                scene_text=describe_scene(scene),
+                action=fix,
+                reasoning=(
+                    f"Reflection: {trace.actions[fix_step]} at step {fix_step} led to the crash "
+                    f"at step {peak}; {fix} instead."
+                ),
+                reward=0.0,
+                crashed=False,
+                omega=values[fix_step],
+                source="reflection",
+                seed=trace.seed,
+                episode=episode,
+            )
+        )
+        return records, [(fix_step, fix)]
+    return records, []
+
+
+def propose_constraint(trace: EpisodeTrace, params: RuleParams) -> tuple[str, int, str] | None:
+    """Delta Constraint for a failed episode: (parameter, direction +1/-1, why), or None.
+
+    A crash tightens the constraint that should have stopped the action taken just before it;
+    a timeout relaxes the one that kept the ego vehicle waiting longest."""
+    if trace.success or not trace.scenes:
+        return None
+    if trace.crashed:
+        i = len(trace.scenes) - 1
+        scene, taken = trace.scenes[i], trace.actions[i]
+        if taken in ("turn_left", "turn_right"):
+            return "gap_accept", +1, f"{taken} at step {i} ended in a crash"
+        taken_for_yielding = [
+            v
+            for v in scene.vehicles
+            if v.conflict is not None
+            and v.conflict.kind == "crossing"
+            and v.speed <= params.yield_speed
+            and v.conflict.other_distance <= YIELD_REACH
+        ]
+        if taken_for_yielding:
+            v = taken_for_yielding[0]
+            return (
+                "yield_speed",
+                -1,
+                (
+                    f"{taken} at step {i} crashed while vehicle {v.id} ({v.speed:.1f} m/s) was "
+                    "taken to yield"
+                ),
+            )
+        asm = assess(scene, taken, params)
+        kind = asm.worst_kind
+        if kind is None:
+            # The rules saw no conflict: the zone is longer than assumed.
+            return "zone_m", +1, f"{taken} at step {i} crashed where no conflict was predicted"
+        if kind == "crossing":
+            return "buffer_s", +1, f"{taken} at step {i} crashed into a crossing vehicle"
+        if kind == "following":
+            return "headway_s", +1, f"{taken} at step {i} ran into the leader"
+        return "gap_accept", +1, f"{taken} at step {i} was hit from behind"
+    # Timed out: what blocked progress while the ego vehicle was slow?
+    blockers: Counter[str] = Counter()
+    for scene in trace.scenes:
+        if scene.ego.speed > 1.0 and scene.ego.on_main_road:
+            continue
+        if scene.scenario == "merge" and not scene.ego.on_main_road:
+            blockers["gap_accept"] += 1  # still on the ramp: gaps judged too small
+            continue
+        if "speed_up" not in scene.available_actions:
+            continue
+        asm = assess(scene, "speed_up", params)
+        if asm.worst_kind == "crossing":
+            slow = asm.worst_speed is not None and asm.worst_speed < params.yield_speed + 3.0
+            blockers["yield_speed" if slow else "buffer_s"] += 1
+        elif asm.worst_kind == "following":
+            blockers["min_gap_m"] += 1
+    if not blockers:
+        return None
+    param, n = blockers.most_common(1)[0]
+    return (
+        param,
+        +1 if param == "yield_speed" else -1,
+        (f"timed out; {param} held the ego vehicle back for {n} slow steps"),
+    )
+
+
+def step_value(param: str, old: float, sign: int) -> float:
+    """``old`` moved one ``STEPS`` step in direction ``sign``, within the parameter's bounds."""
+    bounds = RuleParams.model_fields[param].metadata
+    lo = next(m.ge for m in bounds if hasattr(m, "ge"))
+    hi = next(m.le for m in bounds if hasattr(m, "le"))
+    return round(min(max(old + sign * STEPS[param], lo), hi), 6)
+
+
+def candidate_lessons(
+    scenario: ScenarioName,
+    proposals: list[tuple[str, int, str, int]],
+    params: RuleParams,
+    rolled_back: Iterable[dict[str, Any]],
+    round_: int,
+    sessions: int,
+) -> list[ParamLesson]:
+    """Lessons from (parameter, direction, why, episode) proposals, most voted first.
+
+    A step already rolled back from the parameter's current value is not proposed again, nor
+    one that a bound stops."""
+    votes: Counter[tuple[str, int]] = Counter()
+    why: dict[tuple[str, int], tuple[str, int]] = {}
+    for param, sign, reason, episode in proposals:
+        votes[(param, sign)] += 1
+        why.setdefault((param, sign), (reason, episode))
+    tried = {
+        (x["param"], 1 if x["value"] > x["previous"] else -1)
+        for x in rolled_back
+        if x["previous"] == getattr(params, x["param"])
+    }
+    out = []
+    for (param, sign), n in votes.most_common():
+        if (param, sign) in tried:
+            continue  # the same step from the same value was already rolled back
+        old = getattr(params, param)
+        value = step_value(param, old, sign)
+        if value == old:
+            continue
+        reason, episode = why[(param, sign)]
+        out.append(
+            ParamLesson(
+                scenario=scenario,
+                param=param,
+                value=value,
+                previous=old,
+                reason=f"{n} of {sessions} sessions in round {round_} failed this way; e.g. "
+                f"episode {episode}: {reason}",
+                round=round_,
+                episode=episode,
+            )
+        )
+    return out
+
+
+# -- the loop ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    scenario: ScenarioName
+    env_config: dict[str, Any] = field(default_factory=dict)
+    episodes: int = 100  # per round, on reflection seeds
+    validation_episodes: int = 100
+    reflect_seed: int = 100_000
+    validation_seed: int = 200_000
+    closed: bool = True  # False: the ablation (no memory writes, no lessons)
+    memory_capacity: int = 100
+
+
+class TeacherLoop:
+    """Rounds of drive -> reflect -> validate -> keep or roll back, resumable from ``root``."""
+
+    def __init__(self, config: LoopConfig, root: Path) -> None:
+        self.config = config
+        self.root = root
+        root.mkdir(parents=True, exist_ok=True)
+        self.state_path = root / "loop_state.json"
+        self.state = LoopState.load(self.state_path) if self.state_path.exists() else LoopState()
+        self.store = MemoryStore(
+            StoreConfig(
+                db_path=str(root / "memory.sqlite3"),
+                capacity=config.memory_capacity,
+                synchronous="NORMAL",
+            )
+        ).open()
+        self.expert = RuleTeacher()
+
+    def close(self) -> None:
+        self.store.close()
+
+    def teacher(self, params: RuleParams | None = None) -> RuleTeacher:
+        if not self.config.closed:
+            return RuleTeacher()
+        return RuleTeacher(
+            params=params or self.state.params,
+            memory=self.store,
+            lessons=self.state.kept_texts(),
+        )
+
+    def _validation_seeds(self) -> range:
+        c = self.config
+        return range(c.validation_seed, c.validation_seed + c.validation_episodes)
+
+    def validate(self, teacher: RuleTeacher) -> list[Outcome]:
+        return drive(
+            teacher, self.config.scenario, self._validation_seeds(), self.config.env_config
+        )
+
+    def run_round(self, log: Callable[[str], None] = print) -> dict[str, Any]:
+        """One round; returns what it did. A loop-off round only drives."""
+        c, st = self.config, self.state
+        r = st.rounds_done
+        seeds = range(c.reflect_seed + r * c.episodes, c.reflect_seed + (r + 1) * c.episodes)
+        traces: list[EpisodeTrace] = []
+        outcomes = drive(self.teacher(), c.scenario, seeds, c.env_config, traces)
+        summary: dict[str, Any] = {
+            "round": r,
+            "driven": Counter(o.label for o in outcomes),
+            "updates": [],
+        }
+        if c.closed:
+            self._memory_update(r, traces, summary, log)
+            self._constraint_update(r, traces, summary, log)
+        st.rounds_done = r + 1
+        st.save(self.state_path)
+        return summary
+
+    def _baseline(self) -> list[Outcome]:
+        """Validation outcomes of the teacher as it stands, driven when first needed."""
+        if self.state.validation is None:
+            self.state.validation = self.validate(self.teacher())
+        return self.state.validation
+
+    def fingerprint(self) -> str:
+        """What the teacher's decisions depend on: its parameters and its memory's records (hit
+        counts aside). Equal fingerprints give equal driving."""
+        import hashlib
+
+        h = hashlib.sha256(self.state.params.model_dump_json().encode())
+        offset = 0
+        while True:
+            page = self.store.list_memories(self.config.scenario, 500, offset)
+            for m in page.items:
+                h.update(f"{m.id}|{m.action}|{m.crashed}|{m.source}|{m.z}".encode())
+            offset += len(page.items)
+            if not page.items or offset >= page.total:
+                return h.hexdigest()
+
+    def _version(self) -> int:
+        return len(self.state.lessons) + 1
+
+    def _memory_update(
+        self,
+        r: int,
+        traces: list[EpisodeTrace],
+        summary: dict[str, Any],
+        log: Callable[[str], None],
+    ) -> None:
+        st = self.state
+        records = [
+            rec
+            for k, tr in enumerate(traces)
+            for rec in reflect_episode(tr, self.expert, episode=r * self.config.episodes + k)
+        ]
+        if not records:
+            return
+        baseline = self._baseline()  # before the records change the teacher
+        written = self.store.add(records)
+        ids = [w.id for w in written.results if w.status != "evicted"]
+        new = self.validate(self.teacher())
+        diff, ci = paired(new, baseline)
+        keep = diff >= 0
+        text = f"{len(records)} memory records from {sum(t.crashed for t in traces)} crashes"
+        if keep:
+            st.validation = new
+        else:
+            created = [w.id for w in written.results if w.status == "created"]
+            for rid in created:
+                self.store.delete(rid)
+        st.lessons.append(
+            LessonRecord(
+                self._version(),
+                r,
+                "memory",
+                text,
+                "kept" if keep else "rolled_back",
+                diff,
+                ci,
+                memory_ids=ids,
+            )
+        )
+        summary["updates"].append(st.lessons[-1])
+        log(
+            f"round {r}: {text}: paired {diff:+.3f} [{ci[0]:+.3f}, {ci[1]:+.3f}] -> "
+            f"{'kept' if keep else 'rolled back'}"
+        )
+
+    def _constraint_update(
+        self,
+        r: int,
+        traces: list[EpisodeTrace],
+        summary: dict[str, Any],
+        log: Callable[[str], None],
+    ) -> None:
+        st = self.state
+        proposals = [
+            (*p, r * self.config.episodes + k)
+            for k, tr in enumerate(traces)
+            if (p := propose_constraint(tr, st.params)) is not None
+        ]
+        rolled_back = [x.lesson for x in st.lessons if x.lesson and x.status == "rolled_back"]
+        found = candidate_lessons(
+            self.config.scenario, proposals, st.params, rolled_back, r, len(traces)
+        )
+        for trials, lesson in enumerate(found, start=1):
+            param, old, value = lesson.param, lesson.previous, lesson.value
+            baseline = self._baseline()
+            new = self.validate(self.teacher(lesson.apply(st.params)))
+            diff, ci = paired(new, baseline)
+            keep = diff > 0
+            if keep:
+                st.params, st.validation = lesson.apply(st.params), new
+            st.lessons.append(
+                LessonRecord(
+                    self._version(),
+                    r,
+                    "constraint",
+                    lesson.text(),
+                    "kept" if keep else "rolled_back",
+                    diff,
+                    ci,
+                    lesson=lesson.model_dump(),
+                )
+            )
+            summary["updates"].append(st.lessons[-1])
+            log(
+                f"round {r}: {param} {old:g} -> {value:g}: paired {diff:+.3f} "
+                f"[{ci[0]:+.3f}, {ci[1]:+.3f}] -> {'kept' if keep else 'rolled back'}"
+            )
+            if keep or trials >= MAX_TRIALS:
+                break  # one kept constraint per round
