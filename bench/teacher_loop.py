@@ -124,7 +124,9 @@ def run_config(name: str, args: argparse.Namespace, log: Any) -> dict[str, Any]:
         "rounds": rounds,
         "lessons": lessons,
         "params": params,
-        "memory_records": counts,
+        "memory_records": counts.get(scenario, 0),
+        "off_seconds": evals.get("off_s"),
+        "seconds": sum(evals[f"round{r}"]["seconds"] for r in range(1, args.rounds + 1)),
     }
     (root / "result.json").write_text(json.dumps(result, indent=1))
     return result
@@ -181,7 +183,13 @@ def report(results: list[dict[str, Any]], args: argparse.Namespace, wall: float)
                 f"- {res['config']}: closed loop {pct(last['success'])} vs off "
                 f"{pct(res['off']['success'])}, paired {100 * last['vs_off']:+.1f} "
                 f"{ci(last['vs_off_ci95'], True)}: "
-                f"{'no significant regression' if ok else 'significant REGRESSION'}"
+                + (
+                    "significantly better"
+                    if significant
+                    else "no significant regression"
+                    if ok
+                    else "significant REGRESSION"
+                )
             )
     lines.append("")
     for res in results:
@@ -203,7 +211,7 @@ def report(results: list[dict[str, Any]], args: argparse.Namespace, wall: float)
                 + (
                     "-"
                     if not row["round"]
-                    else f"{row['seconds']:.0f} s" + (" (eval reused)" if row["reused"] else "")
+                    else f"{row['seconds']:.0f} s" + (" (eval reused)" if row.get("reused") else "")
                 )
                 + " |"
             )
@@ -213,7 +221,13 @@ def report(results: list[dict[str, Any]], args: argparse.Namespace, wall: float)
                 f"- v{x['version']} (round {x['round']}, {x['kind']}) **{x['status']}**, paired "
                 f"{100 * x['paired_diff']:+.1f} {ci(x['ci95'], True)}: {x['text']}"
             )
-        lines += ["", f"Memory records at the end: {res['memory_records']}", ""]
+        off_s = res.get("off_seconds") or 0.0
+        lines += [
+            "",
+            f"Memory records at the end: {res['memory_records']} (capacity 100). Compute: "
+            f"{res['seconds'] + off_s:.0f} s ({off_s:.0f} s of it the loop-off evaluation).",
+            "",
+        ]
     return "\n".join(lines) + "\n"
 
 
