@@ -38,7 +38,7 @@ from telldrive.evaluation import EpisodeResult, EpisodeTrace, run_episodes
 from telldrive.memory import MemoryStore, StoreConfig
 from telldrive.schemas import ActionName, MemoryCreate, ScenarioName, Scene
 from telldrive.teachers.params import DEFAULT_PARAMS, ParamLesson, RuleParams
-from telldrive.teachers.reflection import CAUTIOUS
+from telldrive.teachers.reflection import corrected_action
 from telldrive.teachers.rule import YIELD_REACH, RuleTeacher, assess
 
 #: How far one lesson moves a parameter, and in which direction a failure moves it.
@@ -187,13 +187,6 @@ def omegas(trace: EpisodeTrace) -> list[float]:
     ]
 
 
-def _corrected(expert: RuleTeacher, scene: Scene, taken: ActionName) -> ActionName:
-    a = expert.advise_one(scene).action
-    if a != taken:
-        return a
-    return next((x for x in CAUTIOUS if x in scene.available_actions and x != taken), taken)
-
-
 def reflect_episode(trace: EpisodeTrace, expert: RuleTeacher, episode: int) -> list[MemoryCreate]:
     """``reflect_corrections`` without the corrections' steps."""
     return reflect_corrections(trace, expert, episode)[0]
@@ -237,7 +230,7 @@ def reflect_corrections(
         )
     fix_step = max(first, peak - 1)
     scene = trace.scenes[fix_step]
-    fix = _corrected(expert, scene, trace.actions[fix_step])
+    fix = corrected_action(expert, scene, trace.actions[fix_step])
     if fix != trace.actions[fix_step]:
         records.append(
             MemoryCreate(

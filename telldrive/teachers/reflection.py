@@ -35,6 +35,7 @@ from telldrive.teachers.backends import BackendError
 from telldrive.teachers.engine import TeacherEngine
 from telldrive.teachers.parse import json_objects
 from telldrive.teachers.prompt import ttcp_section
+from telldrive.teachers.rule import RuleTeacher
 
 #: Preference when the expert agrees with the action that went wrong.
 CAUTIOUS: tuple[ActionName, ...] = ("slow_down", "cruise", "turn_right", "turn_left", "speed_up")
@@ -66,16 +67,18 @@ def flagged_segment(values: list[float], delta: float, window: int) -> Segment |
     return Segment(max(0, peak - window + 1), peak, peak)
 
 
-def _corrected(engine: TeacherEngine, scene: Scene, taken: ActionName) -> ActionName:
-    expert = engine.rule.advise_one(scene).action
-    if expert != taken:
-        return expert
+def corrected_action(expert: RuleTeacher, scene: Scene, taken: ActionName) -> ActionName:
+    """What should have been done instead of ``taken``: the expert's action, or the most
+    cautious other one when the expert agrees with the mistake."""
+    expert_action = expert.advise_one(scene).action
+    if expert_action != taken:
+        return expert_action
     return next((a for a in CAUTIOUS if a in scene.available_actions and a != taken), taken)
 
 
 def rule_reflection(engine: TeacherEngine, request: ReflectRequest, seg: Segment) -> Reflection:
     scene, taken = request.scenes[seg.peak], request.actions[seg.peak]
-    fix = _corrected(engine, scene, taken)
+    fix = corrected_action(engine.rule, scene, taken)
     tau = scene.tau_min
     critical = [v for v in scene.vehicles if v.conflict is not None and v.conflict.ttcp is not None]
     critical.sort(key=lambda v: v.conflict.ttcp if v.conflict and v.conflict.ttcp else 0.0)
@@ -98,7 +101,9 @@ def rule_reflection(engine: TeacherEngine, request: ReflectRequest, seg: Segment
         constraint = f"In {request.scenario}, do not {taken} in the situation of step {seg.peak}."
         risk = "no measured conflict (the infraction alone)"
     corrections = [
-        Correction(step=i, action=_corrected(engine, request.scenes[i], request.actions[i]))
+        Correction(
+            step=i, action=corrected_action(engine.rule, request.scenes[i], request.actions[i])
+        )
         for i in range(seg.first, seg.last + 1)
         if request.infractions[i] or i == seg.peak
     ]
