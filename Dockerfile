@@ -16,7 +16,7 @@ COPY telldrive ./telldrive
 COPY services ./services
 # The ray extra: the compose file's `ray` profile runs this image as Ray head and workers, and
 # the trainer's runs drive them with `--backend ray` (docs/scaling.md).
-RUN pip install ".[ray]" && rm -rf /src
+RUN pip install ".[ray,video]" && rm -rf /src
 
 RUN useradd --create-home --uid 1000 telldrive \
     && mkdir -p /data/models /data/runs && chown -R telldrive:telldrive /data

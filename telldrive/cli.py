@@ -117,6 +117,13 @@ def eval_cmd(
         "--checkpoint",
         help="evaluate a trained student: a checkpoint directory or its model.safetensors",
     ),
+    record: str | None = typer.Option(
+        None,
+        "--record",
+        help="write a video of every episode to this directory (MP4 with the 'video' extra, "
+        "else GIF), captioned with the step, action, rule teacher's advice, lowest TTCP and "
+        "outcome",
+    ),
 ) -> None:
     """Evaluate a policy: success rate, return, speed, delta TTCP and decision time per step."""
     from tqdm import tqdm
@@ -141,6 +148,9 @@ def eval_cmd(
             fail(f"--env-config: {exc}")
     # Every input is checked before the first episode (and before any progress bar).
     students = {n: _load_student(checkpoint, n, overrides) for n in names} if checkpoint else {}
+    recording = _recording(
+        record, "student" if checkpoint else policy, teacher_advice=policy != "rule"
+    )
     rows = []
     for name in names:
         bar = tqdm(
@@ -159,9 +169,11 @@ def eval_cmd(
             bar.set_postfix(success=f"{wins / done:.0%}")
 
         if name in students:
-            summary = _evaluate_student(students[name], name, episodes, seed, tick)
+            summary = _evaluate_student(students[name], name, episodes, seed, tick, recording)
         else:
-            summary = evaluate(name, policy, episodes, seed, overrides, progress=tick)
+            summary = evaluate(
+                name, policy, episodes, seed, overrides, progress=tick, record=recording
+            )
         bar.close()
         rows.append(summary.as_dict())
     if as_json:
@@ -170,6 +182,21 @@ def eval_cmd(
         from telldrive.evaluation import DECISION_TIMING
 
         typer.echo(format_table(rows) + f"\n\nDecision ms: {DECISION_TIMING}.")
+    if recording is not None:
+        typer.echo(f"{len(recording.written)} videos in {recording.directory}", err=as_json)
+
+
+def _recording(directory: str | None, name: str, teacher_advice: bool) -> Any:
+    """The ``--record`` directory, checked writable before any episode runs."""
+    if directory is None:
+        return None
+    from telldrive.evaluation import Recording
+    from telldrive.video import VideoError
+
+    try:
+        return Recording(Path(directory), name, teacher_advice=teacher_advice)
+    except VideoError as exc:
+        fail(f"--record: {exc}")
 
 
 def _checkpoint_scenario(path: str) -> str:
@@ -209,14 +236,20 @@ def _load_student(
 
 
 def _evaluate_student(
-    student: tuple[Any, Any, dict[str, Any]], scenario: str, episodes: int, seed: int, tick: Any
+    student: tuple[Any, Any, dict[str, Any]],
+    scenario: str,
+    episodes: int,
+    seed: int,
+    tick: Any,
+    record: Any = None,
 ) -> Any:
     from telldrive.evaluation import run_episodes, summarize
     from telldrive.rl.trainer import policy_chooser
 
     policy, cfg, overrides = student
     results = []
-    for r in run_episodes(scenario, policy_chooser(policy), episodes, seed, overrides):
+    chooser = policy_chooser(policy)
+    for r in run_episodes(scenario, chooser, episodes, seed, overrides, record=record):
         results.append(r)
         tick(r)
     return summarize(scenario, cfg.algo, seed, results)
@@ -226,9 +259,17 @@ def _evaluate_student(
 def scene_cmd(
     scenario: str = typer.Option("intersection", help="intersection, merge or highway"),
     seed: int = typer.Option(0),
-    steps: int = typer.Option(0, help="rule-teacher steps to drive before the snapshot"),
+    steps: int = typer.Option(
+        0, help="rule-teacher steps to drive before the snapshot (with --record, 0: the episode)"
+    ),
     as_json: bool = typer.Option(False, "--json", help="the Scene as JSON instead of text"),
     env_config: str | None = typer.Option(None, "--env-config"),
+    record: str | None = typer.Option(
+        None,
+        "--record",
+        help="write a video of the teacher-driven steps to this directory (captioned with the "
+        "step, action, lowest TTCP and outcome)",
+    ),
 ) -> None:
     """Print a Scene (what every service exchanges) and the rule teacher's advice on it."""
     from telldrive.driving import (
@@ -238,29 +279,49 @@ def scene_cmd(
         make_env,
         scene_from_env,
     )
+    from telldrive.evaluation import outcome_label
     from telldrive.teachers import RuleTeacher
 
     name = _one_scenario(scenario, "scene")
     if steps < 0:
         fail(f"--steps must be >= 0, got {steps}")
+    recording = _recording(record, "teacher", teacher_advice=False)
     try:
-        env = make_env(name, _env_config(env_config), seed=seed)
+        env = make_env(
+            name,
+            _env_config(env_config),
+            seed=seed,
+            render_mode="rgb_array" if recording is not None else None,
+        )
     except ConfigError as exc:
         fail(f"--env-config: {exc}")
     env.reset()
+    video = recording.start(env, name, seed) if recording is not None else None
     teacher = RuleTeacher()
-    for _ in range(steps):
-        advice = teacher.advise_one(scene_from_env(env))
-        _, _, terminated, truncated, _ = env.step(action_index(env, advice.action))
-        if terminated or truncated:
-            break
+    limit = steps if steps or video is None else None
+    info: dict[str, Any] = {}
+    done, k = False, 0
+    while not done and (limit is None or k < limit):
+        scene = scene_from_env(env)
+        advice = teacher.advise_one(scene)
+        if video is not None:
+            video.decided(advice.action, None, scene.tau_min)
+        _, _, terminated, truncated, info = env.step(action_index(env, advice.action))
+        if video is not None:
+            video.stepped()
+        done, k = bool(terminated or truncated), k + 1
+    path = None
+    if video is not None:
+        path = video.close(outcome_label(info) if done else f"stopped after {k} steps")
     scene = scene_from_env(env)
     if as_json:
         typer.echo(scene.model_dump_json(indent=2))
-        return
-    advice = teacher.advise_one(scene)
-    typer.echo(describe_scene(scene))
-    typer.echo("\nRule teacher:\n" + advice.reasoning)
+    else:
+        advice = teacher.advise_one(scene)
+        typer.echo(describe_scene(scene))
+        typer.echo("\nRule teacher:\n" + advice.reasoning)
+    if path is not None:
+        typer.echo(f"video: {path}", err=as_json)
 
 
 @app.command("train")
@@ -303,6 +364,12 @@ def train_cmd(
     reflect_url: str | None = typer.Option(
         None, "--reflect-url", help="teacher service: flagged evaluation episodes to its /reflect"
     ),
+    videos: int = typer.Option(
+        0,
+        "--videos",
+        help="record an evaluation episode of every new best checkpoint to RUN/videos, keeping "
+        "the newest N (0: none)",
+    ),
     reflect_token: str | None = typer.Option(
         None,
         "--reflect-token",
@@ -343,6 +410,8 @@ def train_cmd(
     from telldrive.rl import ALGOS, CheckpointError, TrainConfig
     from telldrive.rl.trainer import Trainer
 
+    if videos < 0:
+        fail(f"--videos must be >= 0, got {videos}")
     if resume is not None:
         try:
             trainer = Trainer.resume(Path(resume), progress=progress)
@@ -396,6 +465,7 @@ def train_cmd(
     trainer.registry = Path(registry) if registry else None
     trainer.redis_url = redis_url
     trainer.publish_always = publish_always
+    trainer.videos = videos
     trainer.reflect_token = reflect_token or None
     _set_backend(trainer, backend, num_workers, ray_address)
     state = trainer.train()

@@ -7,6 +7,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -126,16 +127,19 @@ def run_episodes(
     seed: int,
     env_config: dict[str, Any] | None = None,
     on_episode: Callable[[EpisodeTrace], None] | None = None,
+    record: Recording | None = None,
 ) -> Iterator[EpisodeResult]:
     """Episode k uses seed ``seed + k``: the same seed gives the same episodes for every policy.
 
     With ``on_episode``, each episode's trace (its Scenes, actions, rewards, infractions) is
-    handed to it when the episode ends, before its result is yielded.
+    handed to it when the episode ends, before its result is yielded. With ``record``, each
+    episode is also written as a video (``telldrive.video``); rendering does not change the
+    simulation, so the episodes are the same.
     """
-    env = make_env(scenario, env_config)
+    env = make_env(scenario, env_config, render_mode="rgb_array" if record else None)
     names = action_names(env)
     with decision_threads():
-        yield from _episodes(env, names, scenario, chooser, episodes, seed, on_episode)
+        yield from _episodes(env, names, scenario, chooser, episodes, seed, on_episode, record)
 
 
 def _episodes(
@@ -146,11 +150,13 @@ def _episodes(
     episodes: int,
     seed: int,
     on_episode: Callable[[EpisodeTrace], None] | None,
+    record: Recording | None = None,
 ) -> Iterator[EpisodeResult]:
     try:
         for k in range(episodes):
             obs, _ = env.reset(seed=seed + k)
             trace = EpisodeTrace(scenario, seed + k) if on_episode is not None else None
+            video = record.start(env, scenario, seed + k) if record is not None else None
             done, ret, decide_s, steps = False, 0.0, 0.0, 0
             speeds: list[float] = []
             deltas: list[float] = []
@@ -165,7 +171,11 @@ def _episodes(
                     deltas.append(d)
                 if trace is not None:
                     trace.observations.append(obs)
+                if video is not None and record is not None:
+                    video.decided(names[int(action)], record.advice(scene), scene.tau_min)
                 obs, reward, terminated, truncated, info = env.step(action)
+                if video is not None:
+                    video.stepped()
                 ret += float(reward)
                 speeds.append(float(info["speed"]))
                 steps += 1
@@ -178,6 +188,8 @@ def _episodes(
             if trace is not None and on_episode is not None:
                 trace.crashed, trace.success = bool(info["crashed"]), bool(info["success"])
                 on_episode(trace)
+            if video is not None and record is not None:
+                record.written.append(video.close(outcome_label(info)))
             yield EpisodeResult(
                 success=bool(info["success"]),
                 crashed=bool(info["crashed"]),
@@ -190,6 +202,45 @@ def _episodes(
             )
     finally:
         env.close()
+
+
+def outcome_label(info: dict[str, Any]) -> str:
+    """success, crash or timeout, from a final step's info."""
+    if info.get("success"):
+        return "success"
+    return "crash" if info.get("crashed") else "timeout"
+
+
+@dataclass
+class Recording:
+    """Videos of evaluated episodes (``telldrive eval --record DIR``): one file per episode,
+    ``<name>-<scenario>-seed<seed>.mp4`` (or ``.gif``), in ``directory``.
+
+    ``teacher_advice``: caption each step with the rule teacher's advice too (for a policy
+    that is not the rule teacher itself)."""
+
+    directory: Path
+    name: str
+    teacher_advice: bool = True
+    fmt: str | None = None
+    written: list[Path] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        from telldrive.video import check_directory, encoder
+
+        self.directory = check_directory(self.directory)
+        self.fmt = self.fmt or encoder()
+        self._teacher = RuleTeacher() if self.teacher_advice else None
+
+    def start(self, env: Any, scenario: str, seed: int) -> Any:
+        from telldrive.video import EpisodeVideo
+
+        return EpisodeVideo.start(
+            env, self.directory, f"{self.name}-{scenario}-seed{seed}", self.fmt
+        )
+
+    def advice(self, scene: Scene) -> str | None:
+        return None if self._teacher is None else self._teacher.advise_one(scene).action
 
 
 def summarize(scenario: str, policy: str, seed: int, results: list[EpisodeResult]) -> EvalSummary:
@@ -217,11 +268,12 @@ def evaluate(
     seed: int = 0,
     env_config: dict[str, Any] | None = None,
     progress: Callable[[EpisodeResult], None] | None = None,
+    record: Recording | None = None,
 ) -> EvalSummary:
     chooser, policy_config = make_chooser(policy, seed)
     config = {**(env_config or {}), **policy_config}
     results = []
-    for r in run_episodes(scenario, chooser, episodes, seed, config):
+    for r in run_episodes(scenario, chooser, episodes, seed, config, record=record):
         results.append(r)
         if progress is not None:
             progress(r)

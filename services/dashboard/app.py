@@ -20,13 +20,14 @@ from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from pydantic import Field
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from services._http import errors
 from services._http.health import Check, Health, add_probes
 from services.dashboard.metrics import DashboardMetrics
 from services.dashboard.scraper import Scraper
 from services.dashboard.settings import Settings
-from services.dashboard.training import LocalRuns, TrainerRuns
+from services.dashboard.training import VIDEO_NAME, LocalRuns, TrainerRuns
 
 log = logging.getLogger("telldrive.dashboard")
 
@@ -126,6 +127,31 @@ def create_app(
                 sources["local"] = f"unreadable: {exc}"
                 metrics.training_errors.labels(source="local").inc()
         return {"runs": runs, "sources": sources}
+
+    @app.get(
+        "/api/videos/{run_id}/{name}",
+        summary="A training run's recorded episode, from the trainer service",
+        response_class=Response,
+        responses={200: {"content": {"video/mp4": {}, "image/gif": {}}}},
+    )
+    async def video(run_id: str, name: str, request: Request) -> Response:
+        if trainer is None:
+            raise StarletteHTTPException(404, "no trainer service is configured")
+        if not VIDEO_NAME.fullmatch(name):
+            raise StarletteHTTPException(404, f"no video {name!r}")
+        try:
+            r = await trainer.video(request.app.state.client, run_id, name)
+        except httpx.HTTPError as exc:
+            metrics.training_errors.labels(source="trainer").inc()
+            raise StarletteHTTPException(
+                502, f"the trainer service did not answer: {type(exc).__name__}"
+            ) from None
+        if r.status_code == 404:
+            raise StarletteHTTPException(404, f"run {run_id!r} has no video {name!r}")
+        if not r.is_success:
+            raise StarletteHTTPException(502, f"the trainer service answered {r.status_code}")
+        media = "image/gif" if name.endswith(".gif") else "video/mp4"
+        return Response(r.content, media_type=media, headers={"Cache-Control": "max-age=3600"})
 
     add_probes(
         app.router,

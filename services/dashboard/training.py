@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import re
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,8 @@ EVAL_KEYS = ("success_rate", "mean_return", "mean_speed")
 RECORD_KEYS = ("records", "log", "history", "metrics", "points")
 
 Series = dict[str, list[list[float]]]
+#: a video file name as the trainer service writes them (no path, no hidden file)
+VIDEO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*\.(mp4|gif)")
 
 
 def _number(value: Any) -> float | None:
@@ -223,7 +226,45 @@ class TrainerRuns:
             except ValueError:
                 continue
             found = await asyncio.to_thread(self.records, run_id, doc)
-            run = {"id": run_id, "source": "trainer", **curves(found, self.max_points)}
+            run: dict[str, Any] = {
+                "id": run_id,
+                "source": "trainer",
+                **curves(found, self.max_points),
+            }
             if _has_points(run):
+                run["video"] = await self.latest_video(client, run_id, doc)
                 out.append(run)
         return out
+
+    async def latest_video(
+        self, client: httpx.AsyncClient, run_id: str, doc: Any
+    ) -> dict[str, Any] | None:
+        """The run's newest video (GET /runs/{id}/videos) as the dashboard serves it
+        (``/api/videos/{id}/{name}``, proxied: the browser may not reach the trainer); None
+        when it has none or the listing fails."""
+        try:
+            r = await client.get(f"{self.url}/runs/{quote(run_id, safe='')}/videos")
+            listing = r.json() if r.is_success else []
+        except (httpx.HTTPError, ValueError):
+            return None
+        if not isinstance(listing, list) or not listing or not isinstance(listing[0], dict):
+            return None
+        newest = listing[0]
+        name = newest.get("name")
+        if not isinstance(name, str) or not VIDEO_NAME.fullmatch(name):
+            return None
+        request = doc.get("request") if isinstance(doc, dict) else None
+        scenario = request.get("scenario") if isinstance(request, dict) else None
+        return {
+            "name": name,
+            "url": f"/api/videos/{quote(run_id, safe='')}/{name}",
+            "step": _number(newest.get("step")),
+            "scenario": scenario if isinstance(scenario, str) else None,
+            "media_type": "image/gif" if name.endswith(".gif") else "video/mp4",
+        }
+
+    async def video(self, client: httpx.AsyncClient, run_id: str, name: str) -> httpx.Response:
+        """The trainer's answer for one video file."""
+        return await client.get(
+            f"{self.url}/runs/{quote(run_id, safe='')}/videos/{quote(name, safe='')}"
+        )

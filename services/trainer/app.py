@@ -13,14 +13,15 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import APIRouter, FastAPI, Request, Response
+from fastapi.responses import FileResponse
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Gauge, generate_latest
 from pydantic import Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from services._http import errors
 from services._http.health import Check, Health, add_probes
-from services.trainer.models import STATUSES, RunRequest, RunView
-from services.trainer.runs import Conflict, NotFound, RunManager
+from services.trainer.models import STATUSES, RunRequest, RunView, Video
+from services.trainer.runs import MEDIA_TYPES, Conflict, NotFound, RunManager
 from services.trainer.settings import Settings
 from telldrive.service_auth import AUTH
 
@@ -117,6 +118,30 @@ def get_run(run_id: str, request: Request) -> RunView:
         return _manager(request).view(run_id)
     except NotFound as exc:
         raise StarletteHTTPException(404, str(exc)) from None
+
+
+@router.get("/runs/{run_id}/videos", summary="The run's recorded episodes, newest first")
+def list_videos(run_id: str, request: Request) -> list[Video]:
+    """An evaluation episode of each new best checkpoint, while the service's ``videos``
+    setting keeps it (the newest few per run)."""
+    try:
+        return _manager(request).videos(run_id)
+    except NotFound as exc:
+        raise StarletteHTTPException(404, str(exc)) from None
+
+
+@router.get(
+    "/runs/{run_id}/videos/{name}",
+    summary="One recorded episode (MP4 or GIF)",
+    response_class=FileResponse,
+    responses={200: {"content": {"video/mp4": {}, "image/gif": {}}}},
+)
+def get_video(run_id: str, name: str, request: Request) -> FileResponse:
+    try:
+        path = _manager(request).video_file(run_id, name)
+    except NotFound as exc:
+        raise StarletteHTTPException(404, str(exc)) from None
+    return FileResponse(path, media_type=MEDIA_TYPES[path.suffix], filename=path.name)
 
 
 @router.post(

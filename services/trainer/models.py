@@ -109,5 +109,16 @@ class RunBase(BaseModel):
     error: str | None = None
 
 
+class Video(BaseModel):
+    """A recorded evaluation episode of a new best checkpoint (``telldrive train --videos``)."""
+
+    name: str = Field(description="file name, e.g. best-step00000200-merge-seed10000.mp4")
+    url: str = Field(description="where to GET it: /runs/{id}/videos/{name}")
+    media_type: str = Field(description="video/mp4 or image/gif")
+    step: int | None = Field(description="the training step of the checkpoint it shows")
+    size_bytes: int
+    modified: float = Field(description="Unix time the file was written")
+
+
 class RunView(RunBase):
     progress: Progress | None = None

@@ -11,6 +11,7 @@ import contextlib
 import json
 import logging
 import os
+import re
 import secrets
 import signal
 import subprocess
@@ -21,7 +22,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
-from services.trainer.models import DONE, Progress, RunBase, RunRequest, RunView
+from services.trainer.models import DONE, Progress, RunBase, RunRequest, RunView, Video
 from services.trainer.settings import Settings
 
 log = logging.getLogger("telldrive.trainer")
@@ -107,6 +108,11 @@ def _tail(path: Path, lines: int = 3) -> str | None:
     return " | ".join(text[-lines:]) if text else None
 
 
+#: what a video's file name may be: no path, no hidden file
+VIDEO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*\.(mp4|gif)")
+MEDIA_TYPES = {".mp4": "video/mp4", ".gif": "image/gif"}
+
+
 class RunManager:
     """Thread-safe; ``tick()`` (called every ``poll_s``) reaps workers and starts queued runs."""
 
@@ -174,6 +180,47 @@ class RunManager:
             progress = read_progress(Path(run.out), run.request.steps)
         return RunView(**data, progress=progress)
 
+    def videos(self, run_id: str) -> list[Video]:
+        """The run's videos, newest first."""
+        directory = self._videos_dir(run_id)
+        out = []
+        if directory.is_dir():
+            for f in directory.iterdir():
+                if not f.is_file() or not VIDEO_NAME.fullmatch(f.name):
+                    continue
+                st = f.stat()
+                step = re.match(r"best-step(\d+)-", f.name)
+                out.append(
+                    Video(
+                        name=f.name,
+                        url=f"/runs/{run_id}/videos/{f.name}",
+                        media_type=MEDIA_TYPES[f.suffix],
+                        step=int(step.group(1)) if step else None,
+                        size_bytes=st.st_size,
+                        modified=st.st_mtime,
+                    )
+                )
+        out.sort(key=lambda v: (v.modified, v.name), reverse=True)
+        return out
+
+    def video_file(self, run_id: str, name: str) -> Path:
+        """The file of one video; NotFound for an unknown run, a name that is not a video's,
+        or one that was pruned."""
+        directory = self._videos_dir(run_id)
+        if not VIDEO_NAME.fullmatch(name):
+            raise NotFound(f"no video {name!r}: names are like best-step00000200-merge-seed0.mp4")
+        path = directory / name
+        if not path.is_file():
+            raise NotFound(f"run {run_id!r} has no video {name!r} (pruned, or not recorded yet)")
+        return path
+
+    def _videos_dir(self, run_id: str) -> Path:
+        with self._lock:
+            run = self._runs.get(run_id)
+            if run is None:
+                raise NotFound(f"no run {run_id!r}")
+            return Path(run.out) / "videos"
+
     def views(self) -> list[RunView]:
         with self._lock:
             ids = sorted(self._runs, key=lambda i: self._runs[i].created_at)
@@ -223,6 +270,8 @@ class RunManager:
             cmd.append(f"--redis-url={self.settings.redis_url}")
         if self.settings.teacher_url and run.request.teacher == "remote":
             cmd.append(f"--reflect-url={self.settings.teacher_url}")
+        if self.settings.videos:
+            cmd.append(f"--videos={self.settings.videos}")
         return cmd
 
     def worker_env(self) -> dict[str, str]:

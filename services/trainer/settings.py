@@ -42,6 +42,12 @@ class Settings(ServiceSettings):
     teacher_token: SecretStr | None = Field(
         default=None, description="bearer token for the teacher's /reflect (default: api_token)"
     )
+    videos: int = Field(
+        default=3,
+        ge=0,
+        description="each run records an evaluation episode of every new best checkpoint and "
+        "keeps the newest this many (GET /runs/{id}/videos); 0: none",
+    )
     max_parallel: int = Field(default=1, ge=1, description="runs at once; the others queue")
     max_steps: int = Field(default=10_000_000, ge=1, description="largest steps a run may ask")
     stop_grace_s: float = Field(

@@ -142,6 +142,9 @@ class Trainer:
     redis_url: str | None = None
     #: Publish every new best of the run even when the served version scores higher.
     publish_always: bool = False
+    #: Record an evaluation episode (the first evaluation seed) of every new best checkpoint
+    #: to ``out/videos/``, keeping the newest ``videos``; 0: none (telldrive.video).
+    videos: int = 0
     #: Bearer token for cfg.reflect_url (not part of the config: it is saved with checkpoints).
     reflect_token: str | None = None
     #: Where rollouts run (not part of the config: either backend gives the same numbers):
@@ -671,6 +674,40 @@ class Trainer:
             best = self.save("best")
             if self.registry is not None:
                 self._publish(best, summary)
+            if self.videos > 0:
+                self._record_best()
+
+    def _record_best(self) -> None:
+        """A video of the new best policy on the first evaluation seed (the episode the
+        evaluation just drove: rendering does not change the simulation); a failure to write
+        it is logged, never fatal."""
+        from telldrive.evaluation import Recording
+        from telldrive.video import VideoError, prune
+
+        st, cfg = self.state, self.cfg
+        directory = self.out / "videos"
+        try:
+            rec = Recording(directory, f"best-step{st.global_step:08d}")
+            (result,) = run_episodes(
+                cfg.scenario,
+                policy_chooser(self.policy),
+                1,
+                cfg.eval_seed,
+                cfg.env_config,
+                record=rec,
+            )
+            prune(directory, self.videos)
+        except (VideoError, OSError) as exc:
+            self._log({"type": "video_failed", "step": st.global_step, "error": str(exc)})
+            return
+        self._log(
+            {
+                "type": "video",
+                "step": st.global_step,
+                "path": str(rec.written[0].relative_to(self.out)),
+                "success": result.success,
+            }
+        )
 
     def _publish(self, best: Path, summary: dict[str, Any]) -> None:
         """Publish a new best unless the served version scores better (``publish_always``)."""

@@ -200,6 +200,14 @@ def _browser(profile: Path) -> Any:
     return webdriver.Chrome(options=options, service=Service(str(CHROMEDRIVER)))
 
 
+VIDEO_JS = """
+const fig = document.querySelector(`#videos figure[data-run="${arguments[0]}"]`);
+if (!fig) return null;
+const v = fig.querySelector("video");
+return {src: v.currentSrc, ready: v.readyState, time: v.currentTime, width: v.videoWidth,
+        error: v.error && v.error.message, caption: fig.querySelector("figcaption").textContent};
+"""
+
 POINTS_JS = """
 const out = {};
 for (const chart of Object.values(Chart.instances)) {
@@ -337,6 +345,24 @@ def test_dashboard_shows_a_run_of_the_trainer_service(tmp_path: Path) -> None:
         assert coverage[0][1] == 1.0  # the rule teacher labelled every state of the first rollout
         note = driver.find_element("css selector", "#training-note").text
         assert "training runs: 1" in note and "trainer: ok" in note
+        # The run's newest best checkpoint was recorded (the trainer service's default), and
+        # the page plays it: the dashboard proxies the MP4 from the trainer service.
+        videos = httpx.get(f"{trainer_url}/runs/{run_id}/videos").json()
+        assert videos, "the trainer service recorded no video"
+        deadline = time.monotonic() + 30
+        while True:
+            state = driver.execute_script(VIDEO_JS, run_id)
+            if state and state["time"] > 0.2:
+                break
+            assert time.monotonic() < deadline, state
+            time.sleep(0.25)
+        assert state["error"] is None and state["width"] > 0 and state["ready"] >= 2
+        assert state["src"].endswith(f"/api/videos/{run_id}/{videos[0]['name']}")
+        assert (
+            "intersection" in state["caption"] and f"step {videos[0]['step']}" in state["caption"]
+        )
+        gone = httpx.get(f"{dashboard_url}/api/videos/{run_id}/nope.mp4")
+        assert gone.status_code == 404 and "has no video" in gone.json()["message"]
         logs = driver.get_log("browser")
     finally:
         if driver is not None:

@@ -149,6 +149,16 @@ def test_up_trains_publishes_serves_and_stops(tmp_path: Path) -> None:
         assert reflect is not None and reflect["reflect_failed"] == 0, reflect
         version = run["progress"]["published_version"]
         assert version is not None
+        # The service's runs record their new best checkpoints (TELLDRIVE_TRAINER_VIDEOS,
+        # default 3) and serve the videos over HTTP: an MP4 a browser can play.
+        videos = httpx.get(f"{trainer}/runs/{run_id}/videos").json()
+        assert videos and videos[0]["media_type"] == "video/mp4", videos
+        assert videos[0]["name"].startswith("best-step") and videos[0]["step"] is not None
+        clip = httpx.get(f"{trainer}{videos[0]['url']}")
+        assert clip.status_code == 200 and clip.headers["content-type"] == "video/mp4"
+        assert clip.content[4:8] == b"ftyp" and len(clip.content) == videos[0]["size_bytes"]
+        missing = httpx.get(f"{trainer}/runs/{run_id}/videos/run.json")
+        assert missing.status_code == 404 and "no video" in missing.json()["message"]
 
         def served() -> dict[str, Any] | None:
             r = httpx.post(

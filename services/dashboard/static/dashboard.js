@@ -163,9 +163,40 @@ function renderTraining(t) {
                                ...per("eval", "success_rate", " (eval)", [5, 3])]);
   setDatasets(charts.kl, per("train", "kl_to_teacher", ""));
   setDatasets(charts.coverage, per("train", "teacher_coverage", ""));
+  renderVideos(t.runs.filter((r) => r.video));
   const sources = Object.entries(t.sources).map(([k, v]) => `${k}: ${v}`).join("; ");
   document.getElementById("training-note").textContent =
     `training runs: ${t.runs.length}` + (sources ? ` (${sources})` : " (no source configured)");
+}
+
+/* One figure per run with a recorded episode; an element is replaced only when its video
+   changes, so that playback is not restarted by every poll. */
+function renderVideos(runs) {
+  const box = document.getElementById("videos");
+  if (!runs.length) return;
+  const keep = new Map([...box.querySelectorAll("figure")].map((f) => [f.dataset.run, f]));
+  box.replaceChildren(...runs.map((r) => {
+    const v = r.video;
+    let fig = keep.get(r.id);
+    if (!fig || fig.dataset.url !== v.url) {
+      fig = document.createElement("figure");
+      fig.dataset.run = r.id;
+      fig.dataset.url = v.url;
+      let media;
+      if (v.media_type === "image/gif") {
+        media = document.createElement("img");
+        media.alt = `episode of run ${r.id}`;
+      } else {
+        media = document.createElement("video");
+        Object.assign(media, { muted: true, loop: true, autoplay: true, controls: true,
+                               playsInline: true, preload: "auto" });
+      }
+      media.src = v.url;
+      fig.append(media, text("figcaption", `${r.id} · ${v.scenario || "?"}` +
+                                           (v.step == null ? "" : ` · step ${v.step}`)));
+    }
+    return fig;
+  }));
 }
 
 async function getJSON(path) {

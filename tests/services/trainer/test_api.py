@@ -273,3 +273,34 @@ def test_shutdown_stops_running_workers(tmp_path: Path) -> None:
     assert after["status"] == "stopped" and after["returncode"] == 0
     with pytest.raises(ProcessLookupError):
         os.kill(pid, 0)
+
+
+def test_videos_are_listed_newest_first_and_served_by_name_only(tmp_path: Path) -> None:
+    with TestClient(create_app(settings(tmp_path, videos=2))) as c:
+        run = c.post("/runs", json={"scenario": "merge", "steps": 10, "algo": "v-ppo"}).json()
+        done = status_of(c, run["id"], "finished")
+        argv = json.loads((Path(done["out"]) / "argv.json").read_text())
+        assert "--videos=2" in argv  # the worker records its new bests, keeping 2
+        assert c.get(f"/runs/{run['id']}/videos").json() == []
+        videos = Path(done["out"]) / "videos"
+        videos.mkdir()
+        for k, name in enumerate(["best-step00000010-merge-seed0.mp4", "best-step00000020-x.gif"]):
+            (videos / name).write_bytes(b"\x00\x00\x00\x18ftypmp42" + bytes(k))
+            os.utime(videos / name, (1000 + k, 1000 + k))
+        (videos / ".hidden.mp4").write_bytes(b"x")
+        (Path(done["out"]) / "secret.mp4").write_bytes(b"x")
+        listed = c.get(f"/runs/{run['id']}/videos").json()
+        assert [v["name"] for v in listed] == [
+            "best-step00000020-x.gif",
+            "best-step00000010-merge-seed0.mp4",
+        ]
+        assert [v["step"] for v in listed] == [20, 10]
+        assert listed[0]["media_type"] == "image/gif" and listed[1]["size_bytes"] == 12
+        clip = c.get(listed[1]["url"])
+        assert clip.status_code == 200 and clip.headers["content-type"] == "video/mp4"
+        assert clip.content.startswith(b"\x00\x00\x00\x18ftyp")
+        for bad in ("..%2Fsecret.mp4", "..%5Csecret.mp4", ".hidden.mp4", "run.json", "nope.mp4"):
+            r = c.get(f"/runs/{run['id']}/videos/{bad}")
+            assert r.status_code == 404 and b"ftyp" not in r.content, bad
+        assert c.get("/runs/nope/videos").status_code == 404
+        assert c.get("/runs/nope/videos/a.mp4").status_code == 404
