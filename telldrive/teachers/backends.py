@@ -29,7 +29,7 @@ EndpointState = Literal["unknown", "ok", "failing"]
 REQUEST_REFUSALS = (400, 413, 422)
 
 FallbackCause = Literal[
-    "timeout", "rate_limited", "server_error", "connection", "bad_response", "unparseable"
+    "timeout", "rate_limited", "server_error", "connection", "bad_response", "unparseable", "echo"
 ]
 Message = dict[str, str]
 

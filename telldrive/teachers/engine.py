@@ -184,18 +184,23 @@ class TeacherEngine:
         )
         if (hit := self.cache.get(key)) is not None:
             return hit.model_copy(update={"source": "cache"})
+        prompt = "\n".join(m["content"] for m in messages)
         try:
             reply = await llm.chat(messages)
-            decision = parse_decision(reply, scene.available_actions)
+            decision = parse_decision(reply, scene.available_actions, prompt)
             if not isinstance(decision, Decision):
                 self.metrics.parse_stage.labels(stage="repair").inc()
                 retry = [*messages, {"role": "assistant", "content": reply}]
                 retry.append(repair_message(self.templates, scene, decision.reason))
                 repaired = await llm.chat(retry)
-                second = parse_decision(repaired, scene.available_actions)
+                # an echo of the prompt or of the repair request is no decision (the same
+                # invalid reply again is unparseable, not an echo)
+                sent = "\n".join([prompt, retry[-1]["content"]])
+                second = parse_decision(repaired, scene.available_actions, sent)
                 if not isinstance(second, Decision):
                     raise BackendError(
-                        "unparseable", f"{decision.reason}; after repair: {second.reason}"
+                        "echo" if second.echo else "unparseable",
+                        f"{decision.reason}; after repair: {second.reason}",
                     )
                 decision, reply = second, f"{reply}\n\n[repair] {repaired}"
         except BackendError as exc:

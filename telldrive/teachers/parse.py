@@ -4,6 +4,13 @@ The chain (each stage only when the one before found nothing): a JSON object (al
 code fence or truncated), then a delimiter line (``Decision: cruise``, ``#### cruise``), then
 one available action named in the reply's last lines. An action the scene does not offer is
 never returned: the reply is rejected with a reason (the engine then asks once for a repair).
+
+A reply that repeats the prompt is not a decision. Small models echo it back (Gemma 3 270M on
+llama.cpp's server did so in 4 of 6 advices), and the prompt names every action, lists the
+choices one per line, and its few-shot turns end in decisions. Given the prompt,
+``parse_decision`` drops the echo (every line up to the last one copied from the prompt) and
+decodes only what the model wrote after it; an echo with nothing after it fails with
+``echo=True``, which the engine counts as its own fallback cause.
 """
 
 from __future__ import annotations
@@ -67,6 +74,39 @@ class Decision:
 @dataclass(frozen=True)
 class ParseFailure:
     reason: str
+    #: the reply repeated the prompt and decided nothing after it
+    echo: bool = False
+
+
+#: A reply line counts as copied from the prompt when it equals a prompt line (at least this
+#: long, normalized), or is a longer run of the prompt's text.
+ECHO_LINE_CHARS = 8
+ECHO_RUN_CHARS = 30
+#: ... and the reply is an echo when its copied lines reach either bound.
+ECHO_MIN_LINES = 3
+ECHO_MIN_CHARS = 120
+
+
+def _norm(line: str) -> str:
+    return " ".join(line.strip().lower().split())
+
+
+def split_echo(reply: str, prompt: str) -> tuple[str, int]:
+    """(what the model wrote after echoing ``prompt``, the number of echoed lines); the reply
+    unchanged and 0 when it does not repeat the prompt."""
+    prompt_lines = {n for ln in prompt.splitlines() if len(n := _norm(ln)) >= ECHO_LINE_CHARS}
+    flat = _norm(prompt.replace("\n", " "))
+    lines = reply.splitlines()
+    copied = []
+    for ln in lines:
+        n = _norm(ln)
+        copied.append(bool(n) and (n in prompt_lines or (len(n) >= ECHO_RUN_CHARS and n in flat)))
+    count = sum(copied)
+    chars = sum(len(_norm(ln)) for ln, c in zip(lines, copied, strict=True) if c)
+    if count < ECHO_MIN_LINES and chars < ECHO_MIN_CHARS:
+        return reply, 0
+    last = max(i for i, c in enumerate(copied) if c)
+    return "\n".join(lines[last + 1 :]), count
 
 
 def normalize_action(name: str) -> ActionName | None:
@@ -175,13 +215,30 @@ def _from_names(text: str, available: list[ActionName]) -> Decision | None:
     return None
 
 
-def parse_decision(text: str, available: list[ActionName]) -> Decision | ParseFailure:
-    """The decision in an LLM reply, or why there is none."""
+def parse_decision(
+    text: str, available: list[ActionName], prompt: str | None = None
+) -> Decision | ParseFailure:
+    """The decision in an LLM reply, or why there is none. With ``prompt`` (the text the model
+    was sent), an echo of it is not read as a decision (``split_echo``)."""
     if not text.strip():
         return ParseFailure("empty reply")
+    echoed = 0
+    if prompt:
+        text, echoed = split_echo(text, prompt)
+        if echoed and not text.strip():
+            return ParseFailure(
+                f"the reply repeats the prompt ({echoed} lines) and decides nothing", echo=True
+            )
     for stage in (_from_json, _from_delimiter):
         result = stage(text, available)
         if result is not None:
             return result
     named = _from_names(text, available)
-    return named if named is not None else ParseFailure("no decision found")
+    if named is not None:
+        return named
+    if echoed:
+        return ParseFailure(
+            f"the reply repeats the prompt ({echoed} lines) and decides nothing after it",
+            echo=True,
+        )
+    return ParseFailure("no decision found")

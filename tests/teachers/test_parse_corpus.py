@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from prometheus_client import generate_latest
 
 from telldrive.schemas import Advice, Scene
 from telldrive.teachers.config import EngineConfig
@@ -49,9 +50,10 @@ def valid_for_scene(advice: Advice, scene: Scene) -> None:
 
 @pytest.mark.parametrize("case", CORPUS["replies"], ids=[c["name"] for c in CORPUS["replies"]])
 def test_corpus_reply_is_decoded_or_rejected_with_a_reason(case: dict[str, Any]) -> None:
-    result = parse_decision(case["reply"], CORPUS["available"])
+    result = parse_decision(case["reply"], CORPUS["available"], CORPUS["prompt"])
     if case["expect"] is None:
         assert isinstance(result, ParseFailure) and result.reason
+        assert result.echo == (case.get("cause") == "echo")
     else:
         assert isinstance(result, Decision)
         assert (result.action, result.stage) == (case["expect"], case["stage"])
@@ -69,8 +71,34 @@ def test_every_corpus_reply_ends_as_a_valid_advice(case: dict[str, Any]) -> None
         assert advice.source == "llm" and advice.action == case["expect"]
         assert len(llm.calls) == 1
     else:
-        assert advice.source == "fallback" and advice.detail.startswith("unparseable")
+        cause = case.get("cause", "unparseable")
+        assert advice.source == "fallback" and advice.detail.startswith(f"{cause}:")
         assert len(llm.calls) == 2  # one repair request, no more
+
+
+def test_an_echo_without_the_prompt_would_be_read_as_a_decision() -> None:
+    """Why the engine passes the prompt: the echo's last line names one listed action."""
+    case = next(c for c in CORPUS["replies"] if c["name"] == "echo_cut_after_a_listed_choice")
+    blind = parse_decision(case["reply"], CORPUS["available"])
+    assert isinstance(blind, Decision) and blind.stage == "name"
+    seen = parse_decision(case["reply"], CORPUS["available"], CORPUS["prompt"])
+    assert isinstance(seen, ParseFailure) and seen.echo and "repeats the prompt" in seen.reason
+
+
+def test_echo_fallbacks_are_counted_under_their_own_cause() -> None:
+    from services.teacher.metrics import TeacherMetrics
+
+    echo = next(c for c in CORPUS["replies"] if c["name"] == "echo_of_the_whole_prompt")
+    metrics = TeacherMetrics()
+    engine = TeacherEngine(
+        EngineConfig(backend="openai", cache_size=0),
+        metrics=metrics,
+        llm=ScriptedLLM(echo["reply"]),
+    )
+    advice = asyncio.run(engine.advise_one(SCENE))
+    assert advice.source == "fallback" and advice.detail.startswith("echo:")
+    text = generate_latest(metrics.registry).decode()
+    assert 'telldrive_teacher_fallbacks_total{cause="echo"} 1.0' in text
 
 
 def test_model_probabilities_are_kept_and_renormalized() -> None:
