@@ -16,7 +16,7 @@ $(PY):
 $(STAMP): pyproject.toml | $(PY)
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q torch==2.13.0
-	$(PIP) install -q -e '.[dev,ray,video]'
+	$(PIP) install -q -e '.[dev,ray,video,tensorboard]'
 	touch $(STAMP)
 
 # Debian packages the tests use: redis-server (queues, pub/sub), docker-compose (validates the

@@ -17,6 +17,7 @@ import json
 import math
 import shutil
 import signal
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -248,9 +249,8 @@ class Trainer:
             f.write(json.dumps(record) + "\n")
         if self._tb is not None:
             step = record["step"]
-            for k, v in record.items():
-                if isinstance(v, (int, float)) and k != "step" and math.isfinite(v):
-                    self._tb.add_scalar(f"{record['type']}/{k}", v, step)
+            for tag, v in tensorboard_scalars(record).items():
+                self._tb.add_scalar(tag, v, step)
 
     # -- the loop ------------------------------------------------------------------------
 
@@ -791,9 +791,53 @@ def _bar(total: int, initial: int, enabled: bool) -> Any:
     return tqdm(total=total, initial=initial, unit="step", disable=not enabled, dynamic_ncols=True)
 
 
+#: Stable-Baselines3's TensorBoard tags for the log keys that have one (its PPO logger);
+#: every other number goes under ``<record type>/<key>``.
+SB3_TAGS = {
+    ("train", "ep_return"): "rollout/ep_rew_mean",
+    ("train", "ep_success"): "rollout/success_rate",
+    ("train", "pg_loss"): "train/policy_gradient_loss",
+    ("train", "value_loss"): "train/value_loss",
+    ("train", "approx_kl"): "train/approx_kl",
+    ("train", "clipfrac"): "train/clip_fraction",
+    ("train", "explained_variance"): "train/explained_variance",
+    ("train", "clip_range"): "train/clip_range",
+    ("train", "sps"): "time/fps",
+    ("eval", "mean_return"): "eval/mean_reward",
+    ("eval", "success_rate"): "eval/success_rate",
+}
+
+
+def tensorboard_scalars(record: dict[str, Any]) -> dict[str, float]:
+    """The TensorBoard scalars of one log record: SB3's tag where it has one (``SB3_TAGS``;
+    SB3's ``train/entropy_loss`` is minus the entropy), else ``<type>/<key>``."""
+    kind = record.get("type")
+    out: dict[str, float] = {}
+    for k, v in record.items():
+        if k == "step" or isinstance(v, bool) or not isinstance(v, int | float):
+            continue
+        if not math.isfinite(v):
+            continue
+        if kind == "train" and k == "entropy":
+            out["train/entropy_loss"] = -float(v)
+        out[SB3_TAGS.get((str(kind), k), f"{kind}/{k}")] = float(v)
+    return out
+
+
+_warned_tensorboard = False
+
+
 def _tensorboard(path: Path) -> Any:
+    global _warned_tensorboard
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:  # tensorboard is optional: the JSONL log has everything
+        if not _warned_tensorboard:
+            print(
+                "note: TensorBoard scalars are off (pip install 'telldrive[tensorboard]'); "
+                "log.jsonl has every number",
+                file=sys.stderr,
+            )
+            _warned_tensorboard = True
         return None
     return SummaryWriter(str(path))
