@@ -366,3 +366,14 @@ def test_an_unexpected_error_on_the_fast_path_is_a_logged_500(
     assert r.status_code == 500 and r.text == "Internal Server Error"
     assert "unexpected error on /decide" in caplog.text
     assert client.get("/healthz").status_code == 200  # the rest of the app is untouched
+
+
+def test_the_documented_example_body_is_answered(make_client: Any, publish: Any) -> None:
+    """docs/student.md's curl sends docs/decide-example.json: it must stay a valid body."""
+    import json
+
+    body = json.loads((Path(__file__).parents[3] / "docs" / "decide-example.json").read_text())
+    publish("intersection", seed=1)
+    r = make_client().post("/decide", json=body)
+    assert r.status_code == 200, r.text
+    assert r.json()["scenario"] == "intersection"
