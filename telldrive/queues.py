@@ -26,6 +26,10 @@ GROUP = "teacher"
 RESULT_PREFIX = "teacher:result:"
 #: Hash of entries handled by every consumer of the group, by outcome.
 STATS = "teacher:stats"
+#: Hash of the advice every teacher process gave (the service's /advise and every queue
+#: consumer): ``advice:<source>``, ``fallback:<cause>``, ``latency_le:<bucket>`` (per-bucket
+#: counts), ``latency_sum`` [s], ``latency_count``; services/teacher/shared.py.
+ADVICE_STATS = "teacher:advice_stats"
 #: KEYS = result keys..., STATS; ARGV = results..., ttl. SET NX each result, count the stored ones
 #: as answered and the rest as duplicate, atomically; returns how many were stored.
 STORE_RESULTS = """

@@ -43,9 +43,17 @@ GIF_MAX_FPS = 10  # a GIF keeps every k-th frame: GIF frame delays are in 1/100 
 
 
 def headless() -> None:
-    """pygame without a display or sound card (highway-env's renderer); a user's own setting
-    wins."""
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    """pygame without a display or sound card (highway-env's renderer). SDL's ``offscreen``
+    video driver, not ``dummy``: with ``dummy`` highway-env's viewer draws nothing (black
+    frames), so a ``dummy`` setting is replaced, with a note; any other setting stays."""
+    if os.environ.get("SDL_VIDEODRIVER") == "dummy":
+        print(
+            "note: SDL_VIDEODRIVER=dummy makes highway-env draw black frames; recording with "
+            "SDL_VIDEODRIVER=offscreen",
+            file=sys.stderr,
+        )
+        os.environ["SDL_VIDEODRIVER"] = "offscreen"
+    os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
     os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
 

@@ -49,6 +49,7 @@ def test_eval_record_writes_each_episode_and_changes_no_result(tmp_path: Path) -
     strip = frames[-1][h + 2 : h + CAPTION_PX].astype(int)
     assert strip.mean() < 80 and strip.max() > 180
     assert np.abs(frames[0][:h].astype(int) - frames[steps * 15][:h].astype(int)).sum() > 0
+    assert frames[0][:h].mean() > 50  # the grey road, not a black frame
 
 
 @pytest.mark.slow

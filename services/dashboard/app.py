@@ -27,7 +27,7 @@ from services._http.health import Check, Health, add_probes
 from services.dashboard.metrics import DashboardMetrics
 from services.dashboard.scraper import Scraper
 from services.dashboard.settings import Settings
-from services.dashboard.training import VIDEO_NAME, LocalRuns, TrainerRuns
+from services.dashboard.training import VIDEO_NAME, LocalRuns, TrainerRuns, merge_sources
 
 log = logging.getLogger("telldrive.dashboard")
 
@@ -110,23 +110,24 @@ def create_app(
 
     @app.get("/api/training", summary="Training curves (trainer service and local runs)")
     async def training(request: Request) -> dict[str, Any]:
-        runs: list[dict[str, Any]] = []
+        from_trainer: list[dict[str, Any]] = []
+        from_local: list[dict[str, Any]] = []
         sources: dict[str, str] = {}
         if trainer is not None:
             try:
-                runs += await trainer.runs(request.app.state.client)
+                from_trainer = await trainer.runs(request.app.state.client)
                 sources["trainer"] = "ok"
             except (httpx.HTTPError, ValueError) as exc:
                 sources["trainer"] = f"unavailable: {type(exc).__name__}"
                 metrics.training_errors.labels(source="trainer").inc()
         if local is not None:
             try:
-                runs += await asyncio.to_thread(local.runs)
+                from_local = await asyncio.to_thread(local.runs)
                 sources["local"] = "ok"
             except OSError as exc:
                 sources["local"] = f"unreadable: {exc}"
                 metrics.training_errors.labels(source="local").inc()
-        return {"runs": runs, "sources": sources}
+        return {"runs": merge_sources(from_trainer, from_local), "sources": sources}
 
     @app.get(
         "/api/videos/{run_id}/{name}",

@@ -96,6 +96,18 @@ def _rate(now: float, before: float | None, dt: float) -> float | None:
     return max(now - before, 0.0) / dt if now >= before else now / dt  # a restart resets
 
 
+ALL_ADVICE = "telldrive_teacher_all_advice_total"
+
+
+def teacher_names(tea: Samples) -> tuple[str, str]:
+    """The teacher's advice counter and latency histogram to read: those of every teacher
+    process (queue workers included, from Redis) when the service exports them, else its own
+    process' (services/teacher/shared.py)."""
+    if any(True for _ in tea.select(ALL_ADVICE)):
+        return ALL_ADVICE, "telldrive_teacher_all_advise_seconds"
+    return "telldrive_teacher_advice_total", "telldrive_teacher_advise_seconds"
+
+
 class Scraper:
     def __init__(self, settings: Settings, client: httpx.AsyncClient, metrics: DashboardMetrics):
         self.settings = settings
@@ -195,16 +207,8 @@ class Scraper:
             point["student_errors_rps"] = _rate(stu.total(errs), before, dt)
         tea, tea_before = self._samples("teacher"), self._previous.get("teacher")
         if tea is not None:
-            point.update(
-                self._traffic(
-                    "teacher",
-                    tea,
-                    tea_before,
-                    "telldrive_teacher_advice_total",
-                    "telldrive_teacher_advise_seconds",
-                    dt,
-                )
-            )
+            advice, hist = teacher_names(tea)
+            point.update(self._traffic("teacher", tea, tea_before, advice, hist, dt))
         return point
 
     @staticmethod
@@ -248,10 +252,13 @@ class Scraper:
             }
         tea = self._samples("teacher")
         if tea is not None:
+            advice, hist = teacher_names(tea)
+            fallbacks = advice.replace("_advice_total", "_fallbacks_total")
             out["teacher"] = {
-                "advice": tea.by("telldrive_teacher_advice_total", "source"),
-                "fallbacks": tea.by("telldrive_teacher_fallbacks_total", "cause"),
-                "latency": self._summary(tea.histogram("telldrive_teacher_advise_seconds")),
+                "advice": tea.by(advice, "source"),
+                "fallbacks": tea.by(fallbacks, "cause"),
+                "latency": self._summary(tea.histogram(hist)),
+                "scope": "all processes" if advice == ALL_ADVICE else "the service's process",
             }
         stu = self._samples("student")
         if stu is not None:

@@ -28,6 +28,8 @@ EVAL_KEYS = ("success_rate", "mean_return", "mean_speed")
 RECORD_KEYS = ("records", "log", "history", "metrics", "points")
 
 Series = dict[str, list[list[float]]]
+#: a run's directory, kept while merging the two sources (not sent to the page)
+DIR_KEY = "_dir"
 #: a video file name as the trainer service writes them (no path, no hidden file)
 VIDEO_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*\.(mp4|gif)")
 
@@ -95,6 +97,7 @@ class LocalRuns:
         run = {
             "id": rel if rel != "." else self.root.name,
             "source": "local",
+            DIR_KEY: str(path.parent.resolve()),
             **curves(records, self.max_points),
         }
         self._cache[path] = (key, run)
@@ -231,6 +234,9 @@ class TrainerRuns:
                 "source": "trainer",
                 **curves(found, self.max_points),
             }
+            out_dir = doc.get("out") if isinstance(doc, dict) else None
+            if isinstance(out_dir, str) and out_dir:
+                run[DIR_KEY] = str(Path(out_dir).resolve())
             if _has_points(run):
                 run["video"] = await self.latest_video(client, run_id, doc)
                 out.append(run)
@@ -268,3 +274,14 @@ class TrainerRuns:
         return await client.get(
             f"{self.url}/runs/{quote(run_id, safe='')}/videos/{quote(name, safe='')}"
         )
+
+
+def merge_sources(
+    trainer: list[dict[str, Any]], local: list[dict[str, Any]]
+) -> list[dict[str, Any]]:
+    """The trainer service's runs, then the local runs that are not one of them (the same run
+    directory: ``telldrive up`` points the dashboard's runs dir at the trainer's); the
+    directories are dropped from what the page gets."""
+    known = {r[DIR_KEY] for r in trainer if DIR_KEY in r}
+    runs = trainer + [r for r in local if r.get(DIR_KEY) not in known]
+    return [{k: v for k, v in r.items() if k != DIR_KEY} for r in runs]

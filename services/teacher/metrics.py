@@ -66,6 +66,11 @@ class TeacherMetrics:
             "stored constraint lessons whose rule-parameter change did not validate (skipped)",
             registry=r,
         )
+        # Read from Redis at scrape time (with redis_url): the advice of every process.
+        from services.teacher.shared import SharedAdvice
+
+        self.shared = SharedAdvice()
+        r.register(self.shared)
         self.reflections = Counter(
             "telldrive_teacher_reflections",
             "episodes reviewed, by outcome (flagged, clean)",

@@ -26,6 +26,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from services.teacher import shared
 from services.teacher.metrics import TeacherMetrics
 from services.teacher.settings import Settings
 from telldrive import queues
@@ -164,6 +165,7 @@ class Worker:
             await self._count("duplicate", sum(v is not None for v in exists))
             requests = [(e, r) for (e, r), v in zip(requests, exists, strict=True) if v is None]
         advice = await self.engine.advise([r.scene for _, r in requests])
+        await shared.record(self.redis, advice)
         if requests:  # SET NX each result and count the stored ones, in one script
             keys = [queues.result_key(r.request_id) for _, r in requests]
             values = [

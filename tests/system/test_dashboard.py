@@ -6,7 +6,8 @@ real memory, teacher (its LLM unreachable) and student processes and a local tra
   teacher not ready (its LLM endpoint does not answer), the absent trainer down;
 - every chart has data points: training curves from log.jsonl, live charts from /metrics.
 
-Set TELLDRIVE_DASHBOARD_SCREENSHOT=docs/dashboard.png to keep the screenshot (docs/dashboard.md).
+Set TELLDRIVE_DASHBOARD_SCREENSHOT=docs/dashboard.png to keep the screenshot of the whole stack
+after a real run (docs/dashboard.md).
 """
 
 from __future__ import annotations
@@ -204,8 +205,20 @@ VIDEO_JS = """
 const fig = document.querySelector(`#videos figure[data-run="${arguments[0]}"]`);
 if (!fig) return null;
 const v = fig.querySelector("video");
+let brightness = null;  // mean red of the picture above the caption: the grey road, not black
+if (v.videoWidth) {
+  const c = document.createElement("canvas");
+  c.width = v.videoWidth; c.height = v.videoHeight;
+  const g = c.getContext("2d");
+  g.drawImage(v, 0, 0);
+  const px = g.getImageData(0, 0, c.width, Math.floor(c.height / 2)).data;
+  let sum = 0;
+  for (let i = 0; i < px.length; i += 4) sum += px[i];
+  brightness = sum / (px.length / 4);
+}
 return {src: v.currentSrc, ready: v.readyState, time: v.currentTime, width: v.videoWidth,
-        error: v.error && v.error.message, caption: fig.querySelector("figcaption").textContent};
+        error: v.error && v.error.message, caption: fig.querySelector("figcaption").textContent,
+        brightness};
 """
 
 POINTS_JS = """
@@ -254,14 +267,9 @@ def test_dashboard_shows_live_data_without_console_errors(stack: dict[str, Any])
         assert len(points["chart-return"]) == 2  # the train curve and the eval curve
         note = driver.find_element("css selector", "#training-note").text
         assert "training runs: 1" in note and "local: ok" in note
-        target = os.environ.get("TELLDRIVE_DASHBOARD_SCREENSHOT")
-        if target:
-            time.sleep(8)  # a longer stretch of the live charts for the committed picture
         shot = stack["tmp"] / "dashboard.png"
         driver.save_screenshot(str(shot))
         assert shot.stat().st_size > 10_000
-        if target:
-            shutil.copyfile(shot, ROOT / target)
         logs = driver.get_log("browser")
     finally:
         driver.quit()
@@ -357,6 +365,7 @@ def test_dashboard_shows_a_run_of_the_trainer_service(tmp_path: Path) -> None:
             assert time.monotonic() < deadline, state
             time.sleep(0.25)
         assert state["error"] is None and state["width"] > 0 and state["ready"] >= 2
+        assert state["brightness"] > 50, state  # frames of the road, not black
         assert state["src"].endswith(f"/api/videos/{run_id}/{videos[0]['name']}")
         assert (
             "intersection" in state["caption"] and f"step {videos[0]['step']}" in state["caption"]
@@ -374,5 +383,89 @@ def test_dashboard_shows_a_run_of_the_trainer_service(tmp_path: Path) -> None:
                 p.wait(30)
             except subprocess.TimeoutExpired:
                 p.kill()
+    errors = [e for e in logs if e["level"] in ("SEVERE", "ERROR")]
+    assert errors == [], errors
+
+
+LABELS_JS = """
+const out = {};
+for (const chart of Object.values(Chart.instances)) {
+  out[chart.canvas.id] = chart.data.datasets.map((d) => d.label);
+}
+return out;
+"""
+
+
+def test_dashboard_of_telldrive_up_after_a_real_run(tmp_path: Path) -> None:
+    """The whole stack as an operator runs it: `telldrive up`, one short merge run through the
+    trainer service with the remote teacher (its queue workers answer), five /decide calls.
+    The page shows the run once, the workers' advice and latency, the run's video playing, and
+    no console error. TELLDRIVE_DASHBOARD_SCREENSHOT=docs/dashboard.png keeps the picture."""
+    from telldrive.driving import make_env
+    from tests.system.test_up import AUTH, Up, wait_for
+
+    if shutil.which("redis-server") is None:
+        pytest.skip("redis-server is not installed")
+    up = Up(tmp_path / "data", tmp_path / "up.log")
+    driver = None
+    try:
+        wait_for(up.ready, 90, "telldrive up to be ready")
+        trainer = up.urls["trainer"]
+        body = {
+            "scenario": "merge", "algo": "la-ppo", "teacher": "remote", "steps": 400,
+            "rollout_steps": 200, "batch_size": 50, "epochs": 2, "eval_every": 200,
+            "eval_episodes": 2, "num_envs": 1,
+        }  # fmt: skip
+        run_id = httpx.post(f"{trainer}/runs", json=body, headers=AUTH).json()["id"]
+
+        def finished() -> dict[str, Any] | None:
+            run: dict[str, Any] = httpx.get(f"{trainer}/runs/{run_id}").json()
+            return run if run["status"] not in ("queued", "running") else None
+
+        run = wait_for(finished, 240, "the training run")
+        assert run["status"] == "finished", run
+        obs, _ = make_env("merge").reset(seed=0)
+        for _ in range(5):
+            r = httpx.post(
+                f"{up.urls['student']}/decide",
+                json={"scenario": "merge", "observation": obs.tolist()},
+            )
+            assert r.status_code == 200, r.text
+        driver = _browser(tmp_path / "chromium-profile")
+        driver.get(up.urls["dashboard"] + "/")
+        deadline = time.monotonic() + 60
+        while True:
+            labels = driver.execute_script(LABELS_JS)
+            stats = driver.find_element("css selector", "#stats").text
+            video = driver.execute_script(VIDEO_JS, run_id)
+            ready = (
+                f"{run_id} (eval)" in labels.get("chart-success", [])
+                and "teacher advice (all processes)" in stats
+                and video is not None
+                and video["time"] > 0.2
+            )
+            if ready:
+                break
+            assert time.monotonic() < deadline, (labels, stats, video)
+            time.sleep(0.5)
+        assert video["brightness"] > 50, video  # frames of the road, not black
+        for chart, names in labels.items():  # each run once in every legend
+            assert len(names) == len(set(names)), (chart, names)
+        note = driver.find_element("css selector", "#training-note").text
+        assert "training runs: 1" in note, note
+        advice = int(stats.split("teacher advice (all processes): ")[1].split()[0])
+        assert advice >= 200, stats  # the guided rollout's states, answered by the workers
+        teacher_latency = driver.execute_script(POINTS_JS)["chart-teacher-latency"]
+        assert any(n > 0 for n in teacher_latency), teacher_latency
+        target = os.environ.get("TELLDRIVE_DASHBOARD_SCREENSHOT")
+        shot = tmp_path / "dashboard.png"
+        driver.save_screenshot(str(shot))
+        if target:
+            shutil.copyfile(shot, ROOT / target)
+        logs = driver.get_log("browser")
+    finally:
+        if driver is not None:
+            driver.quit()
+        up.close()
     errors = [e for e in logs if e["level"] in ("SEVERE", "ERROR")]
     assert errors == [], errors

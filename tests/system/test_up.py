@@ -145,6 +145,22 @@ def test_up_trains_publishes_serves_and_stops(tmp_path: Path) -> None:
             if line.startswith('telldrive_teacher_queue_group_entries{outcome="answered"}')
         ]
         assert answered and answered[0] > 0, metrics
+        # ... and every process' advice is counted in one place, which the dashboard reads:
+        # the queue workers gave it, not the service's own process.
+        all_advice = sum(
+            float(line.rsplit(" ", 1)[1])
+            for line in metrics.splitlines()
+            if line.startswith("telldrive_teacher_all_advice_total{")
+        )
+        assert all_advice >= answered[0], metrics
+        assert "telldrive_teacher_all_advise_seconds_count" in metrics
+
+        def dashboard_sees_it() -> dict[str, Any] | None:
+            tea = httpx.get(f"{up.urls['dashboard']}/api/overview").json().get("teacher") or {}
+            return tea if sum(tea.get("advice", {}).values()) >= answered[0] else None
+
+        tea = wait_for(dashboard_sees_it, 30, "the dashboard to count the workers' advice")
+        assert tea["scope"] == "all processes" and tea["latency"]["count"] >= answered[0]
         reflect = run["progress"]["reflect"]  # the run reflected on the teacher service
         assert reflect is not None and reflect["reflect_failed"] == 0, reflect
         version = run["progress"]["published_version"]

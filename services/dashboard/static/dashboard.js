@@ -50,7 +50,10 @@ const charts = {
 function setDatasets(chart, wanted) {
   const old = new Map(chart.data.datasets.map((d) => [d.label, d]));
   chart.data.datasets = wanted.map((w, i) => {
+    // One dataset object per entry: Chart.js breaks ("reading 'controller'") when one object
+    // is in a chart twice, as two runs with one label once made it.
     const d = old.get(w.label) || { label: w.label };
+    old.delete(w.label);
     d.data = w.data;
     d.borderColor = d.backgroundColor = w.color || color(i);
     d.borderDash = w.dash || [];
@@ -109,7 +112,8 @@ function renderStats(o) {
   if (o.teacher) {
     const advice = Object.values(o.teacher.advice).reduce((a, b) => a + b, 0);
     const fallbacks = Object.values(o.teacher.fallbacks).reduce((a, b) => a + b, 0);
-    items.push(["teacher advice", advice], ["teacher fallbacks", fallbacks],
+    const scope = o.teacher.scope === "all processes" ? " (all processes)" : "";
+    items.push(["teacher advice" + scope, advice], ["teacher fallbacks", fallbacks],
                ["teacher p95", ms(o.teacher.latency.p95_ms)]);
   }
   if (o.student) {

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, HTTPException, Request, status
 
+from services.teacher import shared
 from services.teacher.routers.deps import AUTH, EngineDep
 from telldrive.schemas import (
     AdviseRequest,
@@ -25,11 +26,13 @@ router = APIRouter(tags=["teacher"])
     responses={422: {"description": "a scene that does not validate or cannot be advised on"}},
     summary="Advice for one scene or a batch (one Advice per scene, in order)",
 )
-async def advise(body: AdviseRequest, engine: EngineDep) -> AdviseResponse:
+async def advise(body: AdviseRequest, engine: EngineDep, request: Request) -> AdviseResponse:
     try:
-        return AdviseResponse(advice=await engine.advise(body.batch))
+        advice = await engine.advise(body.batch)
     except UnadvisableScene as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from exc
+    await shared.record(getattr(request.app.state, "redis", None), advice)
+    return AdviseResponse(advice=advice)
 
 
 @router.post("/prompt", summary="The chat messages the LLM would get for a scene (no LLM call)")

@@ -136,6 +136,7 @@ async def _group_metrics(redis: Any, metrics: Any) -> None:
     from redis.exceptions import RedisError
 
     try:
+        metrics.shared.update(await redis.hgetall(queues.ADVICE_STATS))
         stats = await redis.hgetall(queues.STATS)
         try:
             pending = int((await redis.xpending(queues.REQUESTS, queues.GROUP))["pending"])

@@ -352,3 +352,60 @@ def test_trainer_progress_is_collected_poll_after_poll() -> None:
             (run,) = client.get("/api/training").json()["runs"]
     assert run["train"]["ep_return"] == [[100, 100.0], [200, 200.0]]
     assert run["eval"]["success_rate"] == [[100, 0.5], [200, 0.5]]
+
+
+def test_a_run_in_both_sources_is_listed_once(tmp_path: Path) -> None:
+    """telldrive up points the dashboard's runs dir at the trainer's: the run was listed twice
+    (and two datasets with one label broke the page's charts)."""
+    _log(tmp_path / "r1", [{"type": "train", "step": 1, "ep_return": 1.0}])
+    _log(tmp_path / "mine", [{"type": "train", "step": 1, "ep_return": 2.0}])
+    docs = [{"id": "r1", "status": "finished", "out": str(tmp_path / "r1"), "progress": None}]
+    handler, _ = _stack(_trainer_view(docs))
+    settings = _settings(runs_dir=str(tmp_path))
+    with TestClient(create_app(settings, transport=httpx.MockTransport(handler))) as client:
+        body = client.get("/api/training").json()
+    assert [(r["id"], r["source"]) for r in body["runs"]] == [("r1", "trainer"), ("mine", "local")]
+    assert all("_dir" not in r for r in body["runs"])
+    assert body["sources"] == {"trainer": "ok", "local": "ok"}
+
+
+def test_the_teacher_advice_of_every_process_is_preferred() -> None:
+    """With the teacher's shared counts exported (queue workers in other processes), the
+    dashboard reads those, not the service process' own counters."""
+    from services.teacher.shared import tally
+
+    handler, parts = _stack()
+    tea: TeacherMetrics = parts["teacher"]
+    from telldrive.schemas import Advice
+
+    advice = [
+        Advice(
+            action="cruise",
+            probabilities={"cruise": 1.0},
+            reasoning="r",
+            source="rule",
+            latency_ms=3.0,
+        )
+        for _ in range(40)
+    ] + [
+        Advice(
+            action="cruise",
+            probabilities={"cruise": 1.0},
+            reasoning="r",
+            source="fallback",
+            latency_ms=900.0,
+            detail="timeout: no answer in 1 s",
+        )
+    ]
+    fields, total = tally(advice)
+    tea.shared.update({**{k: str(v) for k, v in fields.items()}, "latency_sum": str(total)})
+    text = generate_latest(tea.registry).decode()
+    assert 'telldrive_teacher_all_advice_total{source="rule"} 40.0' in text
+    assert 'telldrive_teacher_all_fallbacks_total{cause="timeout"} 1.0' in text
+    assert 'telldrive_teacher_all_advise_seconds_bucket{le="0.005"} 40.0' in text
+    assert 'telldrive_teacher_all_advise_seconds_bucket{le="+Inf"} 41.0' in text
+    with TestClient(create_app(_settings(), transport=httpx.MockTransport(handler))) as client:
+        teacher = _wait(client)["teacher"]
+    assert teacher["advice"] == {"rule": 40.0, "fallback": 1.0}
+    assert teacher["fallbacks"] == {"timeout": 1.0}
+    assert teacher["scope"] == "all processes" and teacher["latency"]["count"] == 41
