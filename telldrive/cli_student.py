@@ -4,7 +4,8 @@ The checkpoint is validated (it loads, it is for that scenario), copied to the s
 version and the scenario's CURRENT pointer is replaced atomically; with ``--redis-url`` the
 running students are told at once (else they pick it up on ``POST /models/reload``). Publishing
 by hand always publishes; ``--success-rate`` (and ``--mean-return``) record the checkpoint's
-evaluation, which the trainer's automatic publishing must then match or beat.
+evaluation, else the evaluation the checkpoint records of itself (``meta.json`` ``eval``), which
+the trainer's automatic publishing must then match or beat.
 """
 
 from __future__ import annotations
@@ -51,6 +52,9 @@ def publish_cmd(
         fail("--mean-return needs --success-rate")
     try:
         score = None if success_rate is None else registry.Score(success_rate, mean_return)
+        if score is None:
+            score, note = registry.checkpoint_score(checkpoint)
+            typer.echo(note, err=True)
         pointer = registry.publish(checkpoint, root, scenario, redis_url=url, score=score)
     except registry.AnnounceError as exc:
         typer.echo(f"warning: {exc}", err=True)

@@ -265,6 +265,33 @@ def _move(
     return pointer
 
 
+def checkpoint_score(checkpoint: Path | str) -> tuple[Score | None, str]:
+    """The score a checkpoint's own evaluation recorded (``meta.json`` ``eval``, written by the
+    trainer for the policy it evaluated), and a line saying where it came from; None when the
+    checkpoint has none (a ``last`` checkpoint saved between evaluations, an older one)."""
+    src = Path(checkpoint)
+    if src.name in CHECKPOINT_FILES and src.is_file():
+        src = src.parent
+    try:
+        meta = json.loads((src / "meta.json").read_text())
+        ev = meta.get("eval")
+        if not isinstance(ev, dict):
+            raise KeyError("eval")
+        ret = ev.get("mean_return")
+        score = Score(float(ev["success_rate"]), None if ret is None else float(ret))
+    except (OSError, ValueError, KeyError, TypeError, RegistryError):
+        return None, (
+            "note: the checkpoint records no evaluation of its own; publishing without a score "
+            "(pass --success-rate to give one)"
+        )
+    episodes = ev.get("episodes")
+    where = f"{episodes} episodes" if isinstance(episodes, int) else "its evaluation"
+    return (
+        score,
+        f"score from the checkpoint's evaluation ({where} at step {ev.get('step')}): {score}",
+    )
+
+
 def publish(
     checkpoint: Path | str,
     root: Path | str,

@@ -72,8 +72,13 @@ def save_checkpoint(
     spec: ObservationSpec,
     state: dict[str, Any],
     tensors: dict[str, torch.Tensor] | None = None,
+    evaluated: dict[str, Any] | None = None,
 ) -> Path:
-    """Write model.safetensors + meta.json into ``directory`` (each file replaced atomically)."""
+    """Write model.safetensors + meta.json into ``directory`` (each file replaced atomically).
+
+    ``evaluated``: the evaluation of this very policy (``step``, ``success_rate``,
+    ``mean_return``, ...), recorded as ``meta["eval"]``; ``telldrive publish`` takes the
+    version's score from it."""
     directory.mkdir(parents=True, exist_ok=True)
     weights = {f"policy.{k}": v.detach().contiguous() for k, v in policy.state_dict().items()}
     weights.update({k: v.contiguous() for k, v in (tensors or {}).items()})
@@ -87,6 +92,8 @@ def save_checkpoint(
         "observation": spec.as_dict(),
         "state": state,
     }
+    if evaluated is not None:
+        meta["eval"] = evaluated
     _atomic_write(directory / "meta.json", json.dumps(meta, indent=2).encode())
     return directory
 

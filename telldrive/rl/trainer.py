@@ -106,6 +106,10 @@ def make_vector_env(cfg: TrainConfig, local: int | None = None) -> VectorEnv:
     return VectorEnv(fns, local=1 if local is None else local, context="fork")
 
 
+#: what a checkpoint's meta.json records of the evaluation of its own policy ("eval")
+EVAL_SCORE_KEYS = ("success_rate", "mean_return", "crash_rate", "episodes", "seed")
+
+
 @dataclass
 class TrainState:
     iteration: int = 0
@@ -156,6 +160,9 @@ class Trainer:
     ray_address: str | None = None
     _reflector: Any = field(default=None, init=False, repr=False)
     _resumed_from: Path | None = field(default=None, init=False, repr=False)
+    #: the latest evaluation (its summary) and the step it evaluated: what a checkpoint of
+    #: that very policy records as its score
+    _last_eval: tuple[int, dict[str, Any]] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
@@ -236,8 +243,15 @@ class Trainer:
         data = self.teacher_data.state()
         if len(data["actions"]):
             tensors.update({f"teacher.{k}": torch.as_tensor(v) for k, v in data.items()})
+        evaluated = None
+        if self._last_eval is not None and self._last_eval[0] == self.state.global_step:
+            summary = self._last_eval[1]
+            evaluated = {
+                "step": self.state.global_step,
+                **{k: summary[k] for k in EVAL_SCORE_KEYS if k in summary},
+            }
         saved = save_checkpoint(
-            directory, self.policy, self.cfg, self.spec, self.state.as_dict(), tensors
+            directory, self.policy, self.cfg, self.spec, self.state.as_dict(), tensors, evaluated
         )
         for old in directory.glob("memory-*.sqlite3"):
             if old.name != self.state.memory_snapshot:
@@ -666,6 +680,7 @@ class Trainer:
             on_episode=reflector.offer if reflector is not None else None,
         )
         st.last_success = summary["success_rate"]
+        self._last_eval = (st.global_step, summary)
         self._log({"type": "eval", "step": st.global_step, **summary})
         if isinstance(reflector, LocalReflector):
             self._reflect_locally(reflector)

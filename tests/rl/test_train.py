@@ -284,6 +284,37 @@ def test_new_best_checkpoint_is_published_to_the_registry(tmp_path: Path) -> Non
     assert any(r["type"] == "publish" for r in records(tmp_path / "run"))
 
 
+def test_publish_by_hand_records_the_checkpoints_own_evaluation(tmp_path: Path) -> None:
+    """A hand-published version used to get no score, and then no trained best ever replaced
+    it: the checkpoint now records the evaluation of its own policy, and publish uses it."""
+    from telldrive.registry import current
+
+    cfg = TrainConfig(scenario="intersection", algo="v-ppo", **{**TINY, "steps": 30})
+    Trainer(cfg, tmp_path / "run", progress=False).train()
+    (ev,) = [r for r in records(tmp_path / "run") if r["type"] == "eval"]
+    meta = json.loads((tmp_path / "run" / "checkpoints" / "best" / "meta.json").read_text())
+    assert meta["eval"]["step"] == 30 and meta["eval"]["success_rate"] == ev["success_rate"]
+    assert meta["eval"]["mean_return"] == ev["mean_return"] and meta["eval"]["episodes"] == 1
+    best = str(tmp_path / "run" / "checkpoints" / "best")
+    reg = str(tmp_path / "registry")
+    result = CliRunner().invoke(
+        app, ["publish", best, "--scenario", "intersection", "--registry", reg]
+    )
+    assert result.exit_code == 0, result.output
+    assert "score from the checkpoint's evaluation (1 episodes at step 30)" in result.output
+    pointer = current(reg, "intersection")
+    assert pointer is not None and pointer.score is not None
+    assert pointer.score.success_rate == ev["success_rate"]
+    assert pointer.score.mean_return == pytest.approx(ev["mean_return"])
+    # a checkpoint without its own evaluation is published without a score, and says so
+    del meta["eval"]
+    (tmp_path / "run" / "checkpoints" / "best" / "meta.json").write_text(json.dumps(meta))
+    again = CliRunner().invoke(
+        app, ["publish", best, "--scenario", "intersection", "--registry", reg]
+    )
+    assert again.exit_code == 0 and "records no evaluation of its own" in again.output
+
+
 def test_set_reaches_the_run_config(tmp_path: Path) -> None:
     result = CliRunner().invoke(
         app,
