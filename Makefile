@@ -64,11 +64,11 @@ fuzz: setup
 	TELLDRIVE_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) TELLDRIVE_FUZZ_SEED=$(FUZZ_SEED) \
 		TELLDRIVE_FUZZ_COVERAGE=all $(VENV)/bin/pytest -q --timeout=7200 tests/fuzz
 
-# The rule-based expert teacher on every scenario, then the whole system (scripts/demo.py):
-# `telldrive up`, a short training run through the trainer service, one /decide, shutdown.
+# The whole system learning (scripts/demo.py): `telldrive up`, la-ppo on merge through the
+# trainer service, the student vs the untrained policy and the rule teacher on 50 seeds, one
+# /decide, the run's video, shutdown (DEMO_ARGS=--keep keeps the stack up).
 demo: setup
-	$(VENV)/bin/telldrive eval --policy rule --scenario all --episodes 20 --seed 0
-	$(PY) scripts/demo.py
+	$(PY) scripts/demo.py $(DEMO_ARGS)
 
 bench-teachers: setup
 	$(PY) bench/teachers.py --episodes 100 --seed 0

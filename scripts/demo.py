@@ -1,13 +1,21 @@
-"""The end-to-end demo (``make demo``): ``telldrive up`` in the background, a short training run
-on intersection through the trainer service, one ``POST /decide`` to the student serving the
-checkpoint that run published, then a clean shutdown.
+"""The end-to-end demo (``make demo``): a student that learns to drive, served.
 
-    python scripts/demo.py [--data-dir telldrive-data/demo] [--steps 120]
+``telldrive up`` in the background (its own data dir, without the bundled students, so that
+what it serves is what this demo trains), then la-ppo on merge through the trainer service,
+guided by the teacher service over its Redis queue for the first 10% of the steps. Then, on the
+same 50 held-out seeds (20000+k): the trained student against the untrained policy (the same
+network at its initial weights) and the rule teacher, with 95% intervals; a ``POST /decide``
+to the student service serving the published checkpoint; the video of the run's best
+checkpoint; the dashboard's URL. Then a clean shutdown (``--keep``: keep the stack up until
+Ctrl-C).
+
+    python scripts/demo.py [--data-dir telldrive-data/demo] [--steps 1600] [--keep]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -21,6 +29,10 @@ import httpx
 
 from telldrive.cli_up import free_port_block, ports
 
+SCENARIO = "merge"
+EVAL_SEED = 20_000  # neither the training episodes nor the run's own evaluations (10000+k)
+EVAL_EPISODES = 50
+
 
 def pick_ports() -> tuple[int, int]:
     """The documented ports when free, else a free block."""
@@ -30,22 +42,64 @@ def pick_ports() -> tuple[int, int]:
         raise SystemExit("error: no free ports") from None
 
 
-def observation(ego_state: bool) -> list[Any]:
-    """An intersection observation in the served model's layout (a model published before
-    ego_state was the default takes the Kinematics rows alone)."""
+def observation(seed: int, ego_state: bool) -> list[Any]:
+    """A merge observation in the served model's layout."""
     from telldrive.driving import make_env
 
-    env = make_env("intersection", {"ego_state": ego_state}, seed=0)
-    obs, _ = env.reset(seed=0)
+    env = make_env(SCENARIO, {"ego_state": ego_state}, seed=seed)
+    obs, _ = env.reset(seed=seed)
     env.close()
     return [[float(v) for v in row] for row in obs]
 
 
+def compare(checkpoint: Path) -> list[tuple[str, Any]]:
+    """The trained student, the untrained policy and the rule teacher on the same seeds."""
+    import torch
+
+    from telldrive.evaluation import evaluate, run_episodes, summarize
+    from telldrive.rl import load_checkpoint
+    from telldrive.rl.networks import StudentPolicy
+    from telldrive.rl.trainer import policy_chooser
+
+    trained, cfg, spec, _, _ = load_checkpoint(checkpoint)
+    torch.manual_seed(cfg.seed)  # the trainer's own initialization: the policy before learning
+    obs_dim = int(torch.tensor(spec.shape).prod())
+    untrained = StudentPolicy(obs_dim, len(spec.action_names), cfg.algo, cfg.hidden, cfg.heads)
+    rows = []
+    for name, policy in (("la-ppo student (trained)", trained), ("untrained policy", untrained)):
+        results = list(
+            run_episodes(
+                SCENARIO, policy_chooser(policy.eval()), EVAL_EPISODES, EVAL_SEED, cfg.env_config
+            )
+        )
+        rows.append((name, summarize(SCENARIO, name, EVAL_SEED, results)))
+    rows.append(
+        ("rule teacher", evaluate(SCENARIO, "rule", EVAL_EPISODES, EVAL_SEED, cfg.env_config))
+    )
+    return rows
+
+
+def print_comparison(rows: list[tuple[str, Any]]) -> None:
+    from telldrive.teachers.loop import wilson
+
+    print(f"   {SCENARIO}, {EVAL_EPISODES} episodes on seeds {EVAL_SEED}+k, greedy:")
+    for name, summary in rows:
+        k = round(summary.success_rate * summary.episodes)
+        low, high = wilson(k, summary.episodes)
+        print(
+            f"   {name:26s} success {summary.success_rate:5.0%} [{low:.0%}, {high:.0%}]  "
+            f"crash {summary.crash_rate:4.0%}  return {summary.mean_return:5.2f}",
+            flush=True,
+        )
+
+
 def main() -> int:
+    t_start = time.monotonic()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     ap.add_argument("--data-dir", default="telldrive-data/demo")
-    ap.add_argument("--steps", type=int, default=120)
-    ap.add_argument("--timeout", type=float, default=300.0)
+    ap.add_argument("--steps", type=int, default=1600)
+    ap.add_argument("--timeout", type=float, default=600.0)
+    ap.add_argument("--keep", action="store_true", help="keep the stack up until Ctrl-C")
     args = ap.parse_args()
 
     base, redis_port = pick_ports()
@@ -59,7 +113,7 @@ def main() -> int:
     with log_path.open("wb") as log:
         up = subprocess.Popen(
             [sys.executable, "-m", "telldrive.cli", "up", "--data-dir", str(data),
-             "--base-port", str(base), "--redis-port", str(redis_port)],
+             "--base-port", str(base), "--redis-port", str(redis_port), "--no-students"],
             stdout=log, stderr=subprocess.STDOUT,
         )  # fmt: skip
     code = 1
@@ -73,16 +127,12 @@ def main() -> int:
         print(log_path.read_text().strip(), flush=True)
 
         run_request = {
-            "scenario": "intersection",
+            "scenario": SCENARIO,
             "algo": "la-ppo",
             "teacher": "remote",  # the teacher service answers over its Redis Streams queue
             "steps": args.steps,
-            "rollout_steps": 60,
-            "batch_size": 32,
-            "epochs": 2,
-            "eval_every": 60,
-            "eval_episodes": 1,
-            "num_envs": 1,
+            "eval_every": 1600,
+            "eval_episodes": 10,
         }
         print(f"== POST {urls['trainer']}/runs {json.dumps(run_request)}", flush=True)
         r = httpx.post(f"{urls['trainer']}/runs", json=run_request, headers=headers)
@@ -91,9 +141,14 @@ def main() -> int:
         last = -1
         while True:
             run = httpx.get(f"{urls['trainer']}/runs/{run_id}").json()
-            done = (run.get("progress") or {}).get("steps_done", 0)
+            progress = run.get("progress") or {}
+            done = progress.get("steps_done", 0)
             if done != last:
-                print(f"   run {run_id}: {run['status']}, {done}/{args.steps} steps", flush=True)
+                ev = progress.get("latest_eval") or {}
+                seen = "" if not ev else f", last evaluation: success {ev['success_rate']:.0%}"
+                print(
+                    f"   run {run_id}: {run['status']}, {done}/{args.steps} steps{seen}", flush=True
+                )
                 last = done
             if run["status"] not in ("queued", "running"):
                 break
@@ -105,29 +160,62 @@ def main() -> int:
             print(f"error: run {run['status']}: {run.get('error')}", file=sys.stderr)
             return 1
         progress = run["progress"]
-        ev = progress["latest_eval"] or {}
+        version = progress["published_version"]
         print(
-            f"   finished: eval success {ev.get('success_rate')}, return "
-            f"{ev.get('mean_return')}, "
+            f"   finished in {time.monotonic() - t_start:.0f} s; "
             + (
-                f"published version {progress['published_version']}"
-                if progress["published_version"] is not None
+                f"best checkpoint published as {SCENARIO} v{version}"
+                if version is not None
                 else "not published (the served version scored at least as well)"
-            )
+            ),
+            flush=True,
         )
+
+        print("== the student against the untrained policy and the rule teacher", flush=True)
+        print_comparison(compare(Path(run["out"]) / "checkpoints" / "best"))
 
         print(f"== POST {urls['student']}/decide", flush=True)
         for _ in range(50):  # the student hot-reloads the published version
             models = httpx.get(f"{urls['student']}/models").json()["models"]
-            served = next((m for m in models if m["scenario"] == "intersection"), {})
+            served = next((m for m in models if m["scenario"] == SCENARIO), {})
             ego_state = served.get("ego_state") is not False
-            body = {"scenario": "intersection", "observation": observation(ego_state)}
+            body = {"scenario": SCENARIO, "observation": observation(EVAL_SEED, ego_state)}
             answer = httpx.post(f"{urls['student']}/decide", json=body)
             if answer.status_code == 200:
                 break
             time.sleep(0.2)
-        print(json.dumps(answer.json(), indent=2))
-        code = 0 if answer.status_code == 200 else 1
+        if answer.status_code != 200:
+            print(f"error: /decide answered {answer.status_code}: {answer.text}", file=sys.stderr)
+            return 1
+        decision = answer.json()
+        probs = sorted(decision["probabilities"].values(), reverse=True)
+        print(json.dumps(decision, indent=2))
+        print(
+            f"   chosen: {decision['action_name']} with p = {probs[0]:.2f}, "
+            f"{probs[0] - probs[1]:.2f} above the next action (model v{decision['model_version']})",
+            flush=True,
+        )
+
+        videos = httpx.get(f"{urls['trainer']}/runs/{run_id}/videos").json()
+        if videos:
+            path = Path(run["out"]) / "videos" / videos[0]["name"]
+            print(f"== recorded episode of the best checkpoint: {path}", flush=True)
+            print(f"   (also GET {urls['trainer']}{videos[0]['url']})", flush=True)
+        else:
+            print("== no video was recorded (see the run's log.jsonl)", flush=True)
+        print(f"== dashboard: {urls['dashboard']}/", flush=True)
+        print(f"== demo done in {time.monotonic() - t_start:.0f} s", flush=True)
+        code = 0
+        if args.keep:
+            print("   the stack stays up; Ctrl-C stops it", flush=True)
+            with contextlib.suppress(KeyboardInterrupt):
+                up.wait()
+        else:
+            print(
+                f"   (the stack stops now: `telldrive up --data-dir {data}` serves it again, "
+                "or run the demo with --keep)",
+                flush=True,
+            )
     finally:
         print("== stopping telldrive up", flush=True)
         up.send_signal(signal.SIGTERM)

@@ -302,6 +302,12 @@ def up_cmd(
     ),
     redis_port: int = typer.Option(REDIS_PORT, "--redis-port", help="local redis-server port"),
     timeout: float = typer.Option(120.0, help="seconds to wait for every service to be healthy"),
+    students: bool = typer.Option(
+        True,
+        "--students/--no-students",
+        help="seed an empty model registry with the bundled students (telldrive/students), "
+        "so that /decide answers at once",
+    ),
 ) -> None:
     """Start redis-server, memory, teacher (+2 queue workers), student, trainer, dashboard here.
 
@@ -328,6 +334,11 @@ def up_cmd(
     data = Path(data_dir).resolve()
     for sub in ("redis", "logs", "models", "runs"):
         (data / sub).mkdir(parents=True, exist_ok=True)
+    if students:
+        from telldrive.bundled import seed_registry
+
+        for b in seed_registry(data / "models"):
+            typer.echo(f"registry: seeded {b.describe()}")
     logs = data / "logs"
     redis_url = f"redis://{HOST}:{redis_port}/0"
     token = os.environ.get("TELLDRIVE_API_TOKEN") or None

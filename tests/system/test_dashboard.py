@@ -406,10 +406,23 @@ def test_dashboard_of_telldrive_up_after_a_real_run(tmp_path: Path) -> None:
 
     if shutil.which("redis-server") is None:
         pytest.skip("redis-server is not installed")
-    up = Up(tmp_path / "data", tmp_path / "up.log")
+    from telldrive.bundled import bundled_students
+
+    up = Up(tmp_path / "data", tmp_path / "up.log", students=True)
     driver = None
     try:
         wait_for(up.ready, 90, "telldrive up to be ready")
+        # a fresh stack serves the bundled students at once (seeded into the empty registry)
+        bundled = bundled_students()
+        assert bundled, "no bundled student in telldrive/students"
+        for scenario in bundled:
+            obs, _ = make_env(scenario).reset(seed=0)
+            r = httpx.post(
+                f"{up.urls['student']}/decide",
+                json={"scenario": scenario, "observation": obs.tolist()},
+            )
+            assert r.status_code == 200 and r.json()["model_version"] == 1, r.text
+            assert f"registry: seeded {scenario}: bundled la-ppo student" in up.log.read_text()
         trainer = up.urls["trainer"]
         body = {
             "scenario": "merge", "algo": "la-ppo", "teacher": "remote", "steps": 400,

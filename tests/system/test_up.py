@@ -76,7 +76,7 @@ def wait_for(check: Callable[[], Any], timeout: float, what: str) -> Any:
 
 
 class Up:
-    def __init__(self, data: Path, log: Path, **extra_env: str) -> None:
+    def __init__(self, data: Path, log: Path, students: bool = False, **extra_env: str) -> None:
         self.base, self.redis_port = free_port_block()
         self.urls = {n: f"http://127.0.0.1:{p}" for n, p in ports(self.base).items()}
         self.log = log
@@ -84,7 +84,8 @@ class Up:
         with log.open("wb") as f:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "telldrive.cli", "up", "--data-dir", str(data),
-                 "--base-port", str(self.base), "--redis-port", str(self.redis_port)],
+                 "--base-port", str(self.base), "--redis-port", str(self.redis_port),
+                 "--students" if students else "--no-students"],
                 cwd=ROOT, env=env, stdout=f, stderr=subprocess.STDOUT,
             )  # fmt: skip
 

@@ -1,0 +1,155 @@
+"""Train, evaluate and bundle the students that ship with the package (``telldrive/students/``).
+
+For each scenario: ``telldrive train`` (la-ppo, the rule teacher, the project's defaults but
+the budget and the evaluation episodes below), then the best checkpoint evaluated greedily on
+100 episodes of seeds that neither training nor checkpoint selection used (50000 + k), then its
+weights and meta.json copied into ``telldrive/students/<scenario>/`` with a record of the
+command, commit, seed and measured success (95% Wilson interval) in ``students.json``.
+
+    python scripts/bundle_students.py [--scenarios merge,highway,intersection]
+
+Resumable: a finished training run in ``--root`` is reused, an interrupted one resumed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+DEST = ROOT / "telldrive" / "students"
+EVAL_SEED = 50_000
+EVAL_EPISODES = 100
+#: training budget per scenario (env steps), chosen from bench/results/learning-ego.md
+STEPS = {"merge": 9_600, "highway": 16_000, "intersection": 30_000}
+TARGET = {"merge": 0.9, "highway": 0.9, "intersection": 0.7}
+SEED = 0
+
+
+def wilson(k: int, n: int) -> tuple[float, float]:
+    from telldrive.teachers.loop import wilson as w
+
+    return w(k, n)
+
+
+def commit() -> str:
+    out = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    )
+    return out.stdout.strip() or "unknown"
+
+
+def train(scenario: str, run: Path) -> list[str]:
+    cmd = [
+        "telldrive", "train", "--scenario", scenario, "--algo", "la-ppo", "--teacher", "rule",
+        "--steps", str(STEPS[scenario]), "--seed", str(SEED), "--eval-episodes", "20",
+        "--out", str(run), "--no-progress",
+    ]  # fmt: skip
+    log = run / "log.jsonl"
+    done = log.exists() and any(
+        json.loads(x).get("step", 0) >= STEPS[scenario] and json.loads(x).get("type") == "eval"
+        for x in log.read_text().splitlines()
+    )
+    if not done:
+        args = cmd[1:] if not log.exists() else ["train", "--resume", str(run), "--no-progress"]
+        subprocess.run([sys.executable, "-m", "telldrive.cli", *args], cwd=ROOT, check=True)
+    return cmd
+
+
+def evaluate(checkpoint: Path, scenario: str) -> dict[str, Any]:
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "telldrive.cli",
+            "eval",
+            "--checkpoint",
+            str(checkpoint),
+            "--scenario",
+            scenario,
+            "--episodes",
+            str(EVAL_EPISODES),
+            "--seed",
+            str(EVAL_SEED),
+            "--json",
+            "--no-progress",
+        ],
+        cwd=ROOT,
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    row: dict[str, Any] = json.loads(out.stdout)[0]
+    return row
+
+
+def weights_only(src: Path, dest: Path) -> None:
+    """The checkpoint's policy weights (no Adam state, no teacher-label buffer) and its
+    meta.json (without the in-process loop's memory file it names): a few hundred KB."""
+    from safetensors.torch import load_file, save_file
+
+    tensors = load_file(str(src / "model.safetensors"))
+    save_file(
+        {k: v for k, v in tensors.items() if k.startswith("policy.")},
+        str(dest / "model.safetensors"),
+    )
+    meta = json.loads((src / "meta.json").read_text())
+    meta.get("state", {}).pop("memory_snapshot", None)
+    (dest / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    ap.add_argument("--scenarios", default="merge,highway,intersection")
+    ap.add_argument("--root", default="runs/students")
+    args = ap.parse_args()
+    root = Path(args.root)
+    root.mkdir(parents=True, exist_ok=True)
+    record_path = DEST / "students.json"
+    records = json.loads(record_path.read_text()) if record_path.exists() else {}
+    for scenario in args.scenarios.split(","):
+        run = root / scenario
+        t0 = time.time()
+        cmd = train(scenario, run)
+        best = run / "checkpoints" / "best"
+        row = evaluate(best, scenario)
+        k = round(row["success_rate"] * EVAL_EPISODES)
+        low, high = wilson(k, EVAL_EPISODES)
+        meta = json.loads((best / "meta.json").read_text())
+        rec = {
+            "scenario": scenario,
+            "command": " ".join(cmd),
+            "commit": commit(),
+            "seed": SEED,
+            "steps": STEPS[scenario],
+            "checkpoint_step": meta.get("state", {}).get("global_step"),
+            "selection": "best of the run's evaluations (20 episodes, seeds 10000+k)",
+            "eval": f"{EVAL_EPISODES} episodes, seeds {EVAL_SEED}+k, greedy",
+            "success_rate": row["success_rate"],
+            "success_ci95": [round(low, 3), round(high, 3)],
+            "crash_rate": row["crash_rate"],
+            "mean_return": row["mean_return"],
+            "target": TARGET[scenario],
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "wall_s": round(time.time() - t0),
+        }
+        print(json.dumps(rec), flush=True)
+        if row["success_rate"] < TARGET[scenario]:
+            print(f"{scenario}: {row['success_rate']:.0%} is below {TARGET[scenario]:.0%}: "
+                  "not bundled", flush=True)  # fmt: skip
+            continue
+        dest = DEST / scenario
+        dest.mkdir(parents=True, exist_ok=True)
+        weights_only(best, dest)
+        records[scenario] = rec
+        record_path.write_text(json.dumps(records, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
