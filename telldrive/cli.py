@@ -39,6 +39,10 @@ app.command("experiment")(experiment_cmd)
 SERVICES = ("memory", "teacher", "student", "trainer", "dashboard")
 
 
+LLM_URL_HELP = "OpenAI-compatible endpoint's base URL (default: $TELLDRIVE_LLM_BASE_URL)"
+LLM_MODEL_HELP = "the LLM's model name (default: $TELLDRIVE_LLM_MODEL, else gpt-4o-mini)"
+
+
 def fail(message: str, code: int = 2) -> NoReturn:
     """One line on stderr, a non-zero exit, never a traceback."""
     typer.echo(f"error: {message}", err=True)
@@ -101,7 +105,13 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 
 @app.command("eval")
 def eval_cmd(
-    policy: str = typer.Option("rule", help="rule (expert teacher), random, or idm (highway-env)"),
+    policy: str = typer.Option(
+        "rule",
+        help="rule (expert teacher), random, idm (highway-env), or llm (an OpenAI-compatible "
+        "endpoint: --llm-base-url, --llm-model, key in $TELLDRIVE_LLM_API_KEY)",
+    ),
+    llm_base_url: str | None = typer.Option(None, "--llm-base-url", help=LLM_URL_HELP),
+    llm_model: str | None = typer.Option(None, "--llm-model", help=LLM_MODEL_HELP),
     scenario: str | None = typer.Option(
         None,
         help="intersection, merge, highway, or all (default: the checkpoint's own scenario, "
@@ -151,6 +161,7 @@ def eval_cmd(
     recording = _recording(
         record, "student" if checkpoint else policy, teacher_advice=policy != "rule"
     )
+    llm = _llm_teacher(llm_base_url, llm_model, "--policy llm") if policy == "llm" else None
     rows = []
     for name in names:
         bar = tqdm(
@@ -172,7 +183,7 @@ def eval_cmd(
             summary = _evaluate_student(students[name], name, episodes, seed, tick, recording)
         else:
             summary = evaluate(
-                name, policy, episodes, seed, overrides, progress=tick, record=recording
+                name, policy, episodes, seed, overrides, progress=tick, record=recording, llm=llm
             )
         bar.close()
         rows.append(summary.as_dict())
@@ -184,6 +195,19 @@ def eval_cmd(
         typer.echo(format_table(rows) + f"\n\nDecision ms: {DECISION_TIMING}.")
     if recording is not None:
         typer.echo(f"{len(recording.written)} videos in {recording.directory}", err=as_json)
+    if llm is not None:
+        typer.echo(f"LLM teacher at {llm.url}: {llm.metrics.describe()}", err=as_json)
+        llm.close()
+
+
+def _llm_teacher(base_url: str | None, model: str | None, option: str, **kw: Any) -> Any:
+    """The in-process LLM teacher, its endpoint probed first: an unreachable one is a CLI
+    error naming the URL and the cause, before any episode."""
+    from telldrive.teachers.llm import LLMTeacher, llm_config
+
+    teacher = LLMTeacher(llm_config(base_url, model), **kw)
+    _check_llm(teacher, option)
+    return teacher
 
 
 def _recording(directory: str | None, name: str, teacher_advice: bool) -> Any:
@@ -270,6 +294,11 @@ def scene_cmd(
         help="write a video of the teacher-driven steps to this directory (captioned with the "
         "step, action, lowest TTCP and outcome)",
     ),
+    teacher_name: str = typer.Option(
+        "rule", "--teacher", help="rule (the offline expert) or llm (an OpenAI-compatible endpoint)"
+    ),
+    llm_base_url: str | None = typer.Option(None, "--llm-base-url", help=LLM_URL_HELP),
+    llm_model: str | None = typer.Option(None, "--llm-model", help=LLM_MODEL_HELP),
 ) -> None:
     """Print a Scene (what every service exchanges) and the rule teacher's advice on it."""
     from telldrive.driving import (
@@ -285,6 +314,8 @@ def scene_cmd(
     name = _one_scenario(scenario, "scene")
     if steps < 0:
         fail(f"--steps must be >= 0, got {steps}")
+    if teacher_name not in ("rule", "llm"):
+        fail(f"--teacher: unknown teacher {teacher_name!r}; expected rule, llm")
     recording = _recording(record, "teacher", teacher_advice=False)
     try:
         env = make_env(
@@ -297,7 +328,11 @@ def scene_cmd(
         fail(f"--env-config: {exc}")
     env.reset()
     video = recording.start(env, name, seed) if recording is not None else None
-    teacher = RuleTeacher()
+    teacher: Any = (
+        _llm_teacher(llm_base_url, llm_model, "--teacher llm")
+        if teacher_name == "llm"
+        else RuleTeacher()
+    )
     limit = steps if steps or video is None else None
     info: dict[str, Any] = {}
     done, k = False, 0
@@ -319,9 +354,15 @@ def scene_cmd(
     else:
         advice = teacher.advise_one(scene)
         typer.echo(describe_scene(scene))
-        typer.echo("\nRule teacher:\n" + advice.reasoning)
+        if teacher_name == "llm":
+            detail = f" ({advice.detail})" if advice.detail else ""
+            typer.echo(f"\nLLM teacher ({advice.source}{detail}):\n" + advice.reasoning)
+        else:
+            typer.echo("\nRule teacher:\n" + advice.reasoning)
     if path is not None:
         typer.echo(f"video: {path}", err=as_json)
+    if teacher_name == "llm":
+        teacher.close()
 
 
 @app.command("train")
@@ -331,8 +372,13 @@ def train_cmd(
     ),
     algo: str = typer.Option("la-ppo", help="la-ppo (teacher-guided, ours), a-ppo, v-ppo"),
     teacher: str = typer.Option(
-        "rule", help="la-ppo teacher: rule (in-process) or remote (the teacher service's queue)"
+        "rule",
+        help="la-ppo teacher: rule (in-process), remote (the teacher service's queue) or llm "
+        "(an OpenAI-compatible endpoint, in-process: --llm-base-url, --llm-model, key in "
+        "$TELLDRIVE_LLM_API_KEY)",
     ),
+    llm_base_url: str | None = typer.Option(None, "--llm-base-url", help=LLM_URL_HELP),
+    llm_model: str | None = typer.Option(None, "--llm-model", help=LLM_MODEL_HELP),
     steps: int = typer.Option(100_000, help="total env steps"),
     seed: int = typer.Option(0),
     num_envs: int = typer.Option(2, "--num-envs", help="parallel envs"),
@@ -425,8 +471,8 @@ def train_cmd(
         name = _one_scenario(scenario, "train")
         if algo not in ALGOS:
             fail(f"--algo: unknown algo {algo!r}; expected one of {', '.join(ALGOS)}")
-        if algo == "la-ppo" and teacher not in ("rule", "remote"):
-            fail(f"--teacher: unknown teacher {teacher!r}; expected rule, remote")
+        if algo == "la-ppo" and teacher not in ("rule", "remote", "llm"):
+            fail(f"--teacher: unknown teacher {teacher!r}; expected rule, remote, llm")
         if algo == "la-ppo" and teacher == "remote" and not redis_url:
             fail("--teacher remote needs --redis-url (the teacher service's queue)")
         if steps < 1:
@@ -437,8 +483,9 @@ def train_cmd(
             cfg = TrainConfig(
                 scenario=name,  # type: ignore[arg-type]
                 algo=algo,
-                teacher=teacher,
+                teacher=teacher,  # type: ignore[arg-type]
                 teacher_redis_url=redis_url if teacher == "remote" else None,
+                **_llm_settings(teacher, llm_base_url, llm_model),
                 steps=steps,
                 seed=seed,
                 num_envs=num_envs,
@@ -461,18 +508,52 @@ def train_cmd(
                 if err["loc"]
                 else err["msg"]
             )
-        trainer = Trainer(cfg, _new_run_dir(out, name, algo), progress=progress)
+        llm = None
+        if cfg.algo == "la-ppo" and cfg.teacher == "llm":
+            from telldrive.rl.trainer import make_teacher
+
+            llm = make_teacher(cfg)
+            _check_llm(llm, "--teacher llm")
+        trainer = Trainer(cfg, _new_run_dir(out, name, algo), teacher=llm, progress=progress)
     trainer.registry = Path(registry) if registry else None
     trainer.redis_url = redis_url
     trainer.publish_always = publish_always
     trainer.videos = videos
     trainer.reflect_token = reflect_token or None
     _set_backend(trainer, backend, num_workers, ray_address)
-    state = trainer.train()
+    try:
+        state = trainer.train()
+    finally:
+        close = getattr(trainer.teacher, "close", None)
+        if callable(close):
+            close()
     typer.echo(
         f"{trainer.cfg.algo} on {trainer.cfg.scenario}: {state.global_step} steps, "
         f"best eval success {max(state.best_success, 0):.0%}, run in {trainer.out}"
     )
+    metrics = getattr(trainer.teacher, "metrics", None)
+    if trainer.cfg.teacher == "llm" and metrics is not None:
+        typer.echo(f"LLM teacher: {metrics.describe()}")
+
+
+def _llm_settings(teacher: str, base_url: str | None, model: str | None) -> dict[str, Any]:
+    """The LLM endpoint a run records (resolved from the environment; never the key)."""
+    if teacher != "llm":
+        return {}
+    from telldrive.teachers.llm import llm_config
+
+    c = llm_config(base_url, model)
+    return {"llm_base_url": c.openai_base_url, "llm_model": c.openai_model}
+
+
+def _check_llm(teacher: Any, option: str) -> None:
+    from telldrive.teachers.llm import LLMUnreachable
+
+    try:
+        teacher.check()
+    except LLMUnreachable as exc:
+        teacher.close()
+        fail(f"{option}: {exc}")
 
 
 @app.command("plot")

@@ -16,7 +16,7 @@ from telldrive.driving import action_index, action_names, make_env, scene_from_e
 from telldrive.schemas import ActionName, Scene
 from telldrive.teachers import RandomPolicy, RuleTeacher
 
-POLICIES = ("rule", "random", "idm")
+POLICIES = ("rule", "random", "idm", "llm")
 
 #: Torch threads while decisions are timed. The student is a tiny network: more threads only
 #: contend (on a busy machine, 100x slower), and the student service runs it on one thread too.
@@ -106,8 +106,13 @@ def critical_delta_ttcp(scene: Scene) -> float | None:
 Chooser = Callable[[Any, Scene, Any], int]
 
 
-def make_chooser(policy: str, seed: int) -> tuple[Chooser, dict[str, Any]]:
-    """A Chooser for ``policy``, and the env config the policy needs."""
+def make_chooser(policy: str, seed: int, llm: Any = None) -> tuple[Chooser, dict[str, Any]]:
+    """A Chooser for ``policy``, and the env config the policy needs. ``llm``: the in-process
+    LLM teacher (``telldrive.teachers.llm.LLMTeacher``) for policy ``llm``."""
+    if policy == "llm":
+        if llm is None:
+            raise ValueError("policy 'llm' needs an LLMTeacher (telldrive.teachers.llm)")
+        return (lambda env, scene, obs: action_index(env, llm.advise_one(scene).action)), {}
     if policy == "rule":
         teacher = RuleTeacher()
         return (lambda env, scene, obs: action_index(env, teacher.advise_one(scene).action)), {}
@@ -269,8 +274,9 @@ def evaluate(
     env_config: dict[str, Any] | None = None,
     progress: Callable[[EpisodeResult], None] | None = None,
     record: Recording | None = None,
+    llm: Any = None,
 ) -> EvalSummary:
-    chooser, policy_config = make_chooser(policy, seed)
+    chooser, policy_config = make_chooser(policy, seed, llm)
     config = {**(env_config or {}), **policy_config}
     results = []
     for r in run_episodes(scenario, chooser, episodes, seed, config, record=record):

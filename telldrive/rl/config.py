@@ -10,8 +10,9 @@ from telldrive.schemas import ScenarioName
 
 Algo = Literal["la-ppo", "a-ppo", "v-ppo"]
 ALGOS: tuple[Algo, ...] = ("la-ppo", "a-ppo", "v-ppo")
-#: rule: the in-process expert; remote: the teacher service over its Redis Streams queue.
-TEACHERS = ("rule", "remote")
+#: rule: the in-process expert; remote: the teacher service over its Redis Streams queue; llm:
+#: an OpenAI-compatible endpoint, in-process (telldrive.teachers.llm).
+TEACHERS = ("rule", "remote", "llm")
 
 
 class TrainConfig(BaseModel):
@@ -19,7 +20,19 @@ class TrainConfig(BaseModel):
 
     scenario: ScenarioName = Field(description="intersection, merge or highway")
     algo: Algo = Field(default="la-ppo", description="la-ppo (ours), a-ppo, v-ppo")
-    teacher: str = Field(default="rule", description="teacher for la-ppo: rule or remote")
+    teacher: Literal["rule", "remote", "llm"] = Field(
+        default="rule",
+        description="teacher for la-ppo: rule (in-process expert), remote (the teacher "
+        "service's queue) or llm (an OpenAI-compatible endpoint, in-process)",
+    )
+    llm_base_url: str | None = Field(
+        default=None,
+        description="teacher llm: the endpoint's base URL (default: $TELLDRIVE_LLM_BASE_URL); "
+        "its key is read from $TELLDRIVE_LLM_API_KEY or $OPENAI_API_KEY, never stored",
+    )
+    llm_model: str | None = Field(
+        default=None, description="teacher llm: the model (default: $TELLDRIVE_LLM_MODEL)"
+    )
     teacher_redis_url: str | None = Field(
         default=None, description="remote teacher: Redis of the teacher service's queue"
     )

@@ -753,6 +753,14 @@ class Trainer:
 
 
 def make_teacher(cfg: TrainConfig) -> Teacher:
+    if cfg.teacher == "llm":
+        from telldrive.teachers.llm import LLMTeacher, llm_config
+
+        # Answer within the trainer's own deadline; what misses it is masked out.
+        return LLMTeacher(
+            llm_config(cfg.llm_base_url, cfg.llm_model),
+            deadline_s=max(cfg.advice_deadline_s - 1, 0.5),
+        )
     if cfg.teacher == "remote":
         from telldrive.teachers.remote import RemoteTeacher
 
