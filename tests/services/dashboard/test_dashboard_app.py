@@ -373,31 +373,24 @@ def test_the_teacher_advice_of_every_process_is_preferred() -> None:
     """With the teacher's shared counts exported (queue workers in other processes), the
     dashboard reads those, not the service process' own counters."""
     from services.teacher.shared import tally
+    from telldrive.schemas import Advice
 
     handler, parts = _stack()
     tea: TeacherMetrics = parts["teacher"]
-    from telldrive.schemas import Advice
 
-    advice = [
-        Advice(
+    def advice(source: str, ms: float, detail: str | None = None) -> Advice:
+        return Advice(
             action="cruise",
             probabilities={"cruise": 1.0},
             reasoning="r",
-            source="rule",
-            latency_ms=3.0,
+            source=source,  # type: ignore[arg-type]
+            latency_ms=ms,
+            detail=detail,
         )
-        for _ in range(40)
-    ] + [
-        Advice(
-            action="cruise",
-            probabilities={"cruise": 1.0},
-            reasoning="r",
-            source="fallback",
-            latency_ms=900.0,
-            detail="timeout: no answer in 1 s",
-        )
-    ]
-    fields, total = tally(advice)
+
+    given = [advice("rule", 3.0) for _ in range(40)]
+    given.append(advice("fallback", 900.0, "timeout: no answer in 1 s"))
+    fields, total = tally(given)
     tea.shared.update({**{k: str(v) for k, v in fields.items()}, "latency_sum": str(total)})
     text = generate_latest(tea.registry).decode()
     assert 'telldrive_teacher_all_advice_total{source="rule"} 40.0' in text
