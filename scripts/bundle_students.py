@@ -28,6 +28,10 @@ EVAL_EPISODES = 100
 #: training budget per scenario (env steps), chosen from bench/results/learning-ego.md
 STEPS = {"merge": 9_600, "highway": 16_000, "intersection": 30_000}
 TARGET = {"merge": 0.9, "highway": 0.9, "intersection": 0.7}
+#: beyond the defaults: the intersection student follows the teacher (KL bound, distillation)
+#: for half of its steps, not 10%: with the default, 3e4 steps gave 61% on the 100 held-out
+#: episodes (seed 0), under the target
+EXTRA = {"intersection": ["--set", "teacher_fraction=0.5"]}
 SEED = 0
 
 
@@ -48,7 +52,7 @@ def train(scenario: str, run: Path) -> list[str]:
     cmd = [
         "telldrive", "train", "--scenario", scenario, "--algo", "la-ppo", "--teacher", "rule",
         "--steps", str(STEPS[scenario]), "--seed", str(SEED), "--eval-episodes", "20",
-        "--out", str(run), "--no-progress",
+        "--out", str(run), "--no-progress", *EXTRA.get(scenario, []),
     ]  # fmt: skip
     log = run / "log.jsonl"
     done = log.exists() and any(
