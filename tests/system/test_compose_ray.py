@@ -3,6 +3,8 @@ pointed at the head (``docker-compose --profile ray config``; no Docker engine n
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from tests.system.test_compose import COMPOSE, ROOT, compose_config
@@ -33,7 +35,9 @@ def test_the_trainers_runs_point_at_the_head() -> None:
     assert env["TELLDRIVE_RAY_ADDRESS"] == "ray://ray-head:10001"
     assert env["TELLDRIVE_TRAIN_BACKEND"] == "local"  # ray with TELLDRIVE_TRAIN_BACKEND=ray
     dockerfile = (ROOT / "Dockerfile").read_text()
-    assert 'pip install ".[ray]"' in dockerfile
+    extras = re.search(r'pip install "\.\[([a-z,]+)\]"', dockerfile)
+    assert extras is not None and "ray" in extras.group(1).split(","), dockerfile
+    assert "video" in extras.group(1).split(",")  # the trainer service records MP4s
 
 
 def test_the_cli_reads_the_variables_the_compose_file_sets() -> None:
