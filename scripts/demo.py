@@ -15,8 +15,10 @@ Ctrl-C).
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
 import contextlib
 import json
+import multiprocessing as mp
 import os
 import signal
 import subprocess
@@ -65,17 +67,25 @@ def compare(checkpoint: Path) -> list[tuple[str, Any]]:
     torch.manual_seed(cfg.seed)  # the trainer's own initialization: the policy before learning
     obs_dim = int(torch.tensor(spec.shape).prod())
     untrained = StudentPolicy(obs_dim, len(spec.action_names), cfg.algo, cfg.hidden, cfg.heads)
-    rows = []
-    for name, policy in (("la-ppo student (trained)", trained), ("untrained policy", untrained)):
-        results = list(
-            run_episodes(
-                SCENARIO, policy_chooser(policy.eval()), EVAL_EPISODES, EVAL_SEED, cfg.env_config
+    # the rule teacher on the other core meanwhile (the stack is idle now)
+    with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("fork")) as pool:
+        rule = pool.submit(evaluate, SCENARIO, "rule", EVAL_EPISODES, EVAL_SEED, cfg.env_config)
+        rows = []
+        for name, policy in (
+            ("la-ppo student (trained)", trained),
+            ("untrained policy", untrained),
+        ):
+            results = list(
+                run_episodes(
+                    SCENARIO,
+                    policy_chooser(policy.eval()),
+                    EVAL_EPISODES,
+                    EVAL_SEED,
+                    cfg.env_config,
+                )
             )
-        )
-        rows.append((name, summarize(SCENARIO, name, EVAL_SEED, results)))
-    rows.append(
-        ("rule teacher", evaluate(SCENARIO, "rule", EVAL_EPISODES, EVAL_SEED, cfg.env_config))
-    )
+            rows.append((name, summarize(SCENARIO, name, EVAL_SEED, results)))
+        rows.append(("rule teacher", rule.result()))
     return rows
 
 
@@ -132,7 +142,6 @@ def main() -> int:
             "teacher": "remote",  # the teacher service answers over its Redis Streams queue
             "steps": args.steps,
             "eval_every": 1600,
-            "eval_episodes": 10,
         }
         print(f"== POST {urls['trainer']}/runs {json.dumps(run_request)}", flush=True)
         r = httpx.post(f"{urls['trainer']}/runs", json=run_request, headers=headers)
