@@ -14,7 +14,13 @@ from pathlib import Path
 
 from fastapi import APIRouter, FastAPI, Request, Response
 from fastapi.responses import FileResponse
-from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Gauge, generate_latest
+from prometheus_client import (
+    CONTENT_TYPE_LATEST,
+    CollectorRegistry,
+    Counter,
+    Gauge,
+    generate_latest,
+)
 from pydantic import Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -61,6 +67,11 @@ class TrainerMetrics:
             labels,
             registry=self.registry,
         )
+        self.llm_unreachable = Counter(
+            "telldrive_trainer_llm_unreachable",
+            "runs with teacher llm refused because their endpoint did not answer at submission",
+            registry=self.registry,
+        )
 
     def update(self, manager: RunManager) -> None:
         counts = manager.counts()
@@ -98,6 +109,8 @@ def create_run(body: RunRequest, request: Request) -> RunView:
             "teacher: 'remote' asks the teacher service over Redis, and this trainer service has "
             "no redis_url (set TELLDRIVE_TRAINER_REDIS_URL)",
         )
+    if body.algo == "la-ppo" and body.teacher == "llm":
+        _check_llm_endpoint(body, request.app.state.metrics)
     if body.steps > manager.settings.max_steps:
         raise StarletteHTTPException(
             422,
@@ -105,6 +118,21 @@ def create_run(body: RunRequest, request: Request) -> RunView:
             f"(TELLDRIVE_TRAINER_MAX_STEPS), got {body.steps}",
         )
     return manager.submit(body)
+
+
+def _check_llm_endpoint(body: RunRequest, metrics: TrainerMetrics) -> None:
+    """teacher llm: the endpoint must answer now, or the request is refused with its URL and
+    the cause (counted), rather than a run that fails in its worker."""
+    from telldrive.teachers.llm import LLMTeacher, LLMUnreachable, llm_config
+
+    teacher = LLMTeacher(llm_config(body.llm_base_url, body.llm_model))
+    try:
+        teacher.check()
+    except LLMUnreachable as exc:
+        metrics.llm_unreachable.inc()
+        raise StarletteHTTPException(422, f"teacher llm: {exc}") from None
+    finally:
+        teacher.close()
 
 
 @router.get("/runs", summary="All runs, oldest first, with their progress")

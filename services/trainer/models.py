@@ -21,10 +21,25 @@ class RunRequest(BaseModel):
 
     scenario: ScenarioName
     algo: Algo = "la-ppo"
-    teacher: Literal["rule", "remote"] = Field(
+    teacher: Literal["rule", "remote", "llm"] = Field(
         default="rule",
-        description="la-ppo teacher: rule (in-process) or remote (the teacher service's queue, "
-        "on the trainer's redis_url)",
+        description="la-ppo teacher: rule (in-process), remote (the teacher service's queue, "
+        "on the trainer's redis_url) or llm (an OpenAI-compatible endpoint, in the worker: "
+        "llm_base_url, llm_model; the key from the service's environment, never the request)",
+    )
+    llm_base_url: str | None = Field(
+        default=None,
+        max_length=2000,
+        pattern=r"^https?://\S+$",
+        description="teacher llm: the endpoint, ending before /chat/completions (default: the "
+        "service's TELLDRIVE_LLM_BASE_URL)",
+    )
+    llm_model: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=200,
+        pattern=r"^\S+$",
+        description="teacher llm: the model name (default: the service's TELLDRIVE_LLM_MODEL)",
     )
     steps: int = Field(default=100_000, ge=1, description="total env steps")
     seed: int = Field(default=0, ge=0)
@@ -58,6 +73,13 @@ class RunRequest(BaseModel):
             raise ValueError(f"env_config: {exc}") from None
         return self
 
+    @model_validator(mode="after")
+    def _llm_options(self) -> RunRequest:
+        given = [n for n in ("llm_base_url", "llm_model") if getattr(self, n) is not None]
+        if given and self.teacher != "llm":
+            raise ValueError(f"{given[0]}: only with teacher 'llm' (teacher is {self.teacher!r})")
+        return self
+
     def cli_args(self) -> list[str]:
         """The ``telldrive train`` options of this request (no --out, --env-config, ...)."""
         args = [
@@ -74,6 +96,10 @@ class RunRequest(BaseModel):
                 args.append(f"--{name.replace('_', '-')}={value}")
         if self.guide_prob is not None:
             args.append(f"--guide-prob={self.guide_prob}")
+        if self.llm_base_url is not None:
+            args.append(f"--llm-base-url={self.llm_base_url}")
+        if self.llm_model is not None:
+            args.append(f"--llm-model={self.llm_model}")
         return args
 
 

@@ -18,6 +18,7 @@ out = Path(args["out"])
 out.mkdir(parents=True, exist_ok=True)
 (out / "argv.json").write_text(json.dumps(sys.argv[1:]))
 (out / "reflect_token").write_text(os.environ.get("TELLDRIVE_REFLECT_TOKEN", ""))
+(out / "llm_key").write_text(os.environ.get("TELLDRIVE_LLM_API_KEY", ""))
 steps, seed = int(args["steps"]), int(args["seed"])
 stopping = False
 

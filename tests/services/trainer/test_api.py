@@ -72,6 +72,8 @@ def status_of(client: TestClient, run_id: str, wanted: str) -> dict[str, Any]:
         ({"scenario": "intersection", "bogus": 1}, "bogus"),
         ({"scenario": "intersection", "rollout_steps": 1}, "rollout_steps"),
         ({"scenario": "intersection", "teacher": "remote"}, "no redis_url"),
+        ({"scenario": "merge", "llm_model": "m"}, "llm_model: only with teacher 'llm'"),
+        ({"scenario": "merge", "teacher": "llm", "llm_base_url": "ftp://x"}, "llm_base_url"),
         # Regression (found by schemathesis): max_steps was documented but never enforced.
         ({"scenario": "intersection", "steps": 10**9}, "steps: at most 10000000"),
         ({"scenario": "intersection", "env_config": {"duration": -3}}, "'duration' must be in"),
@@ -176,6 +178,34 @@ def test_remote_teacher_runs_reflect_on_the_teacher_service_with_its_token(
     )
     assert (remote_out / "reflect_token").read_text() == TOKEN  # by environment, not argv
     assert TOKEN not in (remote_out / "argv.json").read_text()
+
+
+def test_llm_teacher_runs_get_the_endpoint_and_the_key_by_environment(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from tests.services.teacher.helpers import FakeLLM, serve
+
+    secret = "sk-trainer-test-0123456789"
+    monkeypatch.setenv("TELLDRIVE_LLM_API_KEY", secret)
+    with serve(FakeLLM().app()) as llm, TestClient(create_app(settings(tmp_path))) as c:
+        url = f"{llm.url}/v1"
+        body = {"scenario": "merge", "steps": 10, "teacher": "llm"}
+        run = c.post("/runs", json={**body, "llm_base_url": url, "llm_model": "tiny"}).json()
+        done = status_of(c, run["id"], "finished")
+        # an endpoint that does not answer: refused at submission, with the URL, and counted
+        dead = "http://127.0.0.1:9/v1"
+        r = c.post("/runs", json={**body, "llm_base_url": dead})
+        assert r.status_code == 422, r.text
+        message = r.json()["message"]
+        assert f"teacher llm: LLM endpoint {dead} does not answer: connection" in message
+        assert "telldrive_trainer_llm_unreachable_total 1.0" in c.get("/metrics").text
+        assert [v["id"] for v in c.get("/runs").json()] == [run["id"]]
+    out = Path(done["out"])
+    argv = json.loads((out / "argv.json").read_text())
+    assert {"--teacher=llm", f"--llm-base-url={url}", "--llm-model=tiny"} <= set(argv)
+    assert (out / "llm_key").read_text() == secret  # by environment, never argv or the record
+    assert secret not in (out / "argv.json").read_text()
+    assert secret not in (tmp_path / "runs" / STATE_FILE).read_text()
 
 
 def test_mutating_endpoints_need_the_token(tmp_path: Path) -> None:
