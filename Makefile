@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-fast setup system-deps lint typecheck unit fuzz clean \
+.PHONY: demo test test-fast setup demo-setup system-deps debian-deps lint typecheck unit fuzz clean \
 	bench-teachers bench-teacher-loop bench-loop-cost bench-env bench-memory bench-teacher \
 	bench-train bench-learning bench-learning-kinematics bench-distill llm-local
 
@@ -17,7 +17,16 @@ $(STAMP): pyproject.toml | $(PY)
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q torch==2.13.0
 	$(PIP) install -q -e '.[dev,ray,video,tensorboard]'
-	touch $(STAMP)
+	touch $(STAMP) $(DEMO_STAMP)
+
+# What `make demo` needs, and no more (no test tools, Ray, TensorBoard or browser): on a fresh
+# machine the demo's set-up is about a minute shorter. `make setup` installs the rest.
+DEMO_STAMP := $(VENV)/.installed-demo
+$(DEMO_STAMP): pyproject.toml | $(PY)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q torch==2.13.0
+	$(PIP) install -q -e '.[video]'
+	touch $(DEMO_STAMP)
 
 # Debian packages the tests use: redis-server (queues, pub/sub), docker-compose (validates the
 # compose file; no engine needed), chromium + chromium-driver (the dashboard's browser test).
@@ -25,7 +34,10 @@ DEBIAN_DEPS := redis-server:redis-server docker-compose:docker-compose chromium:
 	chromedriver:chromium-driver
 
 system-deps:
-	@missing=""; for pair in $(DEBIAN_DEPS); do \
+	@$(MAKE) -s debian-deps DEPS="$(DEBIAN_DEPS)"
+
+debian-deps:
+	@missing=""; for pair in $(DEPS); do \
 	  command -v $${pair%%:*} >/dev/null 2>&1 || missing="$$missing $${pair##*:}"; done; \
 	if [ -n "$$missing" ]; then \
 	  echo "installing Debian packages:$$missing"; \
@@ -33,6 +45,9 @@ system-deps:
 	fi
 
 setup: system-deps $(STAMP)
+
+demo-setup: $(DEMO_STAMP)
+	@$(MAKE) -s debian-deps DEPS="redis-server:redis-server"
 
 lint: setup
 	$(VENV)/bin/ruff check telldrive services tests bench scripts
@@ -67,7 +82,7 @@ fuzz: setup
 # The whole system learning (scripts/demo.py): `telldrive up`, la-ppo on merge through the
 # trainer service, the student vs the untrained policy and the rule teacher on 50 seeds, one
 # /decide, the run's video, shutdown (DEMO_ARGS=--keep keeps the stack up).
-demo: setup
+demo: demo-setup
 	$(PY) scripts/demo.py $(DEMO_ARGS)
 
 bench-teachers: setup

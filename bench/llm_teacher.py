@@ -1,7 +1,7 @@
 """The LLM teacher alone, against a real OpenAI-compatible endpoint (make llm-local).
 
     python bench/llm_teacher.py --base-url http://127.0.0.1:8080/v1 --model local \
-        --episodes 5 [--scenarios intersection,merge,highway] [--max-tokens 256]
+        --episodes 5 [--scenarios intersection,merge,highway] [--prompt small] [--max-tokens 24]
 
 Per scenario: the in-process LLM teacher (telldrive.teachers.llm) drives ``--episodes`` episodes
 on seeds 30000+k, and the rule teacher drives the same seeds; reported are success, crash and
@@ -41,7 +41,13 @@ def rate(k: int, n: int) -> str:
 
 def run_scenario(scenario: str, args: argparse.Namespace) -> dict[str, Any]:
     teacher = LLMTeacher(
-        llm_config(args.base_url, args.model, max_tokens=args.max_tokens, timeout_s=args.timeout)
+        llm_config(
+            args.base_url,
+            args.model,
+            max_tokens=args.max_tokens,
+            timeout_s=args.timeout,
+            prompt_version=args.prompt,
+        )
     )
     teacher.check()
     latencies: list[float] = []
@@ -89,7 +95,8 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace, server: str) ->
         f"Machine: {platform.machine()}, {os.cpu_count()} cores, "
         f"Python {platform.python_version()}",
         f"Endpoint: {args.base_url}, model `{args.model}` ({server}); "
-        f"max_tokens {args.max_tokens}, temperature 0, timeout {args.timeout:g} s per attempt",
+        f"prompt {args.prompt}, max_tokens {args.max_tokens}, temperature 0, "
+        f"timeout {args.timeout:g} s per attempt",
         f"Seeds {SEED}+k for both teachers (the same traffic); the rule teacher alongside.",
         "",
         "| scenario | episodes | LLM teacher success | crash | timeout | rule teacher success "
@@ -120,7 +127,8 @@ def main() -> int:
     ap.add_argument("--model", default="local")
     ap.add_argument("--episodes", type=int, default=5)
     ap.add_argument("--scenarios", default="intersection,merge,highway")
-    ap.add_argument("--max-tokens", type=int, default=256)
+    ap.add_argument("--prompt", default="small", help="prompt version: small or v1")
+    ap.add_argument("--max-tokens", type=int, default=24)
     ap.add_argument("--timeout", type=float, default=120.0)
     ap.add_argument("--root", default="runs/llm-teacher")
     ap.add_argument("--out", default="bench/results/llm-teacher.md")
@@ -135,7 +143,7 @@ def main() -> int:
         return 2
     rows = []
     for scenario in args.scenarios.split(","):
-        cached = root / f"{scenario}-{args.episodes}.json"
+        cached = root / f"{scenario}-{args.episodes}-{args.prompt}-{args.max_tokens}.json"
         if cached.exists():
             rows.append(json.loads(cached.read_text()))
             continue

@@ -21,6 +21,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from telldrive.registry import checkpoint_score
+
 ROOT = Path(__file__).resolve().parents[1]
 DEST = ROOT / "telldrive" / "students"
 EVAL_SEED = 50_000
@@ -28,11 +30,15 @@ EVAL_EPISODES = 100
 #: training budget per scenario (env steps), chosen from bench/results/learning-ego.md
 STEPS = {"merge": 9_600, "highway": 16_000, "intersection": 30_000}
 TARGET = {"merge": 0.9, "highway": 0.9, "intersection": 0.7}
-#: beyond the defaults: the intersection student follows the teacher (KL bound, distillation)
-#: for half of its steps, not 10%: with the default, 3e4 steps gave 61% on the 100 held-out
-#: episodes (seed 0), under the target
-EXTRA = {"intersection": ["--set", "teacher_fraction=0.5"]}
-SEED = 0
+#: checkpoint selection: the run's evaluations, every EVAL_EVERY steps on SELECT_EPISODES
+#: episodes (seeds 10000+k). The intersection's outcomes vary more: with 20 episodes every 500
+#: steps the chosen checkpoint scored 61% on the 100 held-out episodes (seed 0; 64% with the
+#: teacher for half of the steps), under the target, so it selects on 50 every 2000.
+SELECT_EPISODES = {"merge": 20, "highway": 20, "intersection": 50}
+EVAL_EVERY = {"merge": 500, "highway": 500, "intersection": 2000}
+#: training seeds; with several, the run whose best checkpoint scored highest on the selection
+#: episodes is bundled (the held-out episodes are evaluated for that one only)
+SEEDS = {"merge": [0], "highway": [0], "intersection": [0, 1, 2]}
 
 
 def wilson(k: int, n: int) -> tuple[float, float]:
@@ -48,11 +54,12 @@ def commit() -> str:
     return out.stdout.strip() or "unknown"
 
 
-def train(scenario: str, run: Path) -> list[str]:
+def train(scenario: str, seed: int, run: Path) -> list[str]:
     cmd = [
         "telldrive", "train", "--scenario", scenario, "--algo", "la-ppo", "--teacher", "rule",
-        "--steps", str(STEPS[scenario]), "--seed", str(SEED), "--eval-episodes", "20",
-        "--out", str(run), "--no-progress", *EXTRA.get(scenario, []),
+        "--steps", str(STEPS[scenario]), "--seed", str(seed),
+        "--eval-episodes", str(SELECT_EPISODES[scenario]),
+        "--eval-every", str(EVAL_EVERY[scenario]), "--out", str(run), "--no-progress",
     ]  # fmt: skip
     log = run / "log.jsonl"
     done = log.exists() and any(
@@ -117,9 +124,15 @@ def main() -> int:
     record_path = DEST / "students.json"
     records = json.loads(record_path.read_text()) if record_path.exists() else {}
     for scenario in args.scenarios.split(","):
-        run = root / scenario
         t0 = time.time()
-        cmd = train(scenario, run)
+        runs = []
+        for seed in SEEDS[scenario]:
+            run = root / (scenario if seed == 0 else f"{scenario}-seed{seed}")
+            cmd = train(scenario, seed, run)
+            score, _ = checkpoint_score(run / "checkpoints" / "best")
+            print(f"{scenario} seed {seed}: best checkpoint {score} on the selection episodes")
+            runs.append((score.success_rate if score else -1.0, -seed, seed, run, cmd))
+        _, _, seed, run, cmd = max(runs)
         best = run / "checkpoints" / "best"
         row = evaluate(best, scenario)
         k = round(row["success_rate"] * EVAL_EPISODES)
@@ -129,10 +142,17 @@ def main() -> int:
             "scenario": scenario,
             "command": " ".join(cmd),
             "commit": commit(),
-            "seed": SEED,
+            "seed": seed,
             "steps": STEPS[scenario],
             "checkpoint_step": meta.get("state", {}).get("global_step"),
-            "selection": "best of the run's evaluations (20 episodes, seeds 10000+k)",
+            "selection": f"best of the run's evaluations ({SELECT_EPISODES[scenario]} episodes "
+            f"every {EVAL_EVERY[scenario]} steps, seeds 10000+k)"
+            + (
+                f"; of seeds {', '.join(map(str, SEEDS[scenario]))}, the run whose best scored "
+                "highest there"
+                if len(SEEDS[scenario]) > 1
+                else ""
+            ),
             "eval": f"{EVAL_EPISODES} episodes, seeds {EVAL_SEED}+k, greedy",
             "success_rate": row["success_rate"],
             "success_ci95": [round(low, 3), round(high, 3)],

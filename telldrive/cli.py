@@ -203,9 +203,13 @@ def eval_cmd(
 def _llm_teacher(base_url: str | None, model: str | None, option: str, **kw: Any) -> Any:
     """The in-process LLM teacher, its endpoint probed first: an unreachable one is a CLI
     error naming the URL and the cause, before any episode."""
-    from telldrive.teachers.llm import LLMTeacher, llm_config
+    from telldrive.teachers.llm import LLMConfigError, LLMTeacher, llm_config
 
-    teacher = LLMTeacher(llm_config(base_url, model), **kw)
+    try:
+        config = llm_config(base_url, model)
+    except LLMConfigError as exc:
+        fail(f"{option}: {exc}")
+    teacher = LLMTeacher(config, **kw)
     _check_llm(teacher, option)
     return teacher
 
@@ -540,10 +544,18 @@ def _llm_settings(teacher: str, base_url: str | None, model: str | None) -> dict
     """The LLM endpoint a run records (resolved from the environment; never the key)."""
     if teacher != "llm":
         return {}
-    from telldrive.teachers.llm import llm_config
+    from telldrive.teachers.llm import LLMConfigError, llm_config
 
-    c = llm_config(base_url, model)
-    return {"llm_base_url": c.openai_base_url, "llm_model": c.openai_model}
+    try:
+        c = llm_config(base_url, model)
+    except LLMConfigError as exc:
+        fail(f"--teacher llm: {exc}")
+    return {
+        "llm_base_url": c.openai_base_url,
+        "llm_model": c.openai_model,
+        "llm_prompt": c.prompt_version,
+        "llm_max_tokens": c.max_tokens,
+    }
 
 
 def _check_llm(teacher: Any, option: str) -> None:

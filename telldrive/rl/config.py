@@ -33,6 +33,14 @@ class TrainConfig(BaseModel):
     llm_model: str | None = Field(
         default=None, description="teacher llm: the model (default: $TELLDRIVE_LLM_MODEL)"
     )
+    llm_prompt: str | None = Field(
+        default=None,
+        description="teacher llm: the prompt version, v1 or small (default: "
+        "$TELLDRIVE_LLM_PROMPT, else v1)",
+    )
+    llm_max_tokens: int | None = Field(
+        default=None, ge=16, description="teacher llm: max_tokens (default: 600)"
+    )
     teacher_redis_url: str | None = Field(
         default=None, description="remote teacher: Redis of the teacher service's queue"
     )
@@ -132,6 +140,14 @@ class TrainConfig(BaseModel):
             raise ValueError("teacher_redis_url: the remote teacher needs the queue's Redis URL")
         if self.rollout_steps < self.num_envs:
             raise ValueError("rollout_steps must be >= num_envs")
+        if self.llm_prompt is not None:
+            from telldrive.teachers.llm import prompt_versions
+
+            if self.llm_prompt not in prompt_versions():
+                raise ValueError(
+                    f"llm_prompt: unknown prompt version {self.llm_prompt!r}; expected "
+                    + ", ".join(prompt_versions())
+                )
         return self
 
     @property

@@ -757,8 +757,13 @@ def make_teacher(cfg: TrainConfig) -> Teacher:
         from telldrive.teachers.llm import LLMTeacher, llm_config
 
         # Answer within the trainer's own deadline; what misses it is masked out.
+        extra: dict[str, Any] = {}
+        if cfg.llm_prompt is not None:
+            extra["prompt_version"] = cfg.llm_prompt
+        if cfg.llm_max_tokens is not None:
+            extra["max_tokens"] = cfg.llm_max_tokens
         return LLMTeacher(
-            llm_config(cfg.llm_base_url, cfg.llm_model),
+            llm_config(cfg.llm_base_url, cfg.llm_model, **extra),
             deadline_s=max(cfg.advice_deadline_s - 1, 0.5),
         )
     if cfg.teacher == "remote":

@@ -36,6 +36,7 @@ __all__ = [
     "BASE_URL_ENV",
     "MODEL_ENV",
     "CountingMetrics",
+    "LLMConfigError",
     "LLMTeacher",
     "LLMUnreachable",
     "llm_config",
@@ -43,6 +44,9 @@ __all__ = [
 
 BASE_URL_ENV = "TELLDRIVE_LLM_BASE_URL"
 MODEL_ENV = "TELLDRIVE_LLM_MODEL"
+#: the prompt version (teachers/prompts/<version>): v1, or small for models of a few 100M
+PROMPT_ENV = "TELLDRIVE_LLM_PROMPT"
+MAX_TOKENS_ENV = "TELLDRIVE_LLM_MAX_TOKENS"
 API_KEY_ENV = ("TELLDRIVE_LLM_API_KEY", "OPENAI_API_KEY")
 DEFAULT_BASE_URL = "https://api.openai.com/v1"
 DEFAULT_MODEL = "gpt-4o-mini"
@@ -50,6 +54,17 @@ DEFAULT_MODEL = "gpt-4o-mini"
 
 class LLMUnreachable(RuntimeError):
     """The endpoint does not answer; the message names the URL and the cause."""
+
+
+class LLMConfigError(ValueError):
+    """A bad setting in the environment; the message names the variable."""
+
+
+def prompt_versions() -> list[str]:
+    from importlib import resources
+
+    root = resources.files("telldrive.teachers") / "prompts"
+    return sorted(p.name for p in root.iterdir() if (p / "meta.json").is_file())
 
 
 def api_key() -> SecretStr | None:
@@ -63,6 +78,21 @@ def llm_config(
     base_url: str | None = None, model: str | None = None, **overrides: Any
 ) -> EngineConfig:
     """The engine config of the in-process LLM teacher (the key from the environment only)."""
+    from telldrive.teachers.prompt import PromptError, load_templates
+
+    from_env: dict[str, Any] = {}
+    if version := os.environ.get(PROMPT_ENV):
+        try:
+            load_templates(version)
+        except PromptError as exc:
+            known = ", ".join(prompt_versions())
+            raise LLMConfigError(f"{PROMPT_ENV}: {exc} (known: {known})") from None
+        from_env["prompt_version"] = version
+    if tokens := os.environ.get(MAX_TOKENS_ENV):
+        if not tokens.isdigit() or int(tokens) < 16:
+            raise LLMConfigError(f"{MAX_TOKENS_ENV}: expected an integer >= 16, got {tokens!r}")
+        from_env["max_tokens"] = int(tokens)
+    overrides = {**from_env, **overrides}
     return EngineConfig(
         backend="openai",
         openai_base_url=(base_url or os.environ.get(BASE_URL_ENV) or DEFAULT_BASE_URL).rstrip("/"),

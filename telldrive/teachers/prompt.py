@@ -192,6 +192,7 @@ def _few_shot(templates: Templates, memory: MemoryPublic) -> list[Message]:
         reasoning=memory.reasoning.strip() or f"The safe choice here was {memory.action}.",
         outcome=outcome,
         decision=decision,
+        action=memory.action,
     )
     return [
         {"role": "user", "content": f"## Earlier scene\n{memory.scene_text.strip()}"},

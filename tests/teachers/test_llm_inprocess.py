@@ -59,6 +59,46 @@ def test_unreachable_endpoint_is_an_error_before_any_episode() -> None:
         assert "Traceback" not in result.output
 
 
+def test_bad_llm_settings_in_the_environment_are_errors_naming_the_variable(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    url = "http://127.0.0.1:9/v1"
+    for name, value, said in (
+        ("TELLDRIVE_LLM_PROMPT", "v9", "TELLDRIVE_LLM_PROMPT: prompt version 'v9'"),
+        ("TELLDRIVE_LLM_MAX_TOKENS", "many", "TELLDRIVE_LLM_MAX_TOKENS: expected an integer"),
+    ):
+        with monkeypatch.context() as m:
+            m.setenv(name, value)
+            for args in (
+                ["eval", "--policy", "llm", "--llm-base-url", url],
+                ["train", "--scenario", "merge", "--teacher", "llm", "--llm-base-url", url],
+            ):
+                result = runner.invoke(app, args)
+                assert result.exit_code == 2, result.output
+                assert said in result.output and "Traceback" not in result.output
+    result = runner.invoke(app, ["train", "--scenario", "merge", "--set", "llm_prompt=v9"])
+    assert result.exit_code == 2 and "llm_prompt: unknown prompt version 'v9'" in result.output
+
+
+def test_the_small_prompt_is_sent_when_chosen(
+    llm: tuple[FakeLLM, str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    fake, url = llm
+    fake.default = Planned(content="Decision: slow_down")
+    monkeypatch.setenv("TELLDRIVE_LLM_PROMPT", "small")
+    monkeypatch.setenv("TELLDRIVE_LLM_MAX_TOKENS", "24")
+    scene = Scene.model_validate_json((FIXTURES / "scene_intersection.json").read_text())
+    teacher = LLMTeacher(llm_config(url, "m"))
+    try:
+        advice = teacher.advise_one(scene)
+    finally:
+        teacher.close()
+    assert (advice.source, advice.action) == ("llm", "slow_down")
+    sent = fake.requests[-1]
+    assert sent["max_tokens"] == 24
+    assert sent["messages"][-1]["content"].endswith("Answer with one line: Decision: <action>")
+
+
 def test_answers_after_the_deadline_are_none(llm: tuple[FakeLLM, str]) -> None:
     fake, url = llm
     fake.default = Planned(content=REPLY, delay_s=3.0)

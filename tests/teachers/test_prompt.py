@@ -124,3 +124,21 @@ def test_ttcp_section_lists_danger_levels_and_who_arrives_first() -> None:
 def test_unknown_prompt_version_is_refused() -> None:
     with pytest.raises(PromptError):
         load_templates("v999")
+
+
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_the_small_prompt_asks_for_one_line_and_keeps_the_risk(scenario: str) -> None:
+    """The version for models of a few 100M parameters (docs/llm.md): no chain of thought, the
+    same TTCP, gaps and lessons, the few-shots in its own answer format, a third of the size."""
+    memories = [memory(1, scenario, "slow_down")]
+    lessons = [lesson(4, scenario, "constraint", "When the minimum TTCP is under 3 s, slow down.")]
+    small = build_messages(load_templates("small"), scene(scenario), memories, lessons)
+    full = build_messages(load_templates("v1"), scene(scenario), memories, lessons)
+    user = small[-1]["content"]
+    assert user.endswith("Answer with one line: Decision: <action>")
+    assert "tau_min" in user and "When the minimum TTCP is under 3 s" in user
+    assert f"Choose one of: {', '.join(scene(scenario).available_actions)}." in user
+    assert "step by step" not in small[0]["content"]
+    assert [m["content"] for m in small if m["role"] == "assistant"] == ["Decision: slow_down"]
+    size = sum(len(m["content"]) for m in small)
+    assert size < 0.5 * sum(len(m["content"]) for m in full)
