@@ -46,7 +46,13 @@ BASE_URL_ENV = "TELLDRIVE_LLM_BASE_URL"
 MODEL_ENV = "TELLDRIVE_LLM_MODEL"
 #: the prompt version (teachers/prompts/<version>): v1, or small for models of a few 100M
 PROMPT_ENV = "TELLDRIVE_LLM_PROMPT"
-MAX_TOKENS_ENV = "TELLDRIVE_LLM_MAX_TOKENS"
+#: numeric engine settings from the environment: variable -> (field, type, lowest value). A
+#: local server that answers one request at a time wants CONCURRENCY 1 and a longer TIMEOUT_S.
+NUMBER_ENV: dict[str, tuple[str, type, float]] = {
+    "TELLDRIVE_LLM_MAX_TOKENS": ("max_tokens", int, 16),
+    "TELLDRIVE_LLM_TIMEOUT_S": ("timeout_s", float, 0.1),
+    "TELLDRIVE_LLM_CONCURRENCY": ("max_concurrency", int, 1),
+}
 API_KEY_ENV = ("TELLDRIVE_LLM_API_KEY", "OPENAI_API_KEY")
 DEFAULT_BASE_URL = "https://api.openai.com/v1"
 DEFAULT_MODEL = "gpt-4o-mini"
@@ -88,10 +94,17 @@ def llm_config(
             known = ", ".join(prompt_versions())
             raise LLMConfigError(f"{PROMPT_ENV}: {exc} (known: {known})") from None
         from_env["prompt_version"] = version
-    if tokens := os.environ.get(MAX_TOKENS_ENV):
-        if not tokens.isdigit() or int(tokens) < 16:
-            raise LLMConfigError(f"{MAX_TOKENS_ENV}: expected an integer >= 16, got {tokens!r}")
-        from_env["max_tokens"] = int(tokens)
+    for name, (field, kind, low) in NUMBER_ENV.items():
+        if (text := os.environ.get(name)) is None or not text.strip():
+            continue
+        try:
+            value = kind(text)
+        except ValueError:
+            value = None
+        if value is None or not value >= low:
+            what = "an integer" if kind is int else "a number"
+            raise LLMConfigError(f"{name}: expected {what} >= {low}, got {text!r}")
+        from_env[field] = value
     overrides = {**from_env, **overrides}
     return EngineConfig(
         backend="openai",

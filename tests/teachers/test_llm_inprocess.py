@@ -66,6 +66,8 @@ def test_bad_llm_settings_in_the_environment_are_errors_naming_the_variable(
     for name, value, said in (
         ("TELLDRIVE_LLM_PROMPT", "v9", "TELLDRIVE_LLM_PROMPT: prompt version 'v9'"),
         ("TELLDRIVE_LLM_MAX_TOKENS", "many", "TELLDRIVE_LLM_MAX_TOKENS: expected an integer"),
+        ("TELLDRIVE_LLM_CONCURRENCY", "0", "TELLDRIVE_LLM_CONCURRENCY: expected an integer >= 1"),
+        ("TELLDRIVE_LLM_TIMEOUT_S", "nan", "TELLDRIVE_LLM_TIMEOUT_S: expected a number"),
     ):
         with monkeypatch.context() as m:
             m.setenv(name, value)
@@ -87,8 +89,11 @@ def test_the_small_prompt_is_sent_when_chosen(
     fake.default = Planned(content="Decision: slow_down")
     monkeypatch.setenv("TELLDRIVE_LLM_PROMPT", "small")
     monkeypatch.setenv("TELLDRIVE_LLM_MAX_TOKENS", "24")
+    monkeypatch.setenv("TELLDRIVE_LLM_CONCURRENCY", "1")
     scene = Scene.model_validate_json((FIXTURES / "scene_intersection.json").read_text())
-    teacher = LLMTeacher(llm_config(url, "m"))
+    config = llm_config(url, "m")
+    assert (config.max_concurrency, config.max_tokens) == (1, 24)
+    teacher = LLMTeacher(config)
     try:
         advice = teacher.advise_one(scene)
     finally:
