@@ -121,15 +121,20 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace, server: str) ->
     return "\n".join(lines) + "\n"
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+def add_llm_args(ap: argparse.ArgumentParser) -> None:
+    """The endpoint and the engine settings that suit a small local model (docs/llm.md)."""
     ap.add_argument("--base-url", default="http://127.0.0.1:8080/v1")
     ap.add_argument("--model", default="local")
-    ap.add_argument("--episodes", type=int, default=5)
-    ap.add_argument("--scenarios", default="intersection,merge,highway")
     ap.add_argument("--prompt", default="small", help="prompt version: small or v1")
     ap.add_argument("--max-tokens", type=int, default=24)
-    ap.add_argument("--timeout", type=float, default=120.0)
+    ap.add_argument("--timeout", type=float, default=120.0, help="per attempt [s]")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    add_llm_args(ap)
+    ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--scenarios", default="intersection,merge,highway")
     ap.add_argument("--root", default="runs/llm-teacher")
     ap.add_argument("--out", default="bench/results/llm-teacher.md")
     args = ap.parse_args()
