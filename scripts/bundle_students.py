@@ -38,7 +38,7 @@ SELECT_EPISODES = {"merge": 20, "highway": 20, "intersection": 50}
 EVAL_EVERY = {"merge": 500, "highway": 500, "intersection": 2000}
 #: training seeds; with several, the run whose best checkpoint scored highest on the selection
 #: episodes is bundled (the held-out episodes are evaluated for that one only)
-SEEDS = {"merge": [0], "highway": [0], "intersection": [0, 1, 2]}
+SEEDS = {"merge": [0], "highway": [0], "intersection": [0, 1]}
 
 
 def wilson(k: int, n: int) -> tuple[float, float]:

@@ -58,7 +58,7 @@ def compare(checkpoint: Path) -> list[tuple[str, Any]]:
     """The trained student, the untrained policy and the rule teacher on the same seeds."""
     import torch
 
-    from telldrive.evaluation import evaluate, run_episodes, summarize
+    from telldrive.evaluation import run_episodes_batched, summarize
     from telldrive.rl import load_checkpoint
     from telldrive.rl.networks import StudentPolicy
     from telldrive.rl.trainer import policy_chooser
@@ -67,26 +67,30 @@ def compare(checkpoint: Path) -> list[tuple[str, Any]]:
     torch.manual_seed(cfg.seed)  # the trainer's own initialization: the policy before learning
     obs_dim = int(torch.tensor(spec.shape).prod())
     untrained = StudentPolicy(obs_dim, len(spec.action_names), cfg.algo, cfg.hidden, cfg.heads)
-    # the rule teacher on the other core meanwhile (the stack is idle now)
+    # the rule teacher on the other core meanwhile (the stack is idle now); each policy's 50
+    # episodes are simulated as one batch (the same episodes as one by one, faster)
     with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("fork")) as pool:
-        rule = pool.submit(evaluate, SCENARIO, "rule", EVAL_EPISODES, EVAL_SEED, cfg.env_config)
+        rule = pool.submit(rule_episodes, cfg.env_config)
         rows = []
         for name, policy in (
             ("la-ppo student (trained)", trained),
             ("untrained policy", untrained),
         ):
-            results = list(
-                run_episodes(
-                    SCENARIO,
-                    policy_chooser(policy.eval()),
-                    EVAL_EPISODES,
-                    EVAL_SEED,
-                    cfg.env_config,
-                )
+            choose = policy_chooser(policy.eval())
+            results = run_episodes_batched(
+                SCENARIO, choose, EVAL_EPISODES, EVAL_SEED, cfg.env_config
             )
             rows.append((name, summarize(SCENARIO, name, EVAL_SEED, results)))
         rows.append(("rule teacher", rule.result()))
     return rows
+
+
+def rule_episodes(env_config: dict[str, Any]) -> Any:
+    from telldrive.evaluation import make_chooser, run_episodes_batched, summarize
+
+    choose, _ = make_chooser("rule", EVAL_SEED)
+    results = run_episodes_batched(SCENARIO, choose, EVAL_EPISODES, EVAL_SEED, env_config)
+    return summarize(SCENARIO, "rule", EVAL_SEED, results)
 
 
 def print_comparison(rows: list[tuple[str, Any]]) -> None:

@@ -147,6 +147,38 @@ def run_episodes(
         yield from _episodes(env, names, scenario, chooser, episodes, seed, on_episode, record)
 
 
+class _Tally:
+    """What one episode adds up step by step, into its ``EpisodeResult``."""
+
+    def __init__(self) -> None:
+        self.ret, self.decide_s, self.steps = 0.0, 0.0, 0
+        self.speeds: list[float] = []
+        self.deltas: list[float] = []
+
+    def decided(self, scene: Scene, seconds: float) -> None:
+        self.decide_s += seconds
+        d = critical_delta_ttcp(scene)
+        if d is not None and math.isfinite(d):
+            self.deltas.append(d)
+
+    def stepped(self, reward: float, info: dict[str, Any]) -> None:
+        self.ret += float(reward)
+        self.speeds.append(float(info["speed"]))
+        self.steps += 1
+
+    def result(self, info: dict[str, Any]) -> EpisodeResult:
+        return EpisodeResult(
+            success=bool(info["success"]),
+            crashed=bool(info["crashed"]),
+            timed_out=bool(not info["success"] and not info["crashed"]),
+            episode_return=self.ret,
+            mean_speed=float(np.mean(self.speeds)),
+            mean_delta_ttcp=float(np.mean(self.deltas)) if self.deltas else None,
+            decision_ms=1000.0 * self.decide_s / max(self.steps, 1),
+            steps=self.steps,
+        )
+
+
 def _episodes(
     env: Any,
     names: list[ActionName],
@@ -162,18 +194,13 @@ def _episodes(
             obs, _ = env.reset(seed=seed + k)
             trace = EpisodeTrace(scenario, seed + k) if on_episode is not None else None
             video = record.start(env, scenario, seed + k) if record is not None else None
-            done, ret, decide_s, steps = False, 0.0, 0.0, 0
-            speeds: list[float] = []
-            deltas: list[float] = []
+            tally, done = _Tally(), False
             info: dict[str, Any] = {}
             while not done:
                 scene = scene_from_env(env)
                 t0 = time.perf_counter()
                 action = chooser(env, scene, obs)
-                decide_s += time.perf_counter() - t0
-                d = critical_delta_ttcp(scene)
-                if d is not None and math.isfinite(d):
-                    deltas.append(d)
+                tally.decided(scene, time.perf_counter() - t0)
                 if trace is not None:
                     trace.observations.append(obs)
                 if video is not None and record is not None:
@@ -181,9 +208,7 @@ def _episodes(
                 obs, reward, terminated, truncated, info = env.step(action)
                 if video is not None:
                     video.stepped()
-                ret += float(reward)
-                speeds.append(float(info["speed"]))
-                steps += 1
+                tally.stepped(float(reward), info)
                 done = terminated or truncated
                 if trace is not None:
                     trace.scenes.append(scene)
@@ -195,18 +220,59 @@ def _episodes(
                 on_episode(trace)
             if video is not None and record is not None:
                 record.written.append(video.close(outcome_label(info)))
-            yield EpisodeResult(
-                success=bool(info["success"]),
-                crashed=bool(info["crashed"]),
-                timed_out=bool(not info["success"] and not info["crashed"]),
-                episode_return=ret,
-                mean_speed=float(np.mean(speeds)),
-                mean_delta_ttcp=float(np.mean(deltas)) if deltas else None,
-                decision_ms=1000.0 * decide_s / max(steps, 1),
-                steps=steps,
-            )
+            yield tally.result(info)
     finally:
         env.close()
+
+
+def run_episodes_batched(
+    scenario: str,
+    chooser: Chooser,
+    episodes: int,
+    seed: int,
+    env_config: dict[str, Any] | None = None,
+) -> list[EpisodeResult]:
+    """``run_episodes``' episodes, all at once: one env per episode (seed ``seed + k``), their
+    vehicles simulated as one batch at each step (``simulation: "batched"``, which follows the
+    trajectory of each env run alone). The chooser decides for each env on its own, so for a
+    chooser that depends on the state alone (a greedy student, the rule teacher; not ``random``,
+    whose draws follow the order of the calls) the results are those of ``run_episodes``
+    (tests/test_evaluation.py), several times faster (5.5x for 20 merge episodes here)."""
+    config = {**(env_config or {}), "simulation": "batched"}
+    envs = [make_env(scenario, config) for _ in range(episodes)]
+    try:
+        obs = [env.reset(seed=seed + k)[0] for k, env in enumerate(envs)]
+        tallies = [_Tally() for _ in envs]
+        results: list[EpisodeResult | None] = [None] * episodes
+        active = list(range(episodes))
+        with decision_threads():
+            while active:
+                actions = []
+                for i in active:
+                    scene = scene_from_env(envs[i])
+                    t0 = time.perf_counter()
+                    actions.append(chooser(envs[i], scene, obs[i]))
+                    tallies[i].decided(scene, time.perf_counter() - t0)
+                group = [envs[i] for i in active]
+                for i, (o, reward, terminated, truncated, info) in zip(
+                    active, _step_batch(group, actions), strict=True
+                ):
+                    obs[i] = o
+                    tallies[i].stepped(float(reward), info)
+                    if terminated or truncated:
+                        results[i] = tallies[i].result(info)
+                active = [i for i in active if results[i] is None]
+    finally:
+        for env in envs:
+            env.close()
+    return [r for r in results if r is not None]
+
+
+def _step_batch(envs: list[Any], actions: list[int]) -> list[Any]:
+    from telldrive.driving.batched import presimulate
+
+    presimulate(envs, actions)
+    return [env.step(a) for env, a in zip(envs, actions, strict=True)]
 
 
 def outcome_label(info: dict[str, Any]) -> str:
