@@ -123,9 +123,13 @@ def create_run(body: RunRequest, request: Request) -> RunView:
 def _check_llm_endpoint(body: RunRequest, metrics: TrainerMetrics) -> None:
     """teacher llm: the endpoint must answer now, or the request is refused with its URL and
     the cause (counted), rather than a run that fails in its worker."""
-    from telldrive.teachers.llm import LLMTeacher, LLMUnreachable, llm_config
+    from telldrive.teachers.llm import LLMConfigError, LLMTeacher, LLMUnreachable, llm_config
 
-    teacher = LLMTeacher(llm_config(body.llm_base_url, body.llm_model))
+    try:
+        config = llm_config(body.llm_base_url, body.llm_model)
+    except LLMConfigError as exc:  # the service's own environment, not the request
+        raise StarletteHTTPException(503, f"teacher llm: this trainer service's {exc}") from None
+    teacher = LLMTeacher(config)
     try:
         teacher.check()
     except LLMUnreachable as exc:

@@ -199,6 +199,9 @@ def test_llm_teacher_runs_get_the_endpoint_and_the_key_by_environment(
         message = r.json()["message"]
         assert f"teacher llm: LLM endpoint {dead} does not answer: connection" in message
         assert "telldrive_trainer_llm_unreachable_total 1.0" in c.get("/metrics").text
+        monkeypatch.setenv("TELLDRIVE_LLM_PROMPT", "v9")  # the service's own setting is bad
+        r = c.post("/runs", json={**body, "llm_base_url": url})
+        assert r.status_code == 503 and "TELLDRIVE_LLM_PROMPT" in r.json()["message"], r.text
         assert [v["id"] for v in c.get("/runs").json()] == [run["id"]]
     out = Path(done["out"])
     argv = json.loads((out / "argv.json").read_text())
