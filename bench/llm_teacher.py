@@ -52,11 +52,13 @@ def run_scenario(scenario: str, args: argparse.Namespace) -> dict[str, Any]:
     teacher.check()
     latencies: list[float] = []
     sources: dict[str, int] = {}
+    actions: dict[str, int] = {}
 
     def choose(env: Any, scene: Any, obs: Any) -> int:
         advice = teacher.advise_one(scene)
         latencies.append(advice.latency_ms)
         sources[advice.source] = sources.get(advice.source, 0) + 1
+        actions[advice.action] = actions.get(advice.action, 0) + 1
         return action_index(env, advice.action)
 
     t0 = time.time()
@@ -74,6 +76,7 @@ def run_scenario(scenario: str, args: argparse.Namespace) -> dict[str, Any]:
         "rule": rule.as_dict(),
         "counts": teacher.metrics.summary(),
         "sources": sources,
+        "actions": actions,
         "latency_ms": {
             "n": len(latencies),
             "mean": statistics.fmean(latencies),
