@@ -38,16 +38,15 @@ SELECT_EPISODES = {"merge": 20, "highway": 20, "intersection": 50}
 EVAL_EVERY = {"merge": 500, "highway": 500, "intersection": 2000}
 #: training seeds; with several, the run whose best checkpoint scored highest on the selection
 #: episodes is bundled (the held-out episodes are evaluated for that one only)
-SEEDS = {"merge": [0], "highway": [0], "intersection": [0]}
-#: beyond the defaults. Intersection, measured on the 100 held-out episodes (the rule teacher
-#: drives 84% of them): with the paper's guidance (the teacher's KL bound for the first 10% of
-#: the steps, then relaxed) the chosen student reached 61% (seed 0, selected on 20 episodes
-#: every 500 steps), 64% (the bound for half of the steps) and 64% (seeds 0 and 1, selected on
-#: 50 every 2000), crashing in 36% of them: relaxed, PPO drives it more boldly than the teacher
-#: that it cannot yet see as well. So it keeps the bound for the whole run.
-EXTRA = {"intersection": ["--set", "teacher_fraction=1.0"]}
-#: the run folder in --root, per scenario (another name for another configuration)
-RUN_NAME = {"intersection": "intersection-bound"}
+SEEDS = {"merge": [0], "highway": [0], "intersection": [0, 1]}
+#: beyond the defaults (``--set`` values), and the run folder in --root for another
+#: configuration. Intersection, on the 100 held-out episodes (the rule teacher drives 84% of
+#: them), the chosen student reached: 61% (seed 0, selected on 20 episodes every 500 steps),
+#: 64% (the teacher's KL bound for half of the steps), 64% (seeds 0 and 1, selected on 50
+#: every 2000; 80% on those 50) and 60% (the bound for the whole run). None reaches the 70%
+#: target, so no intersection student is bundled; the configuration here is the 64% one.
+EXTRA: dict[str, list[str]] = {}
+RUN_NAME: dict[str, str] = {}
 
 
 def wilson(k: int, n: int) -> tuple[float, float]:
