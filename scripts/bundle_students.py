@@ -43,8 +43,9 @@ SEEDS = {"merge": [0], "highway": [0], "intersection": [0, 1]}
 #: configuration. Intersection, on the 100 held-out episodes (the rule teacher drives 84% of
 #: them), the chosen student reached: 61% (seed 0, selected on 20 episodes every 500 steps),
 #: 64% (the teacher's KL bound for half of the steps), 64% (seeds 0 and 1, selected on 50
-#: every 2000; 80% on those 50) and 60% (the bound for the whole run). None reaches the 70%
-#: target, so no intersection student is bundled; the configuration here is the 64% one.
+#: every 2000; 80% on those 50) and 60% (the bound for the whole run), all under the 70%
+#: target; the configuration here is the 64% one. The bundled intersection student comes from
+#: a longer run made by hand (1e5 steps, stopped at 64000: 73%; its record in students.json).
 EXTRA: dict[str, list[str]] = {}
 RUN_NAME: dict[str, str] = {}
 
