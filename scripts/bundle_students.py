@@ -28,26 +28,24 @@ DEST = ROOT / "telldrive" / "students"
 EVAL_SEED = 50_000
 EVAL_EPISODES = 100
 #: training budget per scenario (env steps), chosen from bench/results/learning-ego.md
-STEPS = {"merge": 9_600, "highway": 16_000, "intersection": 30_000}
+STEPS = {"merge": 9_600, "highway": 16_000, "intersection": 100_000}
 TARGET = {"merge": 0.9, "highway": 0.9, "intersection": 0.7}
 #: checkpoint selection: the run's evaluations, every EVAL_EVERY steps on SELECT_EPISODES
-#: episodes (seeds 10000+k). The intersection's outcomes vary more: with 20 episodes every 500
-#: steps the chosen checkpoint scored 61% on the 100 held-out episodes (seed 0; 64% with the
-#: teacher for half of the steps), under the target, so it selects on 50 every 2000.
+#: episodes (seeds 10000+k). The intersection's outcomes vary more, so it selects on 50.
 SELECT_EPISODES = {"merge": 20, "highway": 20, "intersection": 50}
-EVAL_EVERY = {"merge": 500, "highway": 500, "intersection": 2000}
+EVAL_EVERY = {"merge": 500, "highway": 500, "intersection": 5000}
 #: training seeds; with several, the run whose best checkpoint scored highest on the selection
 #: episodes is bundled (the held-out episodes are evaluated for that one only)
-SEEDS = {"merge": [0], "highway": [0], "intersection": [0, 1]}
+SEEDS = {"merge": [0], "highway": [0], "intersection": [0]}
 #: beyond the defaults (``--set`` values), and the run folder in --root for another
 #: configuration. Intersection, on the 100 held-out episodes (the rule teacher drives 84% of
-#: them), the chosen student reached: 61% (seed 0, selected on 20 episodes every 500 steps),
-#: 64% (the teacher's KL bound for half of the steps), 64% (seeds 0 and 1, selected on 50
-#: every 2000; 80% on those 50) and 60% (the bound for the whole run), all under the 70%
-#: target; the configuration here is the 64% one. The bundled intersection student comes from
-#: a longer run made by hand (1e5 steps, stopped at 64000: 73%; its record in students.json).
+#: them), four 3e4-step configurations stayed under the 70% target: 61% (seed 0, selected on 20
+#: episodes every 500 steps), 64% (the teacher's KL bound for half of the steps), 64% (seeds 0
+#: and 1, selected on 50 every 2000; 80% on those 50) and 60% (the bound for the whole run).
+#: At 1e5 steps (the paper's budget; 44 min of rollouts and updates here, in two sittings) the
+#: best checkpoint reaches 73%.
 EXTRA: dict[str, list[str]] = {}
-RUN_NAME: dict[str, str] = {}
+RUN_NAME: dict[str, str] = {"intersection": "intersection-1e5"}
 
 
 def wilson(k: int, n: int) -> tuple[float, float]:
@@ -149,6 +147,9 @@ def main() -> int:
         k = round(row["success_rate"] * EVAL_EPISODES)
         low, high = wilson(k, EVAL_EPISODES)
         meta = json.loads((best / "meta.json").read_text())
+        log = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
+        evals = [r["step"] for r in log if r.get("type") == "eval"]
+        best_rate = max(r["success_rate"] for r in log if r.get("type") == "eval")
         rec = {
             "scenario": scenario,
             "command": " ".join(cmd),
@@ -156,8 +157,10 @@ def main() -> int:
             "seed": seed,
             "steps": STEPS[scenario],
             "checkpoint_step": meta.get("state", {}).get("global_step"),
-            "selection": f"best of the run's evaluations ({SELECT_EPISODES[scenario]} episodes "
-            f"every {EVAL_EVERY[scenario]} steps, seeds 10000+k)"
+            "selection": f"best of the run's {len(evals)} evaluations "
+            f"({SELECT_EPISODES[scenario]} episodes each, seeds 10000+k; --eval-every "
+            f"{EVAL_EVERY[scenario]}: at the end of the first rollout past each, steps "
+            f"{evals[0]}, {evals[1]}, ..., {evals[-1]}); {best_rate:.0%} there"
             + (
                 f"; of seeds {', '.join(map(str, SEEDS[scenario]))}, the run whose best scored "
                 "highest there"
