@@ -31,7 +31,6 @@ import argparse
 import asyncio
 import json
 import os
-import platform
 import shutil
 import socket
 import subprocess
@@ -39,7 +38,6 @@ import sys
 import tempfile
 import textwrap
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +46,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from _report import header  # bench/ (the script's own folder)  # noqa: E402
+
 from services.student.decisions import decide_json  # noqa: E402
 from services.student.engine import NumpyEngine, TorchEngine  # noqa: E402
 from services.student.metrics import StudentMetrics  # noqa: E402
@@ -55,6 +55,7 @@ from services.student.serving import ModelSet  # noqa: E402
 from services.student.settings import Settings  # noqa: E402
 from telldrive import registry  # noqa: E402
 from telldrive.driving.observation import observation_shape  # noqa: E402
+from telldrive.testing import free_port  # noqa: E402
 from tests.services.student.helpers import make_checkpoint  # noqa: E402
 
 SERVER = textwrap.dedent(
@@ -150,12 +151,6 @@ def torchscript_bench(policy: Any, obs: np.ndarray, n: int) -> tuple[float, floa
             traced(x)
             samples.append(time.perf_counter_ns() - t)
     return pct(samples)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def start(kind: str, arg: str) -> tuple[subprocess.Popen[bytes], int]:
@@ -289,10 +284,8 @@ def main() -> None:
     lines = [
         "# Student service: decision latency",
         "",
-        f"Command: `{' '.join(['python bench/decide_latency.py', *sys.argv[1:]])}`  ",
-        f"Date: {datetime.now(UTC):%Y-%m-%d %H:%M} UTC  ",
-        f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, Python "
-        f"{platform.python_version()}, load average (1 min) {min(loads):.1f}-{max(loads):.1f} "
+        *header("  "),
+        f"Load average (1 min) {min(loads):.1f}-{max(loads):.1f} "
         "during the run (shared with other jobs; noisy)  ",
         "Served networks: la-ppo (ours: two encoders + attention fusion) and v-ppo (one encoder), "
         f"hidden 128, {shape[0]} x {shape[1]} observation (the default layout), 5 actions; one "

@@ -9,15 +9,14 @@ drives seeds 100000.. without noise. Writes bench/results/distillation-<scenario
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
-import os
 import shlex
 import sys
 import time
 from pathlib import Path
 
 import torch
+from _report import header  # bench/ (the script's own folder)
 
 from telldrive.rl import distill
 
@@ -68,13 +67,11 @@ def main() -> None:
         print(rows[-1], flush=True)
     suffix = "-ego" if env_config.get("ego_state") else ""
     out = Path(args.output or f"bench/results/distillation-{args.scenario}{suffix}.md")
-    cmd = shlex.join(["python", *sys.argv])
     lines = [
         f"# Distillation: pi_hat_T vs the rule teacher ({args.scenario})",
         "",
-        f"Command: `{cmd}`",
-        f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC, {os.cpu_count()} cores,"
-        f" {time.perf_counter() - t0:.0f} s",
+        *header(),
+        f"Wall time: {time.perf_counter() - t0:.0f} s",
         "",
         f"Held-out: {len(test)} states from {args.test_episodes} episodes the teacher drives"
         f" (seeds 100000..); always answering the most frequent label agrees on"

@@ -9,14 +9,11 @@ Writes bench/results/ego-state-cost.md.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
-import os
-import shlex
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from _report import header  # bench/ (the script's own folder)
 
 from telldrive.driving import make_env
 
@@ -55,8 +52,7 @@ def main() -> None:
         [
             "# Cost of the ego-state observation per env step",
             "",
-            f"Command: `python {shlex.join(sys.argv)}`",
-            f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC, {os.cpu_count()} cores",
+            *header(),
             "",
             "| scenario | plain ms/step | ego_state ms/step | difference ms | ratio |",
             "|---|---|---|---|---|",

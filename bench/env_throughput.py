@@ -25,10 +25,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import datetime as dt
 import multiprocessing as mp
-import os
-import platform
 import pstats
 import sys
 import time
@@ -39,6 +36,8 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from _report import header  # bench/ (the script's own folder)
 
 from telldrive.driving import batched, make_env
 
@@ -249,17 +248,12 @@ def _cell(value: float | None, base: float | None) -> str:
 
 
 def report(args: argparse.Namespace, res: dict[str, Any], profiles: dict[str, Any]) -> str:
-    cpu = platform.processor() or platform.machine()
-    import highway_env
 
     obs = "Kinematics rows only" if args.no_ego_state else "default (Kinematics + ego-state rows)"
     lines = [
         "# Environment throughput: stock highway-env, the fast path, the batched simulator",
         "",
-        f"- Date: {dt.datetime.now(dt.UTC).strftime('%Y-%m-%d %H:%M UTC')}",
-        f"- Machine: {os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, "
-        f"numpy {np.__version__}, highway-env {highway_env.__version__}",
-        f"- Command: `{' '.join(['.venv/bin/python', *sys.argv])}`",
+        *(f"- {line}" for line in header()),
         f"- Observation: {obs}. Random actions from seeded generators, the same scenario "
         "config for every variant, which differ only in `simulation`; interleaved rounds "
         f"({args.rounds}), medians. Single: {args.steps} policy steps; batch of {BATCH}: "

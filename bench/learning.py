@@ -13,10 +13,7 @@ bench/results/learning.md are written from their eval records.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
-import os
-import shlex
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -24,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _report import header  # bench/ (the script's own folder)
 
 ALGOS = ("la-ppo", "a-ppo", "v-ppo")
 
@@ -51,9 +49,9 @@ def check_reuse(out: Path, env_config: dict[str, Any], sets: list[str]) -> None:
     want = {"ego_state": EGO_STATE_DEFAULT, **env_config}
     if had != want:
         raise SystemExit(f"{out} was run with env overrides {had}, not {want}: use another --root")
-    from telldrive.cli import _train_settings  # what `telldrive train --set` reads
+    from telldrive.cli.train import train_settings  # what `telldrive train --set` reads
 
-    for key, value in _train_settings(sets).items():
+    for key, value in train_settings(sets).items():
         if cfg.get(key) != value:
             raise SystemExit(f"{out} was run with {key}={cfg.get(key)!r}: use another --root")
 
@@ -140,10 +138,10 @@ def main() -> None:
     a = ap.parse_args()
     import typer
 
-    from telldrive.cli import _train_settings
+    from telldrive.cli.train import train_settings
 
     try:
-        _train_settings(a.set)  # a bad --set fails here, naming it, before any run
+        train_settings(a.set)  # a bad --set fails here, naming it, before any run
     except typer.Exit as exc:
         raise SystemExit(exc.exit_code) from None
     import matplotlib
@@ -218,9 +216,7 @@ def main() -> None:
         for s, al, n, sr, r, reach in rows
     ]
     text = (
-        "# Learning: la-ppo vs a-ppo vs v-ppo\n\n"
-        f"Command: `python {shlex.join(sys.argv)}`\n"
-        f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC, {os.cpu_count()} cores\n"
+        "# Learning: la-ppo vs a-ppo vs v-ppo\n\n" + "\n".join(header()) + "\n"
         f"Env overrides: `{a.env_config}`\n\n"
         + "\n".join(table)
         + "\n"

@@ -18,16 +18,15 @@ Writes bench/results/llm-guided.md.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from _report import header  # bench/ (the script's own folder)
 from llm_teacher import add_llm_args  # bench/ (the script's own folder)
 
 from telldrive.teachers.loop import wilson
@@ -94,10 +93,7 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
     lines = [
         "# la-ppo on merge guided by a real local LLM vs the rule teacher",
         "",
-        f"Command: `{' '.join(['python', *sys.argv])}`",
-        f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python "
-        f"{platform.python_version()}",
+        *header(),
         f"LLM: {args.base_url}, model `{args.model}`, prompt {args.prompt}, max_tokens "
         f"{args.max_tokens}, one request at a time, timeout {args.timeout:g} s per attempt",
         f"Budget: {args.steps} steps, rollouts of {args.rollout_steps}, seed {args.seed}; the "

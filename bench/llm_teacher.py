@@ -14,10 +14,8 @@ Writes bench/results/llm-teacher.md.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -25,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+from _report import header  # bench/ (the script's own folder)
 
 from telldrive.driving import action_index
 from telldrive.evaluation import evaluate, run_episodes, summarize
@@ -89,14 +88,10 @@ def run_scenario(scenario: str, args: argparse.Namespace) -> dict[str, Any]:
 
 
 def report(rows: list[dict[str, Any]], args: argparse.Namespace, server: str) -> str:
-    cmd = " ".join(["python", *sys.argv])
     lines = [
         "# The LLM teacher alone, on a real local model",
         "",
-        f"Command: `{cmd}`",
-        f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores, "
-        f"Python {platform.python_version()}",
+        *header(),
         f"Endpoint: {args.base_url}, model `{args.model}` ({server}); "
         f"prompt {args.prompt}, max_tokens {args.max_tokens}, temperature 0, "
         f"timeout {args.timeout:g} s per attempt",

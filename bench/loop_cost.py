@@ -11,13 +11,11 @@ every 500 steps) twice, with ``reflect_local`` on and off, in this process, one 
 from __future__ import annotations
 
 import argparse
-import datetime as dt
-import os
-import platform
-import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _report import header  # bench/ (the script's own folder)
 
 from telldrive.rl.config import TrainConfig
 from telldrive.rl.trainer import Trainer
@@ -51,11 +49,10 @@ def main() -> None:
                 counts = c
             print(f"reflect_local={local}: {wall:.1f} s for {steps} steps", flush=True)
     on, off = min(times[True]), min(times[False])
+    HEADER = "\n".join(header())
     text = f"""# What the in-process teacher loop costs per training step
 
-Command: `python {" ".join(sys.argv)}`
-Date: {dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")}
-Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}
+{HEADER}
 
 The first {args.iterations} rollouts ({steps} steps) of `telldrive train --scenario
 {args.scenario} --algo la-ppo --steps 100000` (defaults: 2 envs, the teacher labels the first

@@ -16,13 +16,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
-import socket
 import subprocess
 import sys
 import tempfile
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 
 import httpx
@@ -31,9 +28,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from _report import header  # bench/ (the script's own folder)  # noqa: E402
+
 from telldrive.memory import MemoryStore, StoreConfig  # noqa: E402
 from telldrive.memory.index import normalize  # noqa: E402
 from telldrive.schemas import MemoryCreate, ScenarioName, SearchRequest  # noqa: E402
+from telldrive.testing import free_port  # noqa: E402
 
 DIM = 29
 SCENARIO: ScenarioName = "intersection"
@@ -74,12 +74,6 @@ def sqlite_scan_search(store: MemoryStore, q: list[float], k: int) -> list[int]:
     sims = mat @ normalize(np.asarray(q)) / np.linalg.norm(mat, axis=1)
     top = np.argpartition(-sims, k - 1)[:k]
     return ids[top[np.argsort(-sims[top])]].tolist()
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def start_server(db: Path) -> tuple[subprocess.Popen[bytes], str]:
@@ -198,13 +192,10 @@ def main() -> None:
         print(f"N={n:,} done", file=sys.stderr, flush=True)
     text = table(rows)
     print(text)
-    command = "python bench/memory_search.py " + " ".join(sys.argv[1:])
-    machine = f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.python_version()}"
     report = (
         "# Memory service: search latency and insert throughput\n\n"
-        f"Command: `{command}`  \nDate: {datetime.now(UTC):%Y-%m-%d %H:%M} UTC  \n"
-        f"Machine: {machine}, load average {load} at the start "
-        "(shared, noisy: compare within a row)  \n"
+        + "\n".join(header("  "))
+        + f"\nLoad average {load} at the start (shared, noisy: compare within a row)  \n"
         f"Vectors: {DIM} float32 (FEATURE_DIM), one scenario, top-{args.k}, "
         f"{args.queries} random queries per size; SQLite WAL, synchronous=FULL.\n\n"
         f"{text}\n"

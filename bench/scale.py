@@ -24,10 +24,8 @@ Writes --output (bench/results/scale.md).
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
 import os
-import platform
 import statistics
 import sys
 import tempfile
@@ -35,7 +33,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-import torch
+from _report import header  # bench/ (the script's own folder)
 
 TIMING = {"sps", "learn_share", "decision_ms", "workers_replaced", "ray_overhead_s"}
 
@@ -46,8 +44,9 @@ def run(cfg: Any, backend: str, workers: int, address: str | None) -> dict[str, 
     iterations: list[dict[str, float]] = []
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        trainer = Trainer(cfg, Path(d), progress=False)
-        trainer.backend, trainer.num_workers, trainer.ray_address = backend, workers, address
+        trainer = Trainer(
+            cfg, Path(d), progress=False, backend=backend, num_workers=workers, ray_address=address
+        )
         trainer._maybe_evaluate = lambda: None  # type: ignore[method-assign]
         iteration = trainer._iteration
 
@@ -190,17 +189,13 @@ def write(
     load0: tuple[float, float, float],
     load1: tuple[float, float, float],
 ) -> None:
-    cmd = "python bench/scale.py " + " ".join(sys.argv[1:])
-    now = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     import ray
 
     lines = [
         "# Rollout workers: local backend vs Ray actors",
         "",
-        f"Command: `{cmd}`",
-        f"Date: {now}",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores, shared (load average "
-        f"{load0[0]:.1f} before, {load1[0]:.1f} after); torch {torch.__version__}, 1 thread; "
+        *header(),
+        f"Load average {load0[0]:.1f} before, {load1[0]:.1f} after (shared); torch 1 thread; "
         f"Ray {ray.__version__}, "
         + (f"cluster {args.ray_address}" if args.ray_address else "local instance"),
         "",

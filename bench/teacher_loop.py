@@ -18,15 +18,13 @@ written from them after every round.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import json
-import os
-import platform
-import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
+
+from _report import header  # bench/ (the script's own folder)
 
 from telldrive.teachers.loop import LoopConfig, Outcome, TeacherLoop, drive, paired, wilson
 from telldrive.teachers.rule import RuleTeacher
@@ -146,10 +144,8 @@ def report(results: list[dict[str, Any]], args: argparse.Namespace, wall: float)
     lines = [
         "# The teacher's closed loop: memory, reflection and lessons over rounds",
         "",
-        f"Command: `python {' '.join(sys.argv)}`",
-        f"Date: {dt.datetime.now(dt.UTC).strftime('%Y-%m-%d %H:%M UTC')}",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python "
-        f"{platform.python_version()}; simulation: fast",
+        *header(),
+        "Simulation: fast",
         f"Wall time of this invocation: {wall:.0f} s (finished rounds are reused)",
         "",
         f"Per round: {args.episodes} reflection sessions (new seeds each round), updates tried "

@@ -12,15 +12,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
-import platform
 import shutil
-import socket
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -30,17 +27,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from _report import header  # bench/ (the script's own folder)  # noqa: E402
+
 from telldrive.schemas import SCENARIOS, Scene  # noqa: E402
 from telldrive.teachers import RuleTeacher  # noqa: E402
 from telldrive.teachers.remote import RemoteTeacher  # noqa: E402
+from telldrive.testing import RedisServer, free_port  # noqa: E402
 
 FIXTURES = ROOT / "tests" / "teachers" / "fixtures"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def scenes() -> list[Scene]:
@@ -174,25 +168,10 @@ def main() -> None:
     batch = (base * (args.batch // len(base) + 1))[: args.batch]
     tmp = Path(tempfile.mkdtemp(prefix="teacher-bench-"))
     procs: list[subprocess.Popen[bytes]] = []
+    redis_server: RedisServer | None = None
     try:
-        redis_port = free_port()
-        redis_url = f"redis://127.0.0.1:{redis_port}/0"
-        procs.append(
-            subprocess.Popen(
-                [
-                    shutil.which("redis-server") or "/usr/bin/redis-server",
-                    "--port",
-                    str(redis_port),
-                    "--dir",
-                    str(tmp),
-                    "--save",
-                    "",
-                    "--appendonly",
-                    "no",
-                ],
-                stdout=subprocess.DEVNULL,
-            )
-        )
+        redis_server = RedisServer(tmp)
+        redis_url = redis_server.url
         t_port, m_port = free_port(), free_port()
         t_url, m_url = f"http://127.0.0.1:{t_port}", f"http://127.0.0.1:{m_port}"
         teacher = spawn(["serve", "teacher", "--port", str(t_port)], tmp / "teacher.log")
@@ -227,6 +206,8 @@ def main() -> None:
             p.terminate()
         for p in procs:
             p.wait(timeout=30)
+        if redis_server is not None:
+            redis_server.stop()
         shutil.rmtree(tmp, ignore_errors=True)
 
     rows = [
@@ -244,15 +225,11 @@ def main() -> None:
         ("prompt building (no memory service)", f"{lat['prompt']:.3f}"),
         ("prompt building + retrieval (3 memories, lessons)", f"{lat['prompt+retrieval']:.3f}"),
     ]
-    cmd = "python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]])
     lines = [
         "# Teacher throughput (rule backend)",
         "",
-        f"- command: `{cmd}`",
-        f"- date: {datetime.now(UTC):%Y-%m-%d %H:%M UTC}",
-        f"- machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"Python {platform.python_version()}; shared with other jobs (compare ratios); "
-        f"load average at start {load:.2f}",
+        *(f"- {line}" for line in header()),
+        f"- shared with other jobs (compare ratios); load average at start {load:.2f}",
         f"- queue: {missed} of the requests missed the 30 s deadline",
         "",
         "| path | advices/s | ratio to peer |",

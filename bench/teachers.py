@@ -8,14 +8,12 @@ Writes bench/results/teachers.md. Episode k of every policy uses seed + k: same 
 from __future__ import annotations
 
 import argparse
-import datetime as dt
-import os
-import platform
-import sys
 import time
 from pathlib import Path
 
-from telldrive.cli import format_table
+from _report import header  # bench/ (the script's own folder)
+
+from telldrive.cli.common import format_table
 from telldrive.evaluation import evaluate
 from telldrive.schemas import SCENARIOS
 
@@ -58,12 +56,10 @@ def main() -> None:
             + (f", IDM {idm:.0%}" if idm is not None else "")
             + f"): {'met' if ok else 'NOT met'}"
         )
-    cmd = "python " + " ".join(sys.argv)
+    HEADER = "\n".join(header())
     text = f"""# Teachers: rule-based expert vs IDM/MOBIL vs random
 
-Command: `{cmd}`
-Date: {dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")}
-Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}
+{HEADER}
 Wall time: {time.time() - t0:.0f} s
 
 Episode k of every policy runs with seed {args.seed} + k, so each policy meets the same traffic.

@@ -22,14 +22,11 @@ Writes bench/results/train-throughput.md.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import functools
 import multiprocessing
 import os
-import platform
 import resource
 import statistics
-import sys
 import tempfile
 import time
 import warnings
@@ -37,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from _report import header  # bench/ (the script's own folder)
 
 Row = dict[str, float]
 
@@ -310,14 +308,12 @@ def main() -> None:
         per_round.append(f"| {r + 1} | {load} | " + " | ".join(cells) + " |")
     table, rounds_table = "\n".join(lines), "\n".join(per_round)
     print(table)
-    cmd = " ".join(["python", *sys.argv])
-    now = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    HEADER = "\n".join(header())
     text = f"""# Trainer throughput vs Stable-Baselines3 PPO
 
-Command: `{cmd}`
-Date: {now}
-Machine: {platform.machine()}, {os.cpu_count()} cores shared with other jobs (1-min load average
-{min(loads):.1f} to {max(loads):.1f} during the runs); torch {torch.__version__}, 1 thread
+{HEADER}
+Shared with other jobs (1-min load average {min(loads):.1f} to {max(loads):.1f} during the
+runs); torch 1 thread
 
 Scenario {a.scenario}, {a.num_envs} envs, rollout 1600, minibatch 128, 10 epochs, lr 5e-4,
 clip 0.2 decayed linearly, MLP 128x128 for every trainer; no evaluation during the timed runs.

@@ -70,7 +70,13 @@ def test_eval_json_reports_the_metrics(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     (row,) = json.loads(result.output)
     assert row["scenario"] == "highway" and row["episodes"] == 1
-    assert row["success_rate"] in (0.0, 1.0)
+    # the same episode (seed 0) driven by the same rule teacher through the library
+    from telldrive.evaluation import make_chooser, run_episodes
+
+    chooser, _ = make_chooser("rule", 0)
+    (episode,) = run_episodes("highway", chooser, 1, 0, {"duration": 3})
+    assert row["success_rate"] == float(episode.success)
+    assert row["mean_return"] == pytest.approx(episode.episode_return)
     assert row["mean_speed"] > 0 and row["decision_ms"] > 0
 
 

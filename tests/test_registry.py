@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 
 from telldrive import registry
-from tests.services.student.helpers import make_checkpoint, start_redis
+from telldrive.testing import RedisServer
+from tests.services.student.helpers import make_checkpoint
 
 
 @pytest.fixture
@@ -85,7 +86,8 @@ def test_concurrent_publishers_get_distinct_versions_and_lose_no_history(
 def test_publish_announces_on_redis(tmp_path: Path, ckpt: Path) -> None:
     import redis
 
-    proc, url = start_redis(tmp_path)
+    server = RedisServer(tmp_path)
+    url = server.url
     try:
         sub = redis.Redis.from_url(url).pubsub()
         sub.subscribe(registry.CHANNEL)
@@ -100,8 +102,7 @@ def test_publish_announces_on_redis(tmp_path: Path, ckpt: Path) -> None:
         }
         sub.close()
     finally:
-        proc.terminate()
-        proc.wait(10)
+        server.stop()
     with pytest.raises(registry.AnnounceError) as err:  # redis gone: the pointer still moved
         registry.publish(ckpt, tmp_path / "reg", "merge", redis_url=url)
     assert err.value.pointer.version == 2

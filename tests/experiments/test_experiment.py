@@ -7,7 +7,6 @@ import csv
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -24,6 +23,7 @@ from telldrive.cli import app
 from telldrive.experiments import ExperimentConfigError, cells, parse_config
 from telldrive.experiments.methods import Stop, run_ours, run_teacher
 from telldrive.experiments.teachers import preflight
+from telldrive.testing import free_port
 
 BASE: dict[str, Any] = {
     "name": "t",
@@ -95,12 +95,6 @@ def _write(path: Path, data: dict[str, Any]) -> Path:
     return path
 
 
-def _closed_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.mark.parametrize(
     ("change", "field"),
     [
@@ -124,7 +118,7 @@ def _closed_port() -> int:
     ],
 )
 def test_cli_rejects_before_running(change: dict[str, Any], field: str, tmp_path: Path) -> None:
-    text = json.dumps(change).replace("{port}", str(_closed_port()))
+    text = json.dumps(change).replace("{port}", str(free_port()))
     config = _write(tmp_path / "bad.yaml", {**BASE, **json.loads(text)})
     result = CliRunner().invoke(app, ["experiment", str(config), "--out", str(tmp_path / "r")])
     assert result.exit_code == 2

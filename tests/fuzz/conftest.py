@@ -11,18 +11,14 @@ alone, the dashboard starts all five.
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 import sys
-import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
-import httpx
 import pytest
 
-from tests.services.student.helpers import free_port, make_checkpoint
+from telldrive.testing import Service, spawn_service
+from tests.services.student.helpers import make_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 FAKE_WORKER = ROOT / "tests" / "services" / "trainer" / "fake_worker.py"
@@ -30,50 +26,12 @@ TOKEN = "fuzz-token"
 SCENARIOS = ("intersection", "merge", "highway")
 
 
-@dataclass
-class Service:
-    """A ``telldrive serve`` process; its output goes to ``log``."""
-
-    name: str
-    url: str
-    proc: subprocess.Popen[bytes]
-    log: Path
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-
-
 def spawn(name: str, env: dict[str, str], directory: Path, timeout_s: float = 60.0) -> Service:
     """Start service ``name`` with ``env`` over the caller's environment; return once it serves
     its OpenAPI document (every service does, ready or not)."""
-    port = free_port()
-    log = directory / f"{name}.log"
-    with log.open("wb") as out:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "telldrive.cli", "serve", name, "--port", str(port)],
-            cwd=ROOT,
-            env={**os.environ, "PYTHONPATH": str(ROOT), **env},
-            stdout=out,
-            stderr=subprocess.STDOUT,
-        )
-    service = Service(name, f"http://127.0.0.1:{port}", proc, log)
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            if httpx.get(service.url + "/openapi.json", timeout=1).status_code == 200:
-                return service
-        except httpx.HTTPError:
-            pass
-        if proc.poll() is not None or time.monotonic() > deadline:
-            service.stop()
-            raise RuntimeError(f"{name} did not start:\n{log.read_text()}")
-        time.sleep(0.05)
+    return spawn_service(
+        name, env, directory / f"{name}.log", ready_path="/openapi.json", timeout=timeout_s
+    )
 
 
 @pytest.fixture(scope="module")

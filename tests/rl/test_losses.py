@@ -67,14 +67,16 @@ def test_sigma_is_small_while_the_teacher_guides_then_widens() -> None:
 @pytest.mark.parametrize("algo", ["la-ppo", "a-ppo", "v-ppo"])
 def test_network_variants(algo: str) -> None:
     net = StudentPolicy(70, 5, algo)  # type: ignore[arg-type]
-    out = net(torch.zeros(4, 10, 7))
+    torch.manual_seed(0)
+    out = net(torch.randn(4, 10, 7))
     assert out.logits.shape == (4, 5) and out.value.shape == (4,)
     if algo == "v-ppo":
         assert out.teacher_logits is None and out.alpha_teacher is None
     else:
         assert out.teacher_logits is not None and out.teacher_q is not None
-        assert out.alpha_teacher is not None
-        assert torch.all((out.alpha_teacher >= 0) & (out.alpha_teacher <= 1))
+        assert out.alpha_teacher is not None and out.alpha_teacher.shape == (4,)
+        # the fusion weight is the attention's: it depends on the state
+        assert float(out.alpha_teacher.detach().std()) > 0
 
 
 def test_bad_train_config_is_rejected() -> None:

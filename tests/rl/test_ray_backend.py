@@ -17,9 +17,10 @@ ray = pytest.importorskip(
 
 from telldrive.cli import app  # noqa: E402
 from telldrive.rl import TrainConfig, load_checkpoint  # noqa: E402
+from telldrive.rl.envs import make_vector_env  # noqa: E402
 from telldrive.rl.ray_backend import RayRollouts  # noqa: E402
 from telldrive.rl.rollout import RolloutTask, collect_rollout, reset_seeds, sampler_seeds  # noqa: E402
-from telldrive.rl.trainer import Trainer, make_vector_env  # noqa: E402
+from telldrive.rl.trainer import Trainer  # noqa: E402
 
 #: A local Ray cluster and real rollouts.
 pytestmark = pytest.mark.slow
@@ -135,8 +136,7 @@ def test_a_killed_worker_is_replaced_and_its_rollout_redone(
         return ref
 
     monkeypatch.setattr(RayRollouts, "_submit", submit_then_kill)
-    trainer = Trainer(TrainConfig(**TINY), tmp_path, progress=False)
-    trainer.backend, trainer.num_workers = "ray", 2
+    trainer = Trainer(TrainConfig(**TINY), tmp_path, progress=False, backend="ray", num_workers=2)
     state = trainer.train()
     assert killed == [1]
     assert state.iteration == 2 and state.global_step == 128

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from telldrive.rl.config import TrainConfig
+from telldrive.rl.envs import make_vector_env
 from telldrive.rl.networks import StudentPolicy
 from telldrive.rl.ray_backend import split_envs
 from telldrive.rl.rollout import (
@@ -21,7 +22,6 @@ from telldrive.rl.rollout import (
     reset_seeds,
     sampler_seeds,
 )
-from telldrive.rl.trainer import make_vector_env
 
 CFG = TrainConfig(
     scenario="intersection", algo="la-ppo", num_envs=3, rollout_steps=30, env_config={"duration": 4}
@@ -130,3 +130,65 @@ def test_the_local_backend_does_not_import_ray() -> None:
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
+
+
+class _ValuePolicy(torch.nn.Module):
+    """Uniform actions; the value of an observation is 10 x its first feature."""
+
+    def forward(self, x: torch.Tensor) -> object:
+        from types import SimpleNamespace
+
+        return SimpleNamespace(logits=torch.zeros(x.shape[0], 5), value=10.0 * x[:, 0])
+
+
+class _ScriptedEnvs:
+    """Two envs with reward 1 at every step and scripted ends: env 0 is truncated (time limit)
+    at t=1 with final_obs [0.5]; env 1 is terminated and truncated at once at t=1 (no
+    bootstrap) and truncated alone at t=3 with final_obs [2.0]. Observations are [0.1 * t]."""
+
+    def __init__(self) -> None:
+        self.t = 0
+        self.ends = {
+            (1, 0): (False, True, 0.5),
+            (1, 1): (True, True, 0.7),
+            (3, 1): (False, True, 2.0),
+        }
+
+    def call(self, name: str, *args: object) -> None:
+        return None
+
+    def reset(self, seed: list[int]) -> tuple[np.ndarray, dict]:
+        return np.zeros((2, 1), np.float32), {}
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, ...]:
+        term, trunc = np.zeros(2, bool), np.zeros(2, bool)
+        final_obs = [None, None]
+        for e in range(2):
+            if (self.t, e) in self.ends:
+                term[e], trunc[e], v = self.ends[(self.t, e)]
+                final_obs[e] = np.array([v], np.float32)
+        self.t += 1
+        info = {
+            "final_obs": final_obs,
+            "final_info": {"success": np.array([False, True]), "crashed": term.copy()},
+        }
+        obs = np.full((2, 1), 0.1 * self.t, np.float32)
+        return obs, np.ones(2), term, trunc, info
+
+
+def test_truncations_are_bootstrapped_with_the_value_of_the_final_observation() -> None:
+    """r + gamma V(final_obs) at a time-limit end, r alone where the episode also terminated;
+    the episode's logged return stays the sum of the env's own rewards."""
+    gamma = 0.9
+    task = RolloutTask(4, [0, 1], [7, 8], guided=False, guide_prob=0.0, gamma=gamma)
+    shard = collect_rollout(_ValuePolicy(), _ScriptedEnvs(), task, 5)
+    assert shard is not None
+    expected = np.ones((4, 2), np.float32)
+    expected[1, 0] = 1 + gamma * 10 * 0.5  # 5.5
+    expected[3, 1] = 1 + gamma * 10 * 2.0  # 19.0
+    np.testing.assert_allclose(shard.rollout.rewards, expected, rtol=1e-6)
+    assert shard.rollout.dones.tolist() == [[False, False], [True, True], [False, False],
+                                            [False, True]]  # fmt: skip
+    assert shard.ep_return[1, 0] == 2.0 and shard.ep_return[1, 1] == 2.0
+    assert shard.ep_return[3, 1] == 2.0
+    np.testing.assert_allclose(shard.last_values, [4.0, 4.0], rtol=1e-6)  # V([0.4])

@@ -159,7 +159,7 @@ def test_checkpoint_for_another_scenario_or_shape_is_refused(tmp_path: Path) -> 
     [
         (["--algo", "dqn"], "--algo: unknown algo 'dqn'"),
         (["--teacher", "oracle"], "--teacher: unknown teacher 'oracle'"),
-        (["--steps", "0"], "--steps must be >= 1"),
+        (["--steps", "0"], "--steps: Input should be greater than or equal to 1"),
         (["--teacher", "remote"], "--teacher remote needs --redis-url"),
         (["--resume", "/nonexistent-run"], "--resume: no checkpoint"),
         (["--set", "sigma_endd=1"], "--set: unknown setting 'sigma_endd'"),

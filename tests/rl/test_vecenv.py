@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from telldrive.driving import make_env
-from telldrive.rl.trainer import INFO_KEYS, SceneInfo
+from telldrive.rl.envs import INFO_KEYS, SceneInfo
 from telldrive.rl.vecenv import VecEnvError, VectorEnv
 
 CONFIG = {"duration": 4}  # short episodes: several autoresets within a few steps
@@ -120,7 +120,7 @@ def test_a_worker_group_below_one_env_is_refused() -> None:
 
 def test_the_trainer_batches_envs_with_the_batched_simulation() -> None:
     from telldrive.rl.config import TrainConfig
-    from telldrive.rl.trainer import make_vector_env
+    from telldrive.rl.envs import make_vector_env
 
     cfg = TrainConfig(scenario="merge", num_envs=5, env_config={"simulation": "batched"})
     venv = make_vector_env(cfg)

@@ -1,5 +1,5 @@
 """docker-compose.yml is valid (``docker-compose config``) and runs each service with the same
-command ``telldrive up`` runs (telldrive/cli_up.py is the one source of truth)."""
+command ``telldrive up`` runs (telldrive/cli/up.py is the one source of truth)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 import yaml
 
-from telldrive.cli_up import (
+from telldrive.cli.up import (
     DEFAULT_PORTS,
     PROBES,
     SERVICES,

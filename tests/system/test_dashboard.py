@@ -16,7 +16,6 @@ import json
 import os
 import shutil
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -27,7 +26,8 @@ import httpx
 import pytest
 
 from telldrive import registry
-from tests.services.student.helpers import example_observation, free_port, make_checkpoint
+from telldrive.testing import free_port, spawn_service
+from tests.services.student.helpers import example_observation, make_checkpoint
 from tests.services.teacher.helpers import load_scene
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -55,26 +55,8 @@ if not CHROMIUM.exists() or not CHROMEDRIVER.exists():
 
 
 def _serve(name: str, env: dict[str, str], log: Path) -> tuple[subprocess.Popen[bytes], str]:
-    port = free_port()
-    with log.open("wb") as out:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "telldrive.cli", "serve", name, "--port", str(port)],
-            cwd=ROOT,
-            env={**os.environ, "PYTHONPATH": str(ROOT), **env},
-            stdout=out,
-            stderr=subprocess.STDOUT,
-        )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            httpx.get(url + "/healthz", timeout=1)
-            return proc, url
-        except httpx.HTTPError:
-            if time.monotonic() > deadline or proc.poll() is not None:
-                proc.kill()
-                raise RuntimeError(f"{name} did not start:\n{log.read_text()}") from None
-            time.sleep(0.05)
+    service = spawn_service(name, env, log)
+    return service.proc, service.url
 
 
 def _training_run(root: Path) -> None:

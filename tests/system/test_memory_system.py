@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import textwrap
@@ -26,6 +25,7 @@ import pytest
 
 from telldrive.memory_client import MemoryClient, MemoryServiceError
 from telldrive.schemas import MemoryCreate
+from telldrive.testing import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 DIM = 29
@@ -73,12 +73,6 @@ DB_WRITER = textwrap.dedent(
     store.close()
     """
 )
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Server:

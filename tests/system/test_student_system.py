@@ -12,7 +12,6 @@ import os
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -21,12 +20,8 @@ import httpx
 import pytest
 
 from telldrive import registry
-from tests.services.student.helpers import (
-    example_observation,
-    free_port,
-    make_checkpoint,
-    start_redis,
-)
+from telldrive.testing import RedisServer, spawn_service, wait_for
+from tests.services.student.helpers import example_observation, make_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 TOKEN = "system-token"
@@ -35,57 +30,24 @@ OBS = example_observation()
 
 @pytest.fixture
 def stack(tmp_path: Path) -> Iterator[dict[str, Any]]:
-    redis_proc, redis_url = start_redis(tmp_path)
-    port = free_port()
     reg = tmp_path / "registry"
-    env = {
-        **os.environ,
-        "TELLDRIVE_STUDENT_REGISTRY": str(reg),
-        "TELLDRIVE_STUDENT_REDIS_URL": redis_url,
-        "TELLDRIVE_API_TOKEN": TOKEN,
-        "PYTHONPATH": str(ROOT),
-    }
-    try:
-        with open(tmp_path / "server.log", "wb") as log:
-            server = subprocess.Popen(
-                [sys.executable, "-m", "telldrive.cli", "serve", "student", "--port", str(port)],
-                cwd=ROOT,
-                env=env,
-                stdout=log,
-                stderr=subprocess.STDOUT,
-            )
-            url = f"http://127.0.0.1:{port}"
-            deadline = time.monotonic() + 30
-            while True:
-                try:
-                    httpx.get(url + "/healthz", timeout=1)
-                    break
-                except httpx.HTTPError:
-                    if time.monotonic() > deadline or server.poll() is not None:
-                        server.kill()
-                        raise RuntimeError((tmp_path / "server.log").read_text()) from None
-                    time.sleep(0.05)
-            try:
-                yield {
-                    "url": url,
-                    "redis_url": redis_url,
-                    "registry": reg,
-                    "env": env,
-                    "tmp": tmp_path,
-                }
-            finally:
-                server.terminate()
-                server.wait(10)
-    finally:
-        redis_proc.terminate()
-        redis_proc.wait(10)
-
-
-def _wait_for(check: Any, timeout: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not check():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.02)
+    with RedisServer(tmp_path) as redis_server:
+        service_env = {
+            "TELLDRIVE_STUDENT_REGISTRY": str(reg),
+            "TELLDRIVE_STUDENT_REDIS_URL": redis_server.url,
+            "TELLDRIVE_API_TOKEN": TOKEN,
+        }
+        server = spawn_service("student", service_env, tmp_path / "server.log", timeout=30)
+        try:
+            yield {
+                "url": server.url,
+                "redis_url": redis_server.url,
+                "registry": reg,
+                "env": {**os.environ, "PYTHONPATH": str(ROOT), **service_env},
+                "tmp": tmp_path,
+            }
+        finally:
+            server.stop()
 
 
 def test_continuous_decisions_see_no_error_across_hot_reloads(stack: dict[str, Any]) -> None:
@@ -100,7 +62,7 @@ def test_continuous_decisions_see_no_error_across_hot_reloads(stack: dict[str, A
     )  # fmt: skip
     assert cli.returncode == 0, cli.stderr
     assert "published intersection v1" in cli.stdout
-    _wait_for(lambda: httpx.get(url + "/readyz").status_code == 200)
+    wait_for(lambda: httpx.get(url + "/readyz").status_code == 200, 15)
 
     seen: list[int] = []
     failures: list[str] = []
@@ -123,17 +85,17 @@ def test_continuous_decisions_see_no_error_across_hot_reloads(stack: dict[str, A
     for t in threads:
         t.start()
     try:
-        _wait_for(lambda: len(seen) > 50)
+        wait_for(lambda: len(seen) > 50, 15)
         for seed in (2, 3):
             ckpt = make_checkpoint(tmp / f"c{seed}", "intersection", seed=seed)
             registry.publish(ckpt, reg, "intersection", redis_url=stack["redis_url"])
-            _wait_for(lambda seed=seed: seen[-1] == seed)
+            wait_for(lambda seed=seed: seen[-1] == seed, 15)
         # a mismatched network (another observation shape) is refused; v3 keeps serving
         wrong = make_checkpoint(tmp / "wrong", "intersection", shape=(5, 7))
         registry.publish(wrong, reg, "intersection", redis_url=stack["redis_url"])
-        _wait_for(lambda: httpx.get(url + "/models").json()["models"][0]["last_error"])
+        wait_for(lambda: httpx.get(url + "/models").json()["models"][0]["last_error"], 15)
         n = len(seen)
-        _wait_for(lambda: len(seen) > n + 50)
+        wait_for(lambda: len(seen) > n + 50, 15)
     finally:
         stop.set()
         for t in threads:

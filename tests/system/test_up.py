@@ -23,8 +23,8 @@ from typing import Any
 import httpx
 import pytest
 
-from telldrive import queues
-from telldrive.cli_up import SERVICES, TEACHER_WORKERS, WORKER_MIN_UPTIME_S, free_port_block, ports
+from telldrive import queues, testing
+from telldrive.cli.up import SERVICES, TEACHER_WORKERS, WORKER_MIN_UPTIME_S, free_port_block, ports
 from telldrive.rl import load_checkpoint
 from tests.services.student.helpers import example_observation
 
@@ -65,14 +65,7 @@ def children_of(pid: int) -> list[int]:
 
 
 def wait_for(check: Callable[[], Any], timeout: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = check()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.2)
+    return testing.wait_for(check, timeout, what, every=0.2)
 
 
 class Up:
@@ -249,7 +242,7 @@ def _probed(ready: bool) -> Any:
 
 def test_up_waits_on_each_services_probe(tmp_path: Path) -> None:
     """The student (liveness) passes without a model; memory waits for its /readyz."""
-    from telldrive.cli_up import PROBES, _Child, _wait_healthy
+    from telldrive.cli.up import PROBES, _Child, _wait_healthy
     from tests.services.teacher.helpers import serve
 
     sleeper = subprocess.Popen(["sleep", "60"])

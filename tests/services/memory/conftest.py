@@ -9,11 +9,11 @@ import pytest
 
 from services.memory.app import create_app
 from services.memory.settings import Settings
+from telldrive.testing import client_factory
 from tests.memory.conftest import DIM, random_z, rng  # noqa: F401 (rng: the fixture)
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # starlette's notice about httpx; the client works
-    from fastapi.testclient import TestClient
 
 TOKEN = "s3cret-token"
 
@@ -40,17 +40,8 @@ def make_settings(tmp_path: Path) -> Any:
 
 @pytest.fixture
 def make_client(make_settings: Any) -> Iterator[Any]:
-    clients: list[TestClient] = []
-
-    def make(**kw: Any) -> TestClient:
-        client = TestClient(create_app(make_settings(**kw)))
-        client.__enter__()
-        clients.append(client)
-        return client
-
-    yield make
-    for c in clients:
-        c.__exit__(None, None, None)
+    with client_factory(lambda **kw: create_app(make_settings(**kw))) as make:
+        yield make
 
 
 @pytest.fixture

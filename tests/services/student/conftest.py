@@ -10,11 +10,11 @@ import pytest
 from services.student.app import create_app
 from services.student.settings import Settings
 from telldrive import registry
+from telldrive.testing import client_factory
 from tests.services.student.helpers import example_observation, make_checkpoint
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # starlette's notice about httpx; the client works
-    from fastapi.testclient import TestClient
 
 TOKEN = "s3cret-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -39,18 +39,12 @@ def publish(tmp_path: Path, reg: Path) -> Any:
 
 @pytest.fixture
 def make_client(reg: Path) -> Iterator[Any]:
-    clients: list[TestClient] = []
-
-    def make(**kw: Any) -> TestClient:
+    def build(**kw: Any) -> Any:
         kw.setdefault("registry", str(reg))
-        client = TestClient(create_app(Settings(**kw)), raise_server_exceptions=False)
-        client.__enter__()
-        clients.append(client)
-        return client
+        return create_app(Settings(**kw))
 
-    yield make
-    for c in clients:
-        c.__exit__(None, None, None)
+    with client_factory(build, raise_server_exceptions=False) as make:
+        yield make
 
 
 obs = example_observation

@@ -10,11 +10,11 @@ import pytest
 from services.teacher.app import create_app
 from services.teacher.settings import Settings
 from telldrive.schemas import Scene
+from telldrive.testing import client_factory
 from tests.services.teacher.helpers import AppServer, FakeLLM, RedisServer, load_scene, serve
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
-    from fastapi.testclient import TestClient
 
 TOKEN = "t3acher-token"
 
@@ -52,18 +52,12 @@ def memory_server(tmp_path: Path) -> Iterator[AppServer]:
 
 @pytest.fixture
 def make_client() -> Iterator[Any]:
-    clients: list[TestClient] = []
-
-    def make(**kw: Any) -> TestClient:
+    def build(**kw: Any) -> Any:
         kw.setdefault("retry_base_s", 0.01)
-        client = TestClient(create_app(Settings(**kw)))
-        client.__enter__()
-        clients.append(client)
-        return client
+        return create_app(Settings(**kw))
 
-    yield make
-    for c in clients:
-        c.__exit__(None, None, None)
+    with client_factory(build) as make:
+        yield make
 
 
 @pytest.fixture

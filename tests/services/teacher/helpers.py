@@ -5,14 +5,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import shutil
-import socket
-import subprocess
 import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import httpx
@@ -21,63 +17,14 @@ from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
 from telldrive.schemas import SCENARIOS, Scene
+from telldrive.testing import RedisServer, free_port, wait_for
 from tests.teachers.helpers import load_scene
+
+__all__ = ["RedisServer", "free_port", "load_scene", "wait_for"]
 
 
 def all_scenes() -> dict[str, Scene]:
     return {s: load_scene(s) for s in SCENARIOS}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class RedisServer:
-    """A throwaway redis-server on a free port, its files in a temp dir."""
-
-    def __init__(self, tmp: Path) -> None:
-        exe = shutil.which("redis-server") or "/usr/bin/redis-server"
-        self.port = free_port()
-        self.url = f"redis://127.0.0.1:{self.port}/0"
-        self.proc = subprocess.Popen(
-            [
-                exe,
-                "--port",
-                str(self.port),
-                "--bind",
-                "127.0.0.1",
-                "--dir",
-                str(tmp),
-                "--save",
-                "",
-                "--appendonly",
-                "no",
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        import redis
-
-        self.client = redis.Redis.from_url(self.url)
-        deadline = time.monotonic() + 10
-        while True:
-            try:
-                self.client.ping()
-                # ours, not another test's server that holds the port (then ours has exited)
-                assert self.proc.poll() is None, "redis-server exited (port taken?)"
-                assert self.client.config_get("dir")["dir"] == str(tmp.resolve())
-                return
-            except redis.ConnectionError:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.02)
-
-    def stop(self) -> None:
-        self.client.close()
-        self.proc.terminate()
-        self.proc.wait(timeout=10)
 
 
 class AppServer:
@@ -224,11 +171,3 @@ def workers(settings: Any, n: int = 1) -> Iterator[WorkerThread]:
         yield w
     finally:
         w.stop()
-
-
-def wait_for(predicate: Any, timeout: float = 10.0, every: float = 0.02) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise TimeoutError("condition not met in time")
-        time.sleep(every)

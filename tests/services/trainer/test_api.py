@@ -5,9 +5,8 @@ from __future__ import annotations
 import json
 import os
 import sys
-import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +15,7 @@ import pytest
 from services.trainer.app import create_app
 from services.trainer.runs import STATE_FILE
 from services.trainer.settings import Settings
+from telldrive.testing import wait_for
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
@@ -41,17 +41,6 @@ def client(tmp_path: Path) -> Iterator[TestClient]:
         yield c
 
 
-def wait_for(check: Callable[[], Any], timeout: float = 10.0) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = check()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError("timed out")
-        time.sleep(0.02)
-
-
 def status_of(client: TestClient, run_id: str, wanted: str) -> dict[str, Any]:
     def check() -> dict[str, Any] | None:
         body: dict[str, Any] = client.get(f"/runs/{run_id}").json()
@@ -71,6 +60,11 @@ def status_of(client: TestClient, run_id: str, wanted: str) -> dict[str, Any]:
         ({"scenario": "intersection", "env_config": {"no_such_key": 1}}, "no_such_key"),
         ({"scenario": "intersection", "bogus": 1}, "bogus"),
         ({"scenario": "intersection", "rollout_steps": 1}, "rollout_steps"),
+        # what TrainConfig checks across fields is refused at once, not as a failed run
+        (
+            {"scenario": "merge", "num_envs": 8, "rollout_steps": 4},
+            "rollout_steps must be >= num_envs",
+        ),
         ({"scenario": "intersection", "teacher": "remote"}, "no redis_url"),
         ({"scenario": "merge", "llm_model": "m"}, "llm_model: only with teacher 'llm'"),
         ({"scenario": "merge", "teacher": "llm", "llm_base_url": "ftp://x"}, "llm_base_url"),

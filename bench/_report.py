@@ -1,0 +1,77 @@
+"""The header every benchmark result starts with: the command, the date, the machine and the
+versions, so that a number in ``bench/results/`` says what produced it.
+
+    from _report import header   # bench/ is the script's own folder
+    lines = ["# Title", "", *header(), "", ...]
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+import platform
+import shlex
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("telldrive", "torch", "numpy", "highway-env", "gymnasium")
+
+
+def command() -> str:
+    """How the bench was run, from the repository root."""
+    script = Path(sys.argv[0]).resolve()
+    try:
+        shown = str(script.relative_to(ROOT))
+    except ValueError:
+        shown = sys.argv[0]
+    return shlex.join(["python", shown, *sys.argv[1:]])
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def git_commit() -> str:
+    out = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    )
+    dirty = subprocess.run(
+        ["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+        capture_output=True,
+        text=True,
+    )
+    commit = out.stdout.strip() or "unknown"
+    return commit + (" with local changes" if dirty.stdout.strip() else "")
+
+
+def versions() -> str:
+    found = []
+    for name in PACKAGES:
+        try:
+            found.append(f"{name} {metadata.version(name)}")
+        except metadata.PackageNotFoundError:
+            continue
+    return f"Python {platform.python_version()}, " + ", ".join(found)
+
+
+def header(line_end: str = "") -> list[str]:
+    """``Command``, ``Date``, ``Machine`` (with the load average now) and ``Versions`` lines;
+    ``line_end`` ends each (two spaces: a Markdown line break)."""
+    load = os.getloadavg()[0]
+    lines = [
+        f"Command: `{command()}`",
+        f"Date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores ({cpu_model()}), "
+        f"1-min load average {load:.1f} at the start of the report",
+        f"Versions: {versions()}; commit {git_commit()}",
+    ]
+    return [line + line_end for line in lines]

@@ -1,0 +1,50 @@
+"""Learning happens: repeated PPO updates on one fixed batch lower its losses and move the
+policy toward the actions with positive advantage."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from telldrive.rl.buffer import Rollout
+from telldrive.rl.config import TrainConfig
+from telldrive.rl.trainer import Trainer
+
+
+def _fixed_batch(trainer: Trainer, steps: int) -> tuple[Rollout, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(0)
+    ro = Rollout.empty(steps, 1, trainer.obs_shape)
+    ro.obs[:] = rng.uniform(-1, 1, ro.obs.shape)
+    ro.actions[:] = rng.integers(0, 5, (steps, 1))
+    with torch.no_grad():
+        out = trainer.policy(torch.as_tensor(ro.obs.reshape(steps, -1)))
+        logp = torch.log_softmax(out.logits, -1)
+        ro.logp[:, 0] = logp.gather(1, torch.as_tensor(ro.actions[:, 0])[:, None])[:, 0].numpy()
+        ro.values[:, 0] = out.value.numpy()
+    advantages = np.where(ro.actions == 0, 1.0, -0.25).astype(np.float32)
+    returns = rng.uniform(-1, 1, (steps, 1)).astype(np.float32)
+    return ro, advantages, returns
+
+
+@pytest.mark.parametrize("algo", ["la-ppo", "v-ppo"])
+def test_updates_on_a_fixed_batch_lower_its_losses(algo: str, tmp_path: Path) -> None:
+    cfg = TrainConfig(
+        scenario="merge", algo=algo, steps=64, num_envs=1, rollout_steps=64, batch_size=64,
+        epochs=1, seed=0,
+    )  # fmt: skip
+    trainer = Trainer(cfg, tmp_path / "run", progress=False)
+    ro, adv, returns = _fixed_batch(trainer, 64)
+    rng = np.random.default_rng(1)
+    first = trainer._update(ro, adv, returns, rng)
+    for _ in range(40):
+        last = trainer._update(ro, adv, returns, rng)
+    assert last["value_loss"] < 0.5 * first["value_loss"], (first, last)
+    assert last["pg_loss"] < first["pg_loss"], (first, last)
+    with torch.no_grad():
+        probs = torch.softmax(trainer.policy(torch.as_tensor(ro.obs.reshape(64, -1))).logits, -1)
+    # the advantaged action (0) gained probability where it was taken
+    taken = torch.as_tensor(ro.actions[:, 0] == 0)
+    assert float(probs[taken, 0].mean()) > float(np.exp(ro.logp[ro.actions == 0]).mean())
