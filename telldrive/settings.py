@@ -27,12 +27,17 @@ def token_field(prefix: str) -> Any:
     )
 
 
-class ServiceSettings(BaseSettings):
-    """Fields every service has. Subclasses set ``env_prefix`` and add their own."""
+def settings_config(prefix: str) -> SettingsConfigDict:
+    """The settings model config of every service and library config: variables
+    ``<prefix><FIELD>``, unknown variables ignored, frozen, fields also settable by name."""
+    return SettingsConfigDict(env_prefix=prefix, extra="ignore", frozen=True, populate_by_name=True)
 
-    model_config = SettingsConfigDict(
-        env_prefix="TELLDRIVE_", extra="ignore", frozen=True, populate_by_name=True
-    )
+
+class ServiceSettings(BaseSettings):
+    """Fields every service has. Subclasses set ``model_config = settings_config(PREFIX)`` and
+    add their own."""
+
+    model_config = settings_config("TELLDRIVE_")
 
     host: str = Field(default="127.0.0.1", description="bind address")
     port: int = Field(default=8000, ge=1, le=65535, description="TCP port")

@@ -1,2 +1,3 @@
-"""What every service shares over HTTP (not a service): the error body (errors.py) and the
-liveness / readiness probes with their body (health.py)."""
+"""What every service shares over HTTP (not a service): building the app, its background tasks
+and its ``app.state`` dependencies (app.py), the bearer-token check (auth.py), the error body
+(errors.py) and the liveness / readiness probes with their body (health.py)."""

@@ -7,7 +7,6 @@ metrics of every service, with a short history) and GET /api/training (training 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -22,7 +21,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from pydantic import Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from services._http import errors
+from services._http.app import background, service_app
 from services._http.health import Check, Health, add_probes
 from services.dashboard.metrics import DashboardMetrics
 from services.dashboard.scraper import Scraper
@@ -86,18 +85,11 @@ def create_app(
             scraper = Scraper(settings, client, metrics)
             app.state.client = client
             app.state.scraper = scraper
-            loop = app.state.scrape_loop = asyncio.create_task(scraper.run_forever())
-            try:
+            async with background(scraper.run_forever()) as (loop,):
+                app.state.scrape_loop = loop
                 yield
-            finally:
-                loop.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await loop
 
-    app = FastAPI(title="TeLL-Drive dashboard", version="1", lifespan=lifespan)
-    app.state.settings = settings
-    app.state.metrics = metrics
-    errors.install(app)
+    app = service_app("TeLL-Drive dashboard", settings, metrics, lifespan, body_limit=False)
 
     @app.get("/", include_in_schema=False)
     def index() -> FileResponse:

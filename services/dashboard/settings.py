@@ -3,17 +3,14 @@
 from __future__ import annotations
 
 from pydantic import Field
-from pydantic_settings import SettingsConfigDict
 
-from telldrive.settings import ServiceSettings
+from telldrive.settings import ServiceSettings, settings_config
 
 PREFIX = "TELLDRIVE_DASHBOARD_"
 
 
 class Settings(ServiceSettings):
-    model_config = SettingsConfigDict(
-        env_prefix=PREFIX, extra="ignore", frozen=True, populate_by_name=True
-    )
+    model_config = settings_config(PREFIX)
 
     port: int = Field(default=8005, ge=1, le=65535, description="TCP port")
     memory_url: str = Field(default="http://127.0.0.1:8001", description="memory; empty: none")

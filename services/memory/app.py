@@ -4,14 +4,13 @@ lifespan."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
-from services._http import errors
+from services._http.app import background, service_app
 from services.memory.metrics import MemoryMetrics
 from services.memory.routers import lessons, memories, ops
 from services.memory.settings import Settings
@@ -45,25 +44,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         store = await asyncio.to_thread(MemoryStore(settings.store_config()).open)
         app.state.store = store
         app.state.metrics.set_counts(store.index.counts())
-        flusher = asyncio.create_task(_flush_hits_forever(store, settings.hit_flush_s))
         try:
-            yield
+            async with background(_flush_hits_forever(store, settings.hit_flush_s)):
+                yield
         finally:
-            flusher.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await flusher
             await asyncio.to_thread(store.close)
 
-    app = FastAPI(
-        title="TeLL-Drive memory",
-        version="1",
+    app = service_app(
+        "TeLL-Drive memory",
+        settings,
+        MemoryMetrics(),
+        lifespan,
         description=DESCRIPTION,
-        lifespan=lifespan,
-        max_body_size=settings.max_body_bytes,  # larger bodies: 413
+        refusals={InvalidInput: 422, NotFound: 404},  # the store's refusals
     )
-    app.state.settings = settings
-    app.state.metrics = MemoryMetrics()
-    errors.install(app, {InvalidInput: 422, NotFound: 404})  # the store's refusals
     for module in (memories, lessons, ops):
         app.include_router(module.router)
     return app

@@ -8,18 +8,15 @@ port, token and hit-flush period, and opens the store with ``store_config()``.
 from __future__ import annotations
 
 from pydantic import Field, SecretStr
-from pydantic_settings import SettingsConfigDict
 
 from telldrive.memory.config import ENV_PREFIX, StoreConfig, store_config_of
-from telldrive.settings import ServiceSettings, token_field
+from telldrive.settings import ServiceSettings, settings_config, token_field
 
 PREFIX = ENV_PREFIX
 
 
 class Settings(ServiceSettings, StoreConfig):
-    model_config = SettingsConfigDict(
-        env_prefix=PREFIX, extra="ignore", frozen=True, populate_by_name=True
-    )
+    model_config = settings_config(PREFIX)
 
     port: int = Field(default=8001, ge=1, le=65535, description="TCP port")
     api_token: SecretStr | None = token_field(PREFIX)

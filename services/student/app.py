@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import gc
 import logging
 from collections.abc import AsyncIterator
@@ -15,6 +13,7 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from starlette.types import Receive, Scope, Send
 
+from services._http.app import background, service_app
 from services.student import errors
 from services.student.fastpath import HANDLERS, Parts, answer
 from services.student.metrics import StudentMetrics
@@ -84,36 +83,28 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # torch, numpy and highway-env leave ~1e6 long-lived objects: keep them out of every
         # collection, so that a request's garbage is all the collector looks at.
         gc.freeze()
-        tasks = []
+        jobs = []
         if settings.redis_url:
-            tasks.append(
-                asyncio.create_task(
-                    subscribe_forever(settings.redis_url, settings.channel, model_set, metrics)
-                )
-            )
+            jobs.append(subscribe_forever(settings.redis_url, settings.channel, model_set, metrics))
         if settings.poll_s > 0:
-            tasks.append(asyncio.create_task(poll_forever(settings.poll_s, model_set, metrics)))
-        try:
+            jobs.append(poll_forever(settings.poll_s, model_set, metrics))
+        async with background(*jobs):
             yield
-        finally:
-            for task in tasks:
-                task.cancel()
-            for task in tasks:
-                with contextlib.suppress(asyncio.CancelledError):
-                    await task
 
-    app = StudentApp(
-        title="TeLL-Drive student",
-        version="1",
+    app = service_app(
+        "TeLL-Drive student",
+        settings,
+        StudentMetrics(),
+        lifespan,
         description=DESCRIPTION,
-        lifespan=lifespan,
+        app_class=StudentApp,
         # no app-wide body limit: /decide checks settings.max_body_bytes itself (cheaper), the
         # control endpoints have a fixed small limit (routers/models.py); larger bodies: 413
+        body_limit=False,
+        install_errors=errors.install,  # the student's own: each cause counted
     )
-    app.state.settings = settings
-    app.state.metrics = StudentMetrics()
+    assert isinstance(app, StudentApp)
     app.state.models = ModelSet(settings)
-    errors.install(app)
     if settings.fast_path:
         app.fast_parts = Parts(settings, app.state.models, app.state.metrics)
     for module in (decide, models, ops):

@@ -5,11 +5,10 @@ from __future__ import annotations
 from typing import Literal
 
 from pydantic import Field, SecretStr
-from pydantic_settings import SettingsConfigDict
 
 from telldrive.registry import CHANNEL
 from telldrive.schemas import SCENARIOS, ScenarioName
-from telldrive.settings import ServiceSettings, token_field
+from telldrive.settings import ServiceSettings, settings_config, token_field
 
 PREFIX = "TELLDRIVE_STUDENT_"
 
@@ -17,9 +16,7 @@ Engine = Literal["numpy", "torch"]
 
 
 class Settings(ServiceSettings):
-    model_config = SettingsConfigDict(
-        env_prefix=PREFIX, extra="ignore", frozen=True, populate_by_name=True
-    )
+    model_config = settings_config(PREFIX)
 
     port: int = Field(default=8003, ge=1, le=65535, description="TCP port")
     api_token: SecretStr | None = token_field(PREFIX)

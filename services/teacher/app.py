@@ -15,7 +15,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
-from services._http import errors
+from services._http.app import service_app
 from services.teacher.metrics import TeacherMetrics
 from services.teacher.routers import advice, ops
 from services.teacher.settings import Settings
@@ -67,19 +67,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                     await app.state.redis.aclose()
                     app.state.redis = None
 
-    app = FastAPI(
-        title="TeLL-Drive teacher",
-        version="1",
-        description=DESCRIPTION,
-        lifespan=lifespan,
-        max_body_size=settings.max_body_bytes,
+    app = service_app(
+        "TeLL-Drive teacher", settings, TeacherMetrics(), lifespan, description=DESCRIPTION
     )
-    app.state.settings = settings
-    app.state.metrics = TeacherMetrics()
     app.state.worker_names = []
     app.state.redis = None
     app.state.probed = {}  # what the last readiness probes found (routers/ops.py)
-    errors.install(app)
     app.include_router(advice.router)
     app.include_router(ops.router)
     return app

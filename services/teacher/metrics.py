@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
-LATENCY_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.05, 0.1, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0)
+from services.teacher.shared import LATENCY_BUCKETS, SharedAdvice
 
 
 class TeacherMetrics:
@@ -67,8 +67,6 @@ class TeacherMetrics:
             registry=r,
         )
         # Read from Redis at scrape time (with redis_url): the advice of every process.
-        from services.teacher.shared import SharedAdvice
-
         self.shared = SharedAdvice()
         r.register(self.shared)
         self.reflections = Counter(

@@ -8,18 +8,15 @@ port, token and queue, and hands the engine ``engine_config()``.
 from __future__ import annotations
 
 from pydantic import Field, SecretStr
-from pydantic_settings import SettingsConfigDict
 
-from telldrive.settings import ServiceSettings, token_field
+from telldrive.settings import ServiceSettings, settings_config, token_field
 from telldrive.teachers.config import ENV_PREFIX, EngineConfig, engine_config_of
 
 PREFIX = ENV_PREFIX
 
 
 class Settings(ServiceSettings, EngineConfig):
-    model_config = SettingsConfigDict(
-        env_prefix=PREFIX, extra="ignore", frozen=True, populate_by_name=True
-    )
+    model_config = settings_config(PREFIX)
 
     port: int = Field(default=8002, ge=1, le=65535, description="TCP port")
     api_token: SecretStr | None = token_field(PREFIX)

@@ -21,11 +21,13 @@ from typing import Any
 from prometheus_client.core import CounterMetricFamily, HistogramMetricFamily
 from prometheus_client.registry import Collector
 
-from services.teacher.metrics import LATENCY_BUCKETS
 from telldrive import queues
 from telldrive.schemas import Advice
 
 log = logging.getLogger("telldrive.teacher")
+
+#: the teacher's latency histograms (its own /metrics and the advice shared on Redis) [s]
+LATENCY_BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.05, 0.1, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0)
 
 
 def bucket(seconds: float) -> str:

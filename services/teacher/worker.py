@@ -16,7 +16,6 @@ the consumers, without HTTP.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import os
 import socket
@@ -26,6 +25,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from services._http.app import background
 from services.teacher import shared
 from services.teacher.metrics import TeacherMetrics
 from services.teacher.settings import Settings
@@ -211,17 +211,10 @@ async def run_workers(
     """``n`` consumers side by side until ``stop`` is set."""
     prefix = settings.consumer_prefix
     workers = [Worker(engine, redis, consumer_name(prefix, i), settings, metrics) for i in range(n)]
-    tasks = [asyncio.create_task(w.run(stop)) for w in workers]
-    try:
+    async with background(*(w.run(stop) for w in workers)) as tasks:
         await stop.wait()
         # Let each consumer finish the batch in hand (store, then ack); cancel only stragglers.
         await asyncio.wait(tasks, timeout=settings.shutdown_grace_s)
-    finally:
-        for t in tasks:
-            t.cancel()
-        for t in tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await t
 
 
 async def serve(

@@ -4,7 +4,6 @@ reaps workers and starts queued runs."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import shutil
 import tempfile
@@ -24,12 +23,12 @@ from prometheus_client import (
 from pydantic import Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from services._http import errors
+from services._http.app import background, service_app
+from services._http.auth import AUTH
 from services._http.health import Check, Health, add_probes
 from services.trainer.models import STATUSES, RunRequest, RunView, Video
 from services.trainer.runs import MEDIA_TYPES, Conflict, NotFound, RunManager
 from services.trainer.settings import Settings
-from telldrive.service_auth import AUTH
 
 log = logging.getLogger("telldrive.trainer")
 
@@ -278,25 +277,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         manager = await asyncio.to_thread(RunManager, settings)
         app.state.manager = manager
         supervisor: Supervisor = app.state.supervisor
-        task = supervisor.task = asyncio.create_task(supervisor.run(manager, settings.poll_s))
         try:
-            yield
+            async with background(supervisor.run(manager, settings.poll_s)) as (task,):
+                supervisor.task = task
+                yield
         finally:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
             await asyncio.to_thread(manager.shutdown)
 
-    app = FastAPI(
-        title="TeLL-Drive trainer",
-        version="1",
-        description=DESCRIPTION,
-        lifespan=lifespan,
-        max_body_size=settings.max_body_bytes,
+    app = service_app(
+        "TeLL-Drive trainer", settings, TrainerMetrics(), lifespan, description=DESCRIPTION
     )
-    app.state.settings = settings
-    app.state.metrics = TrainerMetrics()
     app.state.supervisor = Supervisor()
-    errors.install(app)
     app.include_router(router)
     return app

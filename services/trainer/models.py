@@ -4,14 +4,29 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
+from telldrive.rl.config import Algo, TeacherName, TrainConfig
 from telldrive.schemas import ScenarioName
 
 RunStatus = Literal["queued", "running", "finished", "failed", "stopped"]
 STATUSES: tuple[RunStatus, ...] = ("queued", "running", "finished", "failed", "stopped")
 DONE: frozenset[str] = frozenset({"finished", "failed", "stopped"})
-Algo = Literal["la-ppo", "a-ppo", "v-ppo"]
+
+
+def _default(name: str) -> str:
+    return f"default {TrainConfig.model_fields[name].default} (TrainConfig)"
+
+
+#: the fields a request may leave out, then TrainConfig's defaults
+OPTIONAL = ("rollout_steps", "batch_size", "epochs", "eval_every", "eval_episodes", "guide_prob")
 
 
 class RunRequest(BaseModel):
@@ -21,7 +36,7 @@ class RunRequest(BaseModel):
 
     scenario: ScenarioName
     algo: Algo = "la-ppo"
-    teacher: Literal["rule", "remote", "llm"] = Field(
+    teacher: TeacherName = Field(
         default="rule",
         description="la-ppo teacher: rule (in-process), remote (the teacher service's queue, "
         "on the trainer's redis_url) or llm (an OpenAI-compatible endpoint, in the worker: "
@@ -45,12 +60,14 @@ class RunRequest(BaseModel):
     seed: int = Field(default=0, ge=0)
     env_config: dict[str, Any] = Field(default_factory=dict, description="env overrides")
     num_envs: int = Field(default=2, ge=1, le=64)
-    rollout_steps: int | None = Field(default=None, ge=2, description="default 1600")
-    batch_size: int | None = Field(default=None, ge=1, description="default 128")
-    epochs: int | None = Field(default=None, ge=1, description="default 10")
-    eval_every: int | None = Field(default=None, ge=1, description="default 500")
-    eval_episodes: int | None = Field(default=None, ge=1, description="default 5")
-    guide_prob: float | None = Field(default=None, ge=0.0, le=1.0, description="default 0")
+    rollout_steps: int | None = Field(default=None, ge=2, description=_default("rollout_steps"))
+    batch_size: int | None = Field(default=None, ge=1, description=_default("batch_size"))
+    epochs: int | None = Field(default=None, ge=1, description=_default("epochs"))
+    eval_every: int | None = Field(default=None, ge=1, description=_default("eval_every"))
+    eval_episodes: int | None = Field(default=None, ge=1, description=_default("eval_episodes"))
+    guide_prob: float | None = Field(
+        default=None, ge=0.0, le=1.0, description=_default("guide_prob")
+    )
 
     @field_validator("env_config")
     @classmethod
@@ -74,6 +91,29 @@ class RunRequest(BaseModel):
         return self
 
     @model_validator(mode="after")
+    def _a_valid_config(self) -> RunRequest:
+        """What TrainConfig checks across fields (rollout_steps >= num_envs, ...): a 422 now,
+        not a failed run later. The remote teacher's Redis is the service's own setting."""
+        fields = {n: getattr(self, n) for n in OPTIONAL if getattr(self, n) is not None}
+        try:
+            TrainConfig(
+                scenario=self.scenario,
+                algo=self.algo,
+                teacher=self.teacher,
+                teacher_redis_url="redis://service" if self.teacher == "remote" else None,
+                steps=self.steps,
+                seed=self.seed,
+                num_envs=self.num_envs,
+                **fields,
+            )
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            where = ".".join(str(p) for p in err["loc"])
+            text = str(err["msg"]).removeprefix("Value error, ")
+            raise ValueError(f"{where}: {text}" if where else text) from None
+        return self
+
+    @model_validator(mode="after")
     def _llm_options(self) -> RunRequest:
         given = [n for n in ("llm_base_url", "llm_model") if getattr(self, n) is not None]
         if given and self.teacher != "llm":
@@ -90,12 +130,10 @@ class RunRequest(BaseModel):
             f"--seed={self.seed}",
             f"--num-envs={self.num_envs}",
         ]
-        for name in ("rollout_steps", "batch_size", "epochs", "eval_every", "eval_episodes"):
+        for name in OPTIONAL:
             value = getattr(self, name)
             if value is not None:
                 args.append(f"--{name.replace('_', '-')}={value}")
-        if self.guide_prob is not None:
-            args.append(f"--guide-prob={self.guide_prob}")
         if self.llm_base_url is not None:
             args.append(f"--llm-base-url={self.llm_base_url}")
         if self.llm_model is not None:

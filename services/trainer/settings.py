@@ -5,9 +5,8 @@ from __future__ import annotations
 import sys
 
 from pydantic import Field, SecretStr
-from pydantic_settings import SettingsConfigDict
 
-from telldrive.settings import ServiceSettings, token_field
+from telldrive.settings import ServiceSettings, settings_config, token_field
 
 PREFIX = "TELLDRIVE_TRAINER_"
 
@@ -17,9 +16,7 @@ def _default_worker() -> list[str]:
 
 
 class Settings(ServiceSettings):
-    model_config = SettingsConfigDict(
-        env_prefix=PREFIX, extra="ignore", frozen=True, populate_by_name=True
-    )
+    model_config = settings_config(PREFIX)
 
     port: int = Field(default=8004, ge=1, le=65535, description="TCP port")
     api_token: SecretStr | None = token_field(PREFIX)

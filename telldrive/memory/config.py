@@ -10,9 +10,10 @@ from __future__ import annotations
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings
 
 from telldrive.schemas import ScenarioName
+from telldrive.settings import settings_config
 
 #: The memory service's variables: ``TELLDRIVE_MEMORY_<FIELD>``.
 ENV_PREFIX = "TELLDRIVE_MEMORY_"
@@ -49,9 +50,7 @@ class StoreConfig(BaseModel):
 
 
 class _StoreEnv(BaseSettings, StoreConfig):
-    model_config = SettingsConfigDict(
-        env_prefix=ENV_PREFIX, extra="ignore", frozen=True, populate_by_name=True
-    )
+    model_config = settings_config(ENV_PREFIX)
 
 
 def store_config_of(settings: StoreConfig) -> StoreConfig:

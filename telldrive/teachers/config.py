@@ -10,9 +10,9 @@ from __future__ import annotations
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, SecretStr
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings
 
-from telldrive.settings import token_field
+from telldrive.settings import settings_config, token_field
 
 #: The teacher service's variables: ``TELLDRIVE_TEACHER_<FIELD>``.
 ENV_PREFIX = "TELLDRIVE_TEACHER_"
@@ -78,9 +78,7 @@ class EngineConfig(BaseModel):
 
 
 class _EngineEnv(BaseSettings, EngineConfig):
-    model_config = SettingsConfigDict(
-        env_prefix=ENV_PREFIX, extra="ignore", frozen=True, populate_by_name=True
-    )
+    model_config = settings_config(ENV_PREFIX)
 
     api_token: SecretStr | None = token_field(ENV_PREFIX)
 

@@ -4,28 +4,17 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends
 
+from services._http.app import from_state
+from services._http.auth import AUTH, require_token
 from services.teacher.metrics import TeacherMetrics
 from services.teacher.settings import Settings
-from telldrive.service_auth import AUTH, require_token
 from telldrive.teachers.engine import TeacherEngine
 
-
-def get_settings(request: Request) -> Settings:
-    settings: Settings = request.app.state.settings
-    return settings
-
-
-def get_engine(request: Request) -> TeacherEngine:
-    engine: TeacherEngine = request.app.state.engine
-    return engine
-
-
-def get_metrics(request: Request) -> TeacherMetrics:
-    metrics: TeacherMetrics = request.app.state.metrics
-    return metrics
-
+get_settings = from_state("settings", Settings)
+get_engine = from_state("engine", TeacherEngine)
+get_metrics = from_state("metrics", TeacherMetrics)
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 EngineDep = Annotated[TeacherEngine, Depends(get_engine)]
