@@ -14,6 +14,7 @@ WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY telldrive ./telldrive
 COPY services ./services
+# No `baselines` extra: no service imports Stable-Baselines3 (telldrive experiment does).
 # The ray extra: the compose file's `ray` profile runs this image as Ray head and workers, and
 # the trainer's runs drive them with `--backend ray` (docs/scaling.md).
 RUN pip install ".[ray,video]" && rm -rf /src

@@ -16,7 +16,7 @@ $(PY):
 $(STAMP): pyproject.toml | $(PY)
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q torch==2.13.0
-	$(PIP) install -q -e '.[dev,ray,video,tensorboard]'
+	$(PIP) install -q -e '.[dev,ray,video,tensorboard,baselines,plots]'
 	touch $(STAMP) $(DEMO_STAMP)
 
 # What `make demo` needs, and no more (no test tools, Ray, TensorBoard or browser): on a fresh

@@ -1,7 +1,7 @@
 # The TeLL-Drive training cluster: `docker compose up --build`, `--scale teacher-worker=4`.
 # Every service runs `telldrive serve NAME --host 0.0.0.0 --port P`, and each teacher-worker
 # `telldrive teacher worker --workers 1`: the commands `telldrive up` runs locally
-# (telldrive/cli_up.py; tests/system/test_compose.py keeps them equal).
+# (telldrive/cli/up.py; tests/system/test_compose.py keeps them equal).
 # Configuration: environment variables, from .env (see .env.example) or the shell.
 version: "3.8"
 
@@ -11,7 +11,7 @@ x-telldrive: &telldrive
   restart: unless-stopped
   stop_grace_period: 60s
 
-# Health checks ask each service's probe (telldrive/cli_up.py PROBES, tested equal): /readyz
+# Health checks ask each service's probe (telldrive/cli/up.py PROBES, tested equal): /readyz
 # (200 when it can do its job, 503 until then) where a dependent waits for it to be ready
 # (memory, trainer); /healthz (200 while the process serves) for the student (it serves before
 # any model exists), the teacher (with its LLM endpoint down it still advises, by the rule

@@ -29,7 +29,7 @@ from typing import Any
 
 import httpx
 
-from telldrive.cli_up import free_port_block, ports
+from telldrive.cli.up import free_port_block, ports
 
 SCENARIO = "merge"
 EVAL_SEED = 20_000  # neither the training episodes nor the run's own evaluations (10000+k)
@@ -58,10 +58,9 @@ def compare(checkpoint: Path) -> list[tuple[str, Any]]:
     """The trained student, the untrained policy and the rule teacher on the same seeds."""
     import torch
 
-    from telldrive.evaluation import run_episodes_batched, summarize
+    from telldrive.evaluation import policy_chooser, run_episodes_batched, summarize
     from telldrive.rl import load_checkpoint
     from telldrive.rl.networks import StudentPolicy
-    from telldrive.rl.trainer import policy_chooser
 
     trained, cfg, spec, _, _ = load_checkpoint(checkpoint)
     torch.manual_seed(cfg.seed)  # the trainer's own initialization: the policy before learning

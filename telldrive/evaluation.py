@@ -125,6 +125,21 @@ def make_chooser(policy: str, seed: int, llm: Any = None) -> tuple[Chooser, dict
     raise ValueError(f"unknown policy {policy!r}; expected one of {', '.join(POLICIES)}")
 
 
+def policy_chooser(policy: Any, deterministic: bool = True) -> Chooser:
+    """A chooser for a student network (``StudentPolicy``): the greedy action, or one sampled
+    from its distribution."""
+    import torch
+
+    def choose(env: Any, scene: Any, obs: Any) -> int:
+        with torch.no_grad():
+            logits = policy(torch.as_tensor(obs, dtype=torch.float32)[None]).logits[0]
+        if deterministic:
+            return int(torch.argmax(logits))
+        return int(torch.distributions.Categorical(logits=logits).sample())
+
+    return choose
+
+
 def run_episodes(
     scenario: str,
     chooser: Chooser,

@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-__all__ = ["PANELS", "PlotError", "plot_runs", "read_curves"]
+__all__ = ["PANELS", "PlotError", "plot_runs", "pyplot", "read_curves"]
 
 #: (record type, key, panel title)
 PANELS = (
@@ -48,11 +48,17 @@ def read_curves(run: Path) -> dict[tuple[str, str], list[tuple[float, float]]]:
     return out
 
 
-def _pyplot() -> Any:
+def pyplot() -> Any:
+    """matplotlib's pyplot on the headless Agg backend; :class:`PlotError` naming the extra
+    when matplotlib is not installed."""
+    from telldrive.extras import MissingExtra, require
+
     try:
-        import matplotlib
-    except ImportError:
-        raise PlotError("plotting needs matplotlib: pip install 'telldrive[plots]'") from None
+        require("plots", "plotting")
+    except MissingExtra as exc:
+        raise PlotError(str(exc)) from None
+    import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -63,7 +69,7 @@ def plot_runs(runs: list[Path], out: Path, labels: list[str] | None = None) -> P
     """One PNG of the runs' curves at ``out``; ``PlotError`` if a run has nothing to plot."""
     curves = [read_curves(r) for r in runs]
     names = labels or [r.name if r.is_dir() else r.parent.name for r in runs]
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     for ax, (kind, key, title) in zip(axes.ravel(), PANELS, strict=True):
         for name, c in zip(names, curves, strict=True):

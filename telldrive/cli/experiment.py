@@ -3,15 +3,25 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
 
 import typer
 
+from telldrive.cli.common import fail
 
-def _fail(message: str, code: int = 2) -> NoReturn:
-    typer.echo(f"error: {message}", err=True)
-    raise typer.Exit(code)
+
+def _require_extras(methods: Sequence[str], train: bool) -> None:
+    """Before any cell runs: the report's learning curves need matplotlib, training the SB3
+    baselines needs Stable-Baselines3 and sb3-contrib (extras ``plots`` and ``baselines``)."""
+    from telldrive.experiments.config import SB3
+    from telldrive.extras import require
+
+    if set(methods) - {"teacher-only"}:
+        require("plots", "the experiment's learning curves")
+    sb3 = sorted(set(methods) & set(SB3))
+    if train and sb3:
+        require("baselines", f"training {', '.join(sb3)}")
 
 
 def experiment_cmd(
@@ -30,9 +40,10 @@ def experiment_cmd(
     from telldrive.experiments.config import ExperimentConfigError, load_config
     from telldrive.experiments.runner import is_finished, plan, run_grid
     from telldrive.experiments.teachers import preflight
+    from telldrive.extras import MissingExtra
 
     if jobs < 0:
-        _fail(f"--jobs must be >= 1, got {jobs}")
+        fail(f"--jobs must be >= 1, got {jobs}")
     n_jobs = jobs or len(os.sched_getaffinity(0))
     try:
         cfg = load_config(config)
@@ -40,7 +51,11 @@ def experiment_cmd(
         if not report_only and {"teacher-only", "la-ppo"} & set(cfg.methods):
             preflight(cfg.teacher)
     except ExperimentConfigError as exc:
-        _fail(f"{config}: {exc}")
+        fail(f"{config}: {exc}")
+    try:
+        _require_extras(cfg.methods, train=not report_only)
+    except MissingExtra as exc:
+        fail(str(exc))
     if check:
         steps = sum(c.steps for c in grid)
         typer.echo(f"{cfg.name}: {len(grid)} cells, {steps} training steps in all -> {exp_dir}")
@@ -52,7 +67,7 @@ def experiment_cmd(
         from telldrive.experiments.report import write_report
 
         if not exp_dir.exists():
-            _fail(f"--report-only: {exp_dir} does not exist (no cell has run)")
+            fail(f"--report-only: {exp_dir} does not exist (no cell has run)")
 
         written = write_report(cfg, exp_dir, grid)
         typer.echo("\n".join(str(p) for p in written.values()))

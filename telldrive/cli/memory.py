@@ -16,6 +16,7 @@ from typing import Any
 
 import typer
 
+from telldrive.cli.common import fail, parse_scenarios
 from telldrive.schemas import MAX_MEMORY_BATCH, MemoryCreate, MemoryWriteResponse
 
 memory_app = typer.Typer(
@@ -115,7 +116,6 @@ def seed_cmd(
     ),
 ) -> None:
     """Fill the store from rule-teacher episodes, so a teacher never starts on an empty one."""
-    from telldrive.cli import _scenarios, fail
     from telldrive.memory_client import MemoryServiceError
 
     if (url is None) == (db is None):
@@ -127,7 +127,7 @@ def seed_cmd(
     ):
         if value < low:
             fail(f"--{name} must be >= {low}, got {value}")
-    names = _scenarios(scenario)
+    names = parse_scenarios(scenario)
     try:
         write, close = _http_writer(url, token) if url is not None else _db_writer(str(db))
     except Exception as exc:  # an unreadable file, a bad URL: one line, not a traceback

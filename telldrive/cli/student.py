@@ -14,6 +14,7 @@ import os
 
 import typer
 
+from telldrive.cli.common import fail
 from telldrive.schemas import SCENARIOS
 
 #: Same variables as the student service reads, so both sides agree by default.
@@ -39,10 +40,6 @@ def publish_cmd(
 ) -> None:
     """Publish a checkpoint as the scenario's next model version (students hot-reload it)."""
     from telldrive import registry
-
-    def fail(message: str) -> None:
-        typer.echo(f"error: {message}", err=True)
-        raise typer.Exit(2)
 
     if scenario not in SCENARIOS:
         fail(f"--scenario: unknown scenario {scenario!r}; expected one of {', '.join(SCENARIOS)}")

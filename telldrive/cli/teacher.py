@@ -15,16 +15,13 @@ from typing import Any
 
 import typer
 
+from telldrive.cli.common import fail
+
 teacher_app = typer.Typer(
     help="The LLM teacher: queue workers (the HTTP service is `telldrive serve teacher`).",
     no_args_is_help=True,
     add_completion=False,
 )
-
-
-def _fail(message: str) -> None:
-    typer.echo(f"error: {message}", err=True)
-    raise typer.Exit(2)
 
 
 @teacher_app.command("worker")
@@ -39,7 +36,7 @@ def worker_cmd(
     from pydantic import ValidationError
 
     if workers < 1:
-        _fail(f"--workers must be >= 1, got {workers}")
+        fail(f"--workers must be >= 1, got {workers}")
     settings_mod: Any = importlib.import_module("services.teacher.settings")
     overrides: dict[str, Any] = {"queue_workers": workers}
     if redis_url is not None:
@@ -50,9 +47,9 @@ def worker_cmd(
         settings = settings_mod.Settings(**overrides)
     except ValidationError as exc:
         err = exc.errors()[0]
-        _fail(f"settings: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}")
+        fail(f"settings: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}")
     if not settings.redis_url:
-        _fail("no Redis: give --redis-url or set TELLDRIVE_TEACHER_REDIS_URL")
+        fail("no Redis: give --redis-url or set TELLDRIVE_TEACHER_REDIS_URL")
     asyncio.run(_serve_queue(settings))
 
 

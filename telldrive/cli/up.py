@@ -25,6 +25,8 @@ from typing import IO, TYPE_CHECKING
 
 import typer
 
+from telldrive.cli.common import fail
+
 if TYPE_CHECKING:
     import httpx
 
@@ -315,10 +317,6 @@ def up_cmd(
     127.0.0.1). TELLDRIVE_API_TOKEN and the other TELLDRIVE_* variables pass through. Ctrl-C
     stops everything.
     """
-
-    def fail(message: str) -> None:
-        typer.echo(f"error: {message}", err=True)
-        raise typer.Exit(2)
 
     redis_bin = shutil.which("redis-server")
     if redis_bin is None:

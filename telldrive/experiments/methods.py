@@ -79,9 +79,10 @@ def curve_point(step: int, summary: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_ours(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop) -> dict[str, Any]:
+    from telldrive.evaluation import policy_chooser
     from telldrive.experiments.teachers import make_teacher
     from telldrive.rl import TrainConfig
-    from telldrive.rl.trainer import Trainer, policy_chooser
+    from telldrive.rl.trainer import Trainer
 
     cfg = TrainConfig.model_validate(spec["train_config"])
     run = cell_dir / "run"

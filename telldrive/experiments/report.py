@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from telldrive.experiments.config import Cell, ExperimentConfig, MethodName
+from telldrive.plots import pyplot
 
 LABELS: dict[str, str] = {
     "la-ppo": "LA-PPO (ours)",
@@ -183,15 +184,6 @@ def band(curves: list[list[dict[str, Any]]], key: str) -> tuple[np.ndarray, ...]
     return grid, mean, half
 
 
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def curves_png(
     cfg: ExperimentConfig,
     scenario: str,
@@ -199,7 +191,7 @@ def curves_png(
     results: dict[str, dict[str, Any]],
     path: Path,
 ) -> None:
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
     panels = (("mean_return", "eval reward"), ("success_rate", "success rate"))
     for method in cfg.methods:
@@ -245,7 +237,7 @@ def teacher_student_png(
     if not students:
         students = [m for m in cfg.methods if m != "teacher-only"]
     shown: list[MethodName] = ["teacher-only", *students]
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(max(5.0, 1.6 + 2.2 * len(cfg.scenarios)), 4))
     width = 0.8 / len(shown)
     x = np.arange(len(cfg.scenarios))

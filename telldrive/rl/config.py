@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -12,7 +12,8 @@ Algo = Literal["la-ppo", "a-ppo", "v-ppo"]
 ALGOS: tuple[Algo, ...] = ("la-ppo", "a-ppo", "v-ppo")
 #: rule: the in-process expert; remote: the teacher service over its Redis Streams queue; llm:
 #: an OpenAI-compatible endpoint, in-process (telldrive.teachers.llm).
-TEACHERS = ("rule", "remote", "llm")
+TeacherName = Literal["rule", "remote", "llm"]
+TEACHERS: tuple[TeacherName, ...] = get_args(TeacherName)
 
 
 class TrainConfig(BaseModel):
@@ -20,7 +21,7 @@ class TrainConfig(BaseModel):
 
     scenario: ScenarioName = Field(description="intersection, merge or highway")
     algo: Algo = Field(default="la-ppo", description="la-ppo (ours), a-ppo, v-ppo")
-    teacher: Literal["rule", "remote", "llm"] = Field(
+    teacher: TeacherName = Field(
         default="rule",
         description="teacher for la-ppo: rule (in-process expert), remote (the teacher "
         "service's queue) or llm (an OpenAI-compatible endpoint, in-process)",
@@ -132,10 +133,6 @@ class TrainConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> TrainConfig:
-        if self.algo == "la-ppo" and self.teacher not in TEACHERS:
-            raise ValueError(
-                f"teacher: unknown teacher {self.teacher!r}; expected {', '.join(TEACHERS)}"
-            )
         if self.algo == "la-ppo" and self.teacher == "remote" and not self.teacher_redis_url:
             raise ValueError("teacher_redis_url: the remote teacher needs the queue's Redis URL")
         if self.rollout_steps < self.num_envs:

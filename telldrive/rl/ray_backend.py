@@ -73,8 +73,8 @@ class RolloutWorker:
     def __init__(self, cfg_json: str, num_envs: int, perm: list[int]) -> None:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         torch.set_num_threads(1)
+        from telldrive.rl.envs import make_vector_env
         from telldrive.rl.networks import StudentPolicy
-        from telldrive.rl.trainer import make_vector_env
 
         self.cfg = TrainConfig.model_validate_json(cfg_json)
         # All of the worker's envs in its own process: the actor is the unit of parallelism.
@@ -117,7 +117,7 @@ class RolloutWorker:
 
     def _label(self, column: list[str | None]) -> list[Any]:
         if self.teacher is None:
-            from telldrive.rl.trainer import make_teacher
+            from telldrive.rl.teacher import make_teacher
 
             self.teacher = make_teacher(self.cfg)
         return advice_vectors(column, self._advise, self.perm)
@@ -193,6 +193,10 @@ class RayRollouts:
             self.ray.kill(self.actors[k], no_restart=True)
         self.actors[k] = self._spawn(k)
         self.replaced += 1
+
+    def record_fields(self) -> dict[str, Any]:
+        """Workers replaced so far, and the last rollout's overhead."""
+        return {"workers_replaced": self.replaced, "ray_overhead_s": self.timings.overhead_s}
 
     def put_weights(self, policy: torch.nn.Module) -> Any:
         return self.ray.put(policy.state_dict())

@@ -20,7 +20,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -296,6 +296,27 @@ def collect_rollout(
     )
 
 
+class RolloutBackend(Protocol):
+    """Where a run's rollouts are collected: this process (``LocalRollouts``) or Ray actors
+    (``telldrive.rl.ray_backend.RayRollouts``); either gives the same numbers."""
+
+    def collect(
+        self,
+        policy: torch.nn.Module,
+        task: RolloutTask,
+        label: Labeler | None = None,
+        should_stop: Callable[[], bool] | None = None,
+    ) -> RolloutShard | None:
+        """The rollout of ``task`` (None if ``should_stop()`` turned true first)."""
+        ...
+
+    def record_fields(self) -> dict[str, Any]:
+        """What the backend adds to the iteration's log record."""
+        ...
+
+    def close(self) -> None: ...
+
+
 class LocalRollouts:
     """The local backend: ``collect_rollout`` on a vector env in this process."""
 
@@ -311,6 +332,9 @@ class LocalRollouts:
         should_stop: Callable[[], bool] | None = None,
     ) -> RolloutShard | None:
         return collect_rollout(policy, self.envs, task, self.n_actions, label, should_stop)
+
+    def record_fields(self) -> dict[str, Any]:
+        return {}
 
     def close(self) -> None:
         self.envs.close()

@@ -24,22 +24,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
 from torch.distributions import Categorical
 
-from telldrive.driving import action_names, make_env, scene_from_env
+from telldrive.driving import action_names, make_env
 from telldrive.driving.risk import DEFAULT_BETA
-from telldrive.evaluation import EpisodeTrace, run_episodes, summarize
+from telldrive.evaluation import EpisodeTrace, policy_chooser, run_episodes, summarize
 from telldrive.rl import losses
 from telldrive.rl.buffer import Rollout, TeacherBuffer, compute_gae, minibatches
 from telldrive.rl.checkpoint import ObservationSpec, load_checkpoint, run_dir, save_checkpoint
 from telldrive.rl.config import TrainConfig
+from telldrive.rl.envs import make_vector_env
 from telldrive.rl.networks import StudentPolicy
 from telldrive.rl.reflect import LocalReflector, Reflector
 from telldrive.rl.rollout import (
     LocalRollouts,
+    RolloutBackend,
     RolloutTask,
     advice_vectors,
     advise_within,
@@ -47,64 +48,10 @@ from telldrive.rl.rollout import (
     reset_seeds,
     sampler_seeds,
 )
-from telldrive.rl.vecenv import VectorEnv
+from telldrive.rl.teacher import make_teacher
 from telldrive.schemas import ACTIONS, Advice, Scene
 from telldrive.teachers import RuleTeacher, Teacher
 from telldrive.teachers.params import RuleParams
-
-#: The info keys a training env passes on (highway-env's per-step info is much larger, and every
-#: key costs pickling and stacking in the vector env on every step).
-INFO_KEYS = ("success", "crashed", "speed")
-
-
-class SceneInfo(gym.Wrapper):
-    """Keeps only ``INFO_KEYS`` of the info and adds the Scene (JSON) of the state the policy acts
-    on next as ``info["scene"]`` while scenes are enabled."""
-
-    def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
-        self.scenes = True
-
-    def set_scenes(self, enabled: bool) -> bool:
-        self.scenes = enabled
-        return enabled
-
-    def _info(self, info: dict[str, Any]) -> dict[str, Any]:
-        out = {k: info[k] for k in INFO_KEYS if k in info}
-        if self.scenes:
-            out["scene"] = scene_from_env(self.env).model_dump_json()
-        return out
-
-    def reset(self, **kwargs: Any) -> Any:
-        obs, info = self.env.reset(**kwargs)
-        return obs, self._info(info)
-
-    def step(self, action: Any) -> Any:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        return obs, reward, terminated, truncated, self._info(info)
-
-
-def _env_fn(scenario: str, env_config: dict[str, Any]) -> Callable[[], gym.Env]:
-    def make() -> gym.Env:
-        torch.set_num_threads(1)
-        return SceneInfo(make_env(scenario, env_config))
-
-    return make
-
-
-def make_vector_env(cfg: TrainConfig, local: int | None = None) -> VectorEnv:
-    """``cfg.num_envs`` envs, the first ``local`` in this process (see telldrive.rl.vecenv).
-
-    One env per worker process (``local`` default 1); with ``simulation: "batched"`` the envs
-    are simulated in batches instead: by default half in this process and half in one worker
-    (two cores), each half one batch."""
-    fns = [_env_fn(cfg.scenario, cfg.env_config) for _ in range(cfg.num_envs)]
-    if cfg.env_config.get("simulation") == "batched":
-        here = -(-cfg.num_envs // 2) if local is None else local
-        rest = max(cfg.num_envs - here, 1)
-        return VectorEnv(fns, local=here, context="fork", group=rest, batched=True)
-    return VectorEnv(fns, local=1 if local is None else local, context="fork")
-
 
 #: what a checkpoint's meta.json records of the evaluation of its own policy ("eval")
 EVAL_SCORE_KEYS = ("success_rate", "mean_return", "crash_rate", "episodes", "seed")
@@ -158,6 +105,9 @@ class Trainer:
     backend: str = "local"
     num_workers: int = 1
     ray_address: str | None = None
+    #: SIGINT and SIGTERM stop the run after the rollout in hand, with a checkpoint (only in the
+    #: main thread; False: the caller stops it with ``request_stop()``)
+    handle_signals: bool = True
     _reflector: Any = field(default=None, init=False, repr=False)
     _resumed_from: Path | None = field(default=None, init=False, repr=False)
     #: the latest evaluation (its summary) and the step it evaluated: what a checkpoint of
@@ -194,10 +144,14 @@ class Trainer:
     # -- persistence ---------------------------------------------------------------------
 
     @classmethod
-    def resume(cls, out: Path, progress: bool = True, teacher: Teacher | None = None) -> Trainer:
-        out = run_dir(out)  # the run, or one of its checkpoints
+    def resume(
+        cls, out: Path, progress: bool = True, teacher: Teacher | None = None, **options: Any
+    ) -> Trainer:
+        """The run in ``out`` (the run, or one of its checkpoints) from its last checkpoint;
+        ``options``: the other constructor options (publishing, videos, the backend)."""
+        out = run_dir(out)
         policy, cfg, _, state, extra = load_checkpoint(out / "checkpoints" / "last")
-        trainer = cls(cfg, out, teacher=teacher, progress=progress)
+        trainer = cls(cfg, out, teacher=teacher, progress=progress, **options)
         trainer.policy.load_state_dict(policy.state_dict())
         trainer.state = TrainState(**state)
         trainer._load_optimizer(extra)
@@ -278,7 +232,8 @@ class Trainer:
         self._tb = _tensorboard(self.out / "tb")
         # Before the handlers: ray.init installs a SIGTERM handler of its own.
         rollouts = self._make_rollouts()
-        previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        signals = (signal.SIGINT, signal.SIGTERM) if self.handle_signals else ()
+        previous = {s: signal.signal(s, self._on_signal) for s in signals}
         bar = _bar(self.cfg.steps, self.state.global_step, self.progress)
         self._reflector = _make_reflector(self.cfg, self.reflect_token) or self._local_loop()
         try:
@@ -292,9 +247,7 @@ class Trainer:
                 record["learn_share"] = self.state.learn_s / max(self.state.elapsed_s, 1e-9)
                 if isinstance(self._reflector, Reflector):  # what evaluations sent to /reflect
                     record.update(self._reflector.counts())
-                if self.backend == "ray":  # workers replaced so far; this rollout's overhead
-                    record["workers_replaced"] = rollouts.replaced
-                    record["ray_overhead_s"] = rollouts.timings.overhead_s
+                record.update(rollouts.record_fields())
                 self._log(record)
                 self._maybe_evaluate()
                 self.save("last")
@@ -315,7 +268,7 @@ class Trainer:
                 signal.signal(s, h)
         return self.state
 
-    def _make_rollouts(self) -> Any:
+    def _make_rollouts(self) -> RolloutBackend:
         """The rollout backend: ``collect(policy, task, label, should_stop)`` and ``close()``."""
         if self.backend == "ray":
             from telldrive.rl.ray_backend import RayRollouts
@@ -493,10 +446,15 @@ class Trainer:
         with contextlib.suppress(OSError):
             self._log(record)
 
-    def _on_signal(self, signum: int, frame: Any) -> None:
+    def request_stop(self) -> None:
+        """Stop after the rollout in hand (a rollout cut short is dropped): the last
+        checkpoint stands and the run resumes from it."""
         self._stop = True
 
-    def _iteration(self, rollouts: Any) -> dict[str, Any] | None:
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        self.request_stop()
+
+    def _iteration(self, rollouts: RolloutBackend) -> dict[str, Any] | None:
         cfg, st = self.cfg, self.state
         it = st.iteration
         torch.manual_seed(derive_seed(cfg.seed, it, 1))
@@ -750,41 +708,6 @@ class Trainer:
             pointer = exc.pointer
             record["warning"] = str(exc)
         self._log({**record, "version": pointer.version, **score.as_dict()})
-
-
-def make_teacher(cfg: TrainConfig) -> Teacher:
-    if cfg.teacher == "llm":
-        from telldrive.teachers.llm import LLMTeacher, llm_config
-
-        # Answer within the trainer's own deadline; what misses it is masked out.
-        extra: dict[str, Any] = {}
-        if cfg.llm_prompt is not None:
-            extra["prompt_version"] = cfg.llm_prompt
-        if cfg.llm_max_tokens is not None:
-            extra["max_tokens"] = cfg.llm_max_tokens
-        return LLMTeacher(
-            llm_config(cfg.llm_base_url, cfg.llm_model, **extra),
-            deadline_s=max(cfg.advice_deadline_s - 1, 0.5),
-        )
-    if cfg.teacher == "remote":
-        from telldrive.teachers.remote import RemoteTeacher
-
-        # Answer within the trainer's own deadline; what misses it is masked out.
-        return RemoteTeacher(cfg.teacher_redis_url, deadline_s=max(cfg.advice_deadline_s - 1, 0.5))
-    return RuleTeacher()
-
-
-def policy_chooser(
-    policy: StudentPolicy, deterministic: bool = True
-) -> Callable[[Any, Any, Any], int]:
-    def choose(env: Any, scene: Any, obs: Any) -> int:
-        with torch.no_grad():
-            logits = policy(torch.as_tensor(obs, dtype=torch.float32)[None]).logits[0]
-        if deterministic:
-            return int(torch.argmax(logits))
-        return int(Categorical(logits=logits).sample())
-
-    return choose
 
 
 def evaluate_policy(

@@ -1,0 +1,67 @@
+"""The training envs: each scenario env wrapped in ``SceneInfo`` (the info a rollout needs, and
+the Scene of each state while the teacher guides), ``cfg.num_envs`` of them in a vector env."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import torch
+
+from telldrive.driving import make_env, scene_from_env
+from telldrive.rl.config import TrainConfig
+from telldrive.rl.vecenv import VectorEnv
+
+#: The info keys a training env passes on (highway-env's per-step info is much larger, and every
+#: key costs pickling and stacking in the vector env on every step).
+INFO_KEYS = ("success", "crashed", "speed")
+
+
+class SceneInfo(gym.Wrapper):
+    """Keeps only ``INFO_KEYS`` of the info and adds the Scene (JSON) of the state the policy acts
+    on next as ``info["scene"]`` while scenes are enabled."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.scenes = True
+
+    def set_scenes(self, enabled: bool) -> bool:
+        self.scenes = enabled
+        return enabled
+
+    def _info(self, info: dict[str, Any]) -> dict[str, Any]:
+        out = {k: info[k] for k in INFO_KEYS if k in info}
+        if self.scenes:
+            out["scene"] = scene_from_env(self.env).model_dump_json()
+        return out
+
+    def reset(self, **kwargs: Any) -> Any:
+        obs, info = self.env.reset(**kwargs)
+        return obs, self._info(info)
+
+    def step(self, action: Any) -> Any:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, self._info(info)
+
+
+def _env_fn(scenario: str, env_config: dict[str, Any]) -> Callable[[], gym.Env]:
+    def make() -> gym.Env:
+        torch.set_num_threads(1)
+        return SceneInfo(make_env(scenario, env_config))
+
+    return make
+
+
+def make_vector_env(cfg: TrainConfig, local: int | None = None) -> VectorEnv:
+    """``cfg.num_envs`` envs, the first ``local`` in this process (see telldrive.rl.vecenv).
+
+    One env per worker process (``local`` default 1); with ``simulation: "batched"`` the envs
+    are simulated in batches instead: by default half in this process and half in one worker
+    (two cores), each half one batch."""
+    fns = [_env_fn(cfg.scenario, cfg.env_config) for _ in range(cfg.num_envs)]
+    if cfg.env_config.get("simulation") == "batched":
+        here = -(-cfg.num_envs // 2) if local is None else local
+        rest = max(cfg.num_envs - here, 1)
+        return VectorEnv(fns, local=here, context="fork", group=rest, batched=True)
+    return VectorEnv(fns, local=1 if local is None else local, context="fork")
