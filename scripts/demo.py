@@ -30,6 +30,14 @@ from typing import Any
 import httpx
 
 from telldrive.cli.up import free_port_block, ports
+from telldrive.schemas import (
+    DecideRequest,
+    DecideResponse,
+    ModelsResponse,
+    RunRequest,
+    RunView,
+    Video,
+)
 
 SCENARIO = "merge"
 EVAL_SEED = 20_000  # neither the training episodes nor the run's own evaluations (10000+k)
@@ -139,40 +147,37 @@ def main() -> int:
             time.sleep(0.2)
         print(log_path.read_text().strip(), flush=True)
 
-        run_request = {
-            "scenario": SCENARIO,
-            "algo": "la-ppo",
-            "teacher": "remote",  # the teacher service answers over its Redis Streams queue
-            "steps": args.steps,
-            "eval_every": 1600,
-        }
-        print(f"== POST {urls['trainer']}/runs {json.dumps(run_request)}", flush=True)
-        r = httpx.post(f"{urls['trainer']}/runs", json=run_request, headers=headers)
+        run_request = RunRequest(
+            scenario=SCENARIO,
+            algo="la-ppo",
+            teacher="remote",  # the teacher service answers over its Redis Streams queue
+            steps=args.steps,
+            eval_every=1600,
+        )
+        body = run_request.model_dump(mode="json", exclude_defaults=True)
+        print(f"== POST {urls['trainer']}/runs {json.dumps(body)}", flush=True)
+        r = httpx.post(f"{urls['trainer']}/runs", json=body, headers=headers)
         r.raise_for_status()
-        run_id = r.json()["id"]
+        run_id = RunView.model_validate_json(r.content).id
         last = -1
         while True:
-            run = httpx.get(f"{urls['trainer']}/runs/{run_id}").json()
-            progress = run.get("progress") or {}
-            done = progress.get("steps_done", 0)
+            run = RunView.model_validate_json(httpx.get(f"{urls['trainer']}/runs/{run_id}").content)
+            done = run.progress.steps_done if run.progress is not None else 0
             if done != last:
-                ev = progress.get("latest_eval") or {}
+                ev = run.progress.latest_eval if run.progress is not None else None
                 seen = "" if not ev else f", last evaluation: success {ev['success_rate']:.0%}"
-                print(
-                    f"   run {run_id}: {run['status']}, {done}/{args.steps} steps{seen}", flush=True
-                )
+                print(f"   run {run_id}: {run.status}, {done}/{args.steps} steps{seen}", flush=True)
                 last = done
-            if run["status"] not in ("queued", "running"):
+            if run.status not in ("queued", "running"):
                 break
             if time.monotonic() > deadline:
                 print("error: the training run did not finish in time", file=sys.stderr)
                 return 1
             time.sleep(1.0)
-        if run["status"] != "finished":
-            print(f"error: run {run['status']}: {run.get('error')}", file=sys.stderr)
+        if run.status != "finished" or run.progress is None:
+            print(f"error: run {run.status}: {run.error}", file=sys.stderr)
             return 1
-        progress = run["progress"]
-        version = progress["published_version"]
+        version = run.progress.published_version
         print(
             f"   finished in {time.monotonic() - t_start:.0f} s; "
             + (
@@ -184,35 +189,39 @@ def main() -> int:
         )
 
         print("== the student against the untrained policy and the rule teacher", flush=True)
-        print_comparison(compare(Path(run["out"]) / "checkpoints" / "best"))
+        print_comparison(compare(Path(run.out) / "checkpoints" / "best"))
 
         print(f"== POST {urls['student']}/decide", flush=True)
         for _ in range(50):  # the student hot-reloads the published version
-            models = httpx.get(f"{urls['student']}/models").json()["models"]
-            served = next((m for m in models if m["scenario"] == SCENARIO), {})
-            ego_state = served.get("ego_state") is not False
-            body = {"scenario": SCENARIO, "observation": observation(EVAL_SEED, ego_state)}
-            answer = httpx.post(f"{urls['student']}/decide", json=body)
+            listing = httpx.get(f"{urls['student']}/models").content
+            models = ModelsResponse.model_validate_json(listing).models
+            served = next((m for m in models if m.scenario == SCENARIO), None)
+            ego_state = served is None or served.ego_state is not False
+            ask = DecideRequest(scenario=SCENARIO, observation=observation(EVAL_SEED, ego_state))
+            answer = httpx.post(
+                f"{urls['student']}/decide", json=ask.model_dump(mode="json", exclude_none=True)
+            )
             if answer.status_code == 200:
                 break
             time.sleep(0.2)
         if answer.status_code != 200:
             print(f"error: /decide answered {answer.status_code}: {answer.text}", file=sys.stderr)
             return 1
-        decision = answer.json()
-        probs = sorted(decision["probabilities"].values(), reverse=True)
-        print(json.dumps(decision, indent=2))
+        decision = DecideResponse.model_validate_json(answer.content)
+        probs = sorted(decision.probabilities.values(), reverse=True)
+        print(json.dumps(answer.json(), indent=2))
         print(
-            f"   chosen: {decision['action_name']} with p = {probs[0]:.2f}, "
-            f"{probs[0] - probs[1]:.2f} above the next action (model v{decision['model_version']})",
+            f"   chosen: {decision.action_name} with p = {probs[0]:.2f}, "
+            f"{probs[0] - probs[1]:.2f} above the next action (model v{decision.model_version})",
             flush=True,
         )
 
-        videos = httpx.get(f"{urls['trainer']}/runs/{run_id}/videos").json()
+        listed = httpx.get(f"{urls['trainer']}/runs/{run_id}/videos").json()
+        videos = [Video.model_validate(v) for v in listed]
         if videos:
-            path = Path(run["out"]) / "videos" / videos[0]["name"]
+            path = Path(run.out) / "videos" / videos[0].name
             print(f"== recorded episode of the best checkpoint: {path}", flush=True)
-            print(f"   (also GET {urls['trainer']}{videos[0]['url']})", flush=True)
+            print(f"   (also GET {urls['trainer']}{videos[0].url})", flush=True)
         else:
             print("== no video was recorded (see the run's log.jsonl)", flush=True)
         print(f"== dashboard: {urls['dashboard']}/", flush=True)

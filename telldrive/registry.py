@@ -39,7 +39,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from telldrive.schemas import SCENARIOS
+from telldrive.schemas import SCENARIOS, golden_observation
 
 FORMAT = "telldrive-registry/1"
 POINTER = "CURRENT"
@@ -183,14 +183,6 @@ def version_score(root: Path | str, scenario: str, version: int) -> Score | None
         return None
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         raise RegistryError(f"unreadable {str(path)!r}: {exc}") from None
-
-
-def golden_observation(shape: tuple[int, ...]) -> np.ndarray:
-    """A fixed, plausible observation (presence 1, features in [-1, 1]) to check a model on."""
-    obs = np.random.default_rng(0).uniform(-1.0, 1.0, size=shape).astype(np.float32)
-    if len(shape) == 2:
-        obs[:, 0] = 1.0
-    return obs
 
 
 def read_golden(directory: Path) -> dict[str, Any] | None:

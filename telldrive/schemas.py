@@ -10,6 +10,7 @@ import math
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 SCHEMA_VERSION = 1
@@ -517,3 +518,269 @@ class QueueResult(_Model):
     request_id: str
     advice: Advice | None = None
     error: str | None = None
+
+
+# -- the student service's bodies (POST /decide, /decide/batch, GET /models, reloads) --------
+
+#: A float that JSON NaN / Infinity (or an overflowing 1e999) never passes.
+MAX_OBSERVATION_ROWS = 64  # generous bounds before the exact shape check against the model
+Row = Annotated[list[FiniteFloat], Field(max_length=MAX_OBSERVATION_ROWS)]
+Observation = Annotated[
+    list[Row],
+    Field(
+        max_length=MAX_OBSERVATION_ROWS,
+        description="the training layout: 18 rows of 7 features in [-1, 1], the 10 rows of "
+        "highway-env's Kinematics observation (row 0 the ego vehicle, then the nearest "
+        "vehicles: presence, x, y, vx, vy, cos_h, sin_h; absent vehicles are rows of zeros) "
+        "and the 8 ego-state rows (docs/scenarios.md); a model trained with ego_state false "
+        "takes the 10 Kinematics rows alone (GET /models says each model's shape)",
+    ),
+]
+
+
+def golden_observation(shape: tuple[int, ...]) -> np.ndarray:
+    """A fixed, plausible observation (presence 1, features in [-1, 1]): the OpenAPI example
+    of /decide, and what the registry checks a published model on."""
+    obs = np.random.default_rng(0).uniform(-1.0, 1.0, size=shape).astype(np.float32)
+    if len(shape) == 2:
+        obs[:, 0] = 1.0
+    return obs
+
+
+_EXAMPLE_OBS: list[Any] = [[round(float(v), 3) for v in row] for row in golden_observation((18, 7))]
+
+
+class DecideRequest(_Model):
+    """One decision: the scenario and either its observation or a Scene."""
+
+    model_config = ConfigDict(
+        frozen=True,
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {"scenario": "intersection", "observation": _EXAMPLE_OBS, "deterministic": True}
+            ]
+        },
+    )
+
+    scenario: ScenarioName
+    observation: Observation | None = None
+    scene: Scene | None = Field(
+        default=None, description="instead of observation: built into one by the service"
+    )
+    deterministic: bool = Field(
+        default=True, description="true: the most probable action; false: sample the policy"
+    )
+
+    @model_validator(mode="after")
+    def _one_input(self) -> DecideRequest:
+        if (self.observation is None) == (self.scene is None):
+            raise ValueError("give exactly one of observation and scene")
+        if self.scene is not None and self.scene.scenario != self.scenario:
+            raise ValueError(
+                f"scene.scenario is {self.scene.scenario!r} but scenario is {self.scenario!r}"
+            )
+        return self
+
+
+class BatchRequest(_Model):
+    model_config = ConfigDict(
+        frozen=True,
+        extra="forbid",
+        json_schema_extra={
+            "examples": [{"scenario": "merge", "observations": [_EXAMPLE_OBS, _EXAMPLE_OBS]}]
+        },
+    )
+
+    scenario: ScenarioName
+    observations: list[Observation] = Field(
+        min_length=1, description="observations in the training layout (see /decide)"
+    )
+    deterministic: bool = True
+
+
+class DecisionPublic(_Model):
+    action: int = Field(description="index in the env's action space")
+    action_name: str
+    probabilities: dict[str, float] = Field(description="policy probability per action name")
+    value: float = Field(description="the critic's state value V(s)")
+
+
+class DecideResponse(DecisionPublic):
+    scenario: ScenarioName
+    model_version: int
+    deterministic: bool
+    server_time_ms: float = Field(description="time inside the handler [ms]")
+
+
+class BatchResponse(_Model):
+    scenario: ScenarioName
+    model_version: int
+    deterministic: bool
+    decisions: list[DecisionPublic]
+    server_time_ms: float
+
+
+class ModelPublic(_Model):
+    scenario: ScenarioName
+    version: int | None = Field(description="served version; null: none loaded")
+    algo: str | None
+    engine: str | None
+    action_names: list[str]
+    observation_shape: list[int] | None = Field(
+        default=None, description="[rows, features] the served model takes"
+    )
+    ego_state: bool | None = Field(
+        default=None,
+        description="trained with the ego-state rows (docs/scenarios.md); false: 10 rows",
+    )
+    loaded_at: float | None = Field(description="unix time of the swap")
+    registry_current: int | None = Field(description="the registry pointer now")
+    registry_versions: list[int] = Field(description="versions published")
+    last_error: str | None = Field(description="why the last reload of a version was refused")
+
+
+class ModelsResponse(_Model):
+    registry: str = Field(description="the model registry directory in use (absolute)")
+    registry_exists: bool = Field(description="false: nothing can be loaded until it exists")
+    models: list[ModelPublic]
+
+
+class ReloadRequest(_Model):
+    scenario: ScenarioName | None = Field(default=None, description="default: every scenario")
+
+
+class RollbackRequest(_Model):
+    scenario: ScenarioName
+
+
+class ReloadResultPublic(_Model):
+    scenario: ScenarioName
+    status: str = Field(description="loaded, unchanged, refused (old model kept), missing")
+    version: int | None = Field(description="served after the call")
+    previous: int | None = Field(description="served before the call")
+    message: str
+
+
+class ReloadResponse(_Model):
+    results: list[ReloadResultPublic]
+
+
+def example() -> dict[str, Any]:
+    return {"scenario": "intersection", "observation": _EXAMPLE_OBS}
+
+
+# -- the trainer service's bodies (POST /runs, GET /runs, GET /runs/{id}/videos) ----------------
+
+Algo = Literal["la-ppo", "a-ppo", "v-ppo"]
+#: rule: the in-process expert; remote: the teacher service over its Redis Streams queue; llm:
+#: an OpenAI-compatible endpoint, in-process (telldrive.teachers.llm).
+TeacherName = Literal["rule", "remote", "llm"]
+RunStatus = Literal["queued", "running", "finished", "failed", "stopped"]
+TRAINCONFIG_DEFAULT = "default: TrainConfig's (docs/training.md)"
+
+
+class RunRequest(BaseModel):
+    """A training run: the arguments of ``telldrive train``, overrides of ``TrainConfig``'s
+    defaults. The trainer service also checks them against ``TrainConfig`` and the env config
+    keys (a 422 naming the field), and adds its own settings (Redis, registry, run dir)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    scenario: ScenarioName
+    algo: Algo = "la-ppo"
+    teacher: TeacherName = Field(
+        default="rule",
+        description="la-ppo teacher: rule (in-process), remote (the teacher service's queue, "
+        "on the trainer's redis_url) or llm (an OpenAI-compatible endpoint, in the worker: "
+        "llm_base_url, llm_model; the key from the service's environment, never the request)",
+    )
+    llm_base_url: str | None = Field(
+        default=None,
+        max_length=2000,
+        pattern=r"^https?://\S+$",
+        description="teacher llm: the endpoint, ending before /chat/completions (default: the "
+        "service's TELLDRIVE_LLM_BASE_URL)",
+    )
+    llm_model: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=200,
+        pattern=r"^\S+$",
+        description="teacher llm: the model name (default: the service's TELLDRIVE_LLM_MODEL)",
+    )
+    steps: int = Field(default=100_000, ge=1, description="total env steps")
+    seed: int = Field(default=0, ge=0)
+    env_config: dict[str, Any] = Field(default_factory=dict, description="env overrides")
+    num_envs: int = Field(default=2, ge=1, le=64)
+    rollout_steps: int | None = Field(default=None, ge=2, description=TRAINCONFIG_DEFAULT)
+    batch_size: int | None = Field(default=None, ge=1, description=TRAINCONFIG_DEFAULT)
+    epochs: int | None = Field(default=None, ge=1, description=TRAINCONFIG_DEFAULT)
+    eval_every: int | None = Field(default=None, ge=1, description=TRAINCONFIG_DEFAULT)
+    eval_episodes: int | None = Field(default=None, ge=1, description=TRAINCONFIG_DEFAULT)
+    guide_prob: float | None = Field(default=None, ge=0.0, le=1.0, description=TRAINCONFIG_DEFAULT)
+
+    @field_validator("env_config")
+    @classmethod
+    def _json_only(cls, value: dict[str, Any]) -> dict[str, Any]:
+        import json
+
+        try:
+            json.dumps(value, allow_nan=False)
+        except ValueError as exc:
+            raise ValueError(f"not JSON-serializable: {exc}") from None
+        return value
+
+    @model_validator(mode="after")
+    def _llm_options(self) -> RunRequest:
+        given = [n for n in ("llm_base_url", "llm_model") if getattr(self, n) is not None]
+        if given and self.teacher != "llm":
+            raise ValueError(f"{given[0]}: only with teacher 'llm' (teacher is {self.teacher!r})")
+        return self
+
+
+class Progress(BaseModel):
+    steps_done: int = 0
+    steps: int
+    fraction: float = 0.0
+    iterations: int = 0
+    best_success: float | None = None
+    published_version: str | None = None
+    latest_eval: dict[str, Any] | None = None
+    latest_train: dict[str, Any] | None = None
+    reflect: dict[str, Any] | None = Field(
+        default=None,
+        description="flagged evaluation episodes sent to the teacher's /reflect: reflect_flagged, "
+        "_skipped, _sent, _failed, _lessons (the run's final count once it ends)",
+    )
+
+
+class RunBase(BaseModel):
+    """What a run is; the stored record and the public view both extend it."""
+
+    id: str
+    status: RunStatus
+    request: RunRequest
+    out: str
+    created_at: float
+    started_at: float | None = None
+    finished_at: float | None = None
+    pid: int | None = None
+    returncode: int | None = None
+    stop_requested: bool = False
+    error: str | None = None
+
+
+class Video(BaseModel):
+    """A recorded evaluation episode of a new best checkpoint (``telldrive train --videos``)."""
+
+    name: str = Field(description="file name, e.g. best-step00000200-merge-seed10000.mp4")
+    url: str = Field(description="where to GET it: /runs/{id}/videos/{name}")
+    media_type: str = Field(description="video/mp4 or image/gif")
+    step: int | None = Field(description="the training step of the checkpoint it shows")
+    size_bytes: int
+    modified: float = Field(description="Unix time the file was written")
+
+
+class RunView(RunBase):
+    progress: Progress | None = None

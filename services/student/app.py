@@ -18,10 +18,10 @@ from services.student import errors
 from services.student.fastpath import HANDLERS, Parts, answer
 from services.student.metrics import StudentMetrics
 from services.student.routers import decide, models, ops
-from services.student.schemas import BatchRequest, DecideRequest
 from services.student.serving import ModelSet
 from services.student.settings import Settings
 from services.student.watcher import poll_forever, subscribe_forever, sync
+from telldrive.schemas import BatchRequest, DecideRequest
 
 log = logging.getLogger("telldrive.student")
 

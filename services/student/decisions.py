@@ -14,14 +14,14 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from services.student.metrics import StudentMetrics
-from services.student.schemas import (
+from services.student.serving import BadObservation, Decision, LoadedModel, ModelSet
+from telldrive.driving.observation import scene_to_observation
+from telldrive.schemas import (
     BatchRequest,
     BatchResponse,
     DecideRequest,
     DecisionPublic,
 )
-from services.student.serving import BadObservation, Decision, LoadedModel, ModelSet
-from telldrive.driving.observation import scene_to_observation
 
 M = TypeVar("M", bound=BaseModel)
 

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 from services.student.metrics import StudentMetrics
-from services.student.schemas import ModelPublic
 from services.student.serving import ModelSet, ReloadResult
 from telldrive import registry
+from telldrive.schemas import ModelPublic
 
 
 def model_views(models: ModelSet) -> list[ModelPublic]:

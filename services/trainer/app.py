@@ -26,9 +26,10 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from services._http.app import background, service_app
 from services._http.auth import AUTH
 from services._http.health import Check, Health, add_probes
-from services.trainer.models import STATUSES, RunRequest, RunView, Video
+from services.trainer.models import STATUSES, refusal
 from services.trainer.runs import MEDIA_TYPES, Conflict, NotFound, RunManager
 from services.trainer.settings import Settings
+from telldrive.schemas import RunRequest, RunView, Video
 
 log = logging.getLogger("telldrive.trainer")
 
@@ -102,6 +103,9 @@ router = APIRouter()
 @router.post("/runs", status_code=201, dependencies=AUTH, summary="Start (or queue) a run")
 def create_run(body: RunRequest, request: Request) -> RunView:
     manager = _manager(request)
+    problem = refusal(body)
+    if problem is not None:
+        raise StarletteHTTPException(422, problem)
     if body.algo == "la-ppo" and body.teacher == "remote" and not manager.settings.redis_url:
         raise StarletteHTTPException(
             422,

@@ -22,8 +22,9 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
-from services.trainer.models import DONE, Progress, RunBase, RunRequest, RunView, Video
+from services.trainer.models import DONE, cli_args
 from services.trainer.settings import Settings
+from telldrive.schemas import Progress, RunBase, RunRequest, RunView, Video
 
 log = logging.getLogger("telldrive.trainer")
 
@@ -260,7 +261,7 @@ class RunManager:
 
     def command(self, run: RunRecord) -> list[str]:
         out = Path(run.out)
-        cmd = [*self.settings.worker_command, *run.request.cli_args()]
+        cmd = [*self.settings.worker_command, *cli_args(run.request)]
         cmd += [f"--out={out}", "--no-progress"]
         if run.request.env_config:
             cmd.append(f"--env-config={out / 'env_config.json'}")

@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal, get_args
+from typing import Any, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from telldrive.schemas import ScenarioName
+from telldrive.schemas import Algo, ScenarioName, TeacherName
 
-Algo = Literal["la-ppo", "a-ppo", "v-ppo"]
 ALGOS: tuple[Algo, ...] = ("la-ppo", "a-ppo", "v-ppo")
-#: rule: the in-process expert; remote: the teacher service over its Redis Streams queue; llm:
-#: an OpenAI-compatible endpoint, in-process (telldrive.teachers.llm).
-TeacherName = Literal["rule", "remote", "llm"]
 TEACHERS: tuple[TeacherName, ...] = get_args(TeacherName)
 
 

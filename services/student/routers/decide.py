@@ -14,7 +14,7 @@ from fastapi import APIRouter, Request, Response
 from pydantic import BaseModel
 
 from services.student.decisions import BodyTooLarge, batch_json, decide_json
-from services.student.schemas import BatchRequest, BatchResponse, DecideRequest, DecideResponse
+from telldrive.schemas import BatchRequest, BatchResponse, DecideRequest, DecideResponse
 
 router = APIRouter(tags=["decide"])
 

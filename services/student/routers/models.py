@@ -9,15 +9,15 @@ from fastapi import APIRouter, Body
 from fastapi.responses import JSONResponse
 
 from services.student.routers.deps import AUTH, MetricsDep, ModelsDep
-from services.student.schemas import (
+from services.student.serving import ReloadResult
+from services.student.views import model_views, record_reloads
+from telldrive.schemas import (
     ModelsResponse,
     ReloadRequest,
     ReloadResponse,
     ReloadResultPublic,
     RollbackRequest,
 )
-from services.student.serving import ReloadResult
-from services.student.views import model_views, record_reloads
 
 #: Control bodies are a few bytes; /decide has its own, configurable limit.
 CONTROL_BODY_BYTES = 64 * 1024

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from services.student.schemas import BatchResponse, DecideResponse
+from telldrive.schemas import BatchResponse, DecideResponse
 from services.student.serving import ModelSet
 from services.student.settings import Settings
 from telldrive import registry
