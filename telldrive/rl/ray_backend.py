@@ -26,8 +26,7 @@ from telldrive.rl.rollout import (
     Labeler,
     RolloutShard,
     RolloutTask,
-    advice_vectors,
-    advise_within,
+    TeacherLabeller,
     collect_rollout,
     merge_shards,
 )
@@ -90,7 +89,6 @@ class RolloutWorker:
             obs_dim, self.n_actions, self.cfg.algo, self.cfg.hidden, self.cfg.heads
         )
         self.teacher: Any = None
-        self.requests = self.misses = 0
 
     def info(self) -> dict[str, Any]:
         import socket
@@ -107,26 +105,21 @@ class RolloutWorker:
         t0 = time.perf_counter()
         self.policy.load_state_dict(weights)
         t1 = time.perf_counter()
-        self.requests = self.misses = 0
-        label = self._label if task.guided and task.guide_prob > 0 else None
+        labeller = TeacherLabeller(self._teacher, self.cfg.advice_deadline_s, self.perm)
+        label = labeller.column if task.guided and task.guide_prob > 0 else None
         shard = collect_rollout(self.policy, self.envs, task, self.n_actions, label)
         assert shard is not None
-        shard.teacher_requests, shard.teacher_misses = self.requests, self.misses
+        shard.teacher_requests, shard.teacher_misses = labeller.requests, labeller.misses
         shard.timings = {"load_s": t1 - t0, "rollout_s": time.perf_counter() - t1}
         return shard
 
-    def _label(self, column: list[str | None]) -> list[Any]:
+    def _teacher(self) -> Any:
+        """The worker's own teacher, made when it first labels."""
         if self.teacher is None:
             from telldrive.rl.teacher import make_teacher
 
             self.teacher = make_teacher(self.cfg)
-        return advice_vectors(column, self._advise, self.perm)
-
-    def _advise(self, scenes: list[Any]) -> list[Any]:
-        result = advise_within(self.teacher, scenes, self.cfg.advice_deadline_s)
-        self.requests += len(scenes)
-        self.misses += sum(r is None for r in result)
-        return result
+        return self.teacher
 
     def close(self) -> None:
         self.envs.close()

@@ -194,19 +194,51 @@ def advise_within(teacher: Any, scenes: list[Scene], deadline_s: float) -> list[
     return (result + [None] * len(scenes))[: len(scenes)]
 
 
-def advice_vectors(
-    column: list[str | None],
-    advise: Callable[[list[Scene]], list[Advice | None]],
-    perm: Sequence[int],
-) -> list[np.ndarray | None]:
-    """Teacher probability vectors (env-action order, ``perm`` maps them) for a scene column."""
-    cells = [e for e, s in enumerate(column) if s is not None]
-    advice = advise([Scene.model_validate_json(column[e] or "") for e in cells]) if cells else []
-    out: list[np.ndarray | None] = [None] * len(column)
-    for e, a in zip(cells, advice, strict=True):
-        if a is not None:
-            out[e] = np.asarray(a.probability_vector(), np.float32)[list(perm)]
-    return out
+class TeacherLabeller:
+    """Teacher labels for the states of a rollout: each scene's advice as a probability vector
+    in env-action order (``perm`` maps the teacher's), asked within ``deadline_s``; a missing
+    answer is None (masked out). ``requests`` and ``misses`` count what was asked and missed.
+
+    ``column`` labels one step's scenes (step-wise guidance, ``--guide-prob``), ``rollout`` all
+    the scenes of a rollout after it. ``teacher`` is called on first use (a Ray worker makes
+    its own teacher only when it labels)."""
+
+    def __init__(self, teacher: Callable[[], Any], deadline_s: float, perm: Sequence[int]) -> None:
+        self._teacher = teacher
+        self.deadline_s = deadline_s
+        self.perm = list(perm)
+        self.requests = 0
+        self.misses = 0
+
+    def advise(self, scenes: list[Scene]) -> list[Advice | None]:
+        result = advise_within(self._teacher(), scenes, self.deadline_s)
+        self.requests += len(scenes)
+        self.misses += sum(r is None for r in result)
+        return result
+
+    def vector(self, advice: Advice) -> np.ndarray:
+        return np.asarray(advice.probability_vector(), np.float32)[self.perm]
+
+    def column(self, column: list[str | None]) -> list[np.ndarray | None]:
+        """One step's scenes (JSON, None where an env has none) to probability vectors."""
+        cells = [e for e, s in enumerate(column) if s is not None]
+        scenes = [Scene.model_validate_json(column[e] or "") for e in cells]
+        out: list[np.ndarray | None] = [None] * len(column)
+        for e, a in zip(cells, self.advise(scenes) if cells else [], strict=True):
+            if a is not None:
+                out[e] = self.vector(a)
+        return out
+
+    def rollout(self, scenes: list[list[str | None]], mask: np.ndarray, probs: np.ndarray) -> None:
+        """A rollout's scenes ``[T][E]``, asked in one batch: ``probs[t, e]`` and
+        ``mask[t, e]`` set where the teacher answered."""
+        cells = [(t, e) for t, col in enumerate(scenes) for e, s in enumerate(col) if s is not None]
+        if not cells:
+            return
+        advice = self.advise([Scene.model_validate_json(scenes[t][e] or "") for t, e in cells])
+        for (t, e), a in zip(cells, advice, strict=True):
+            if a is not None:
+                probs[t, e], mask[t, e] = self.vector(a), True
 
 
 def scene_column(info: dict[str, Any], n: int) -> list[str | None]:

@@ -42,14 +42,13 @@ from telldrive.rl.rollout import (
     LocalRollouts,
     RolloutBackend,
     RolloutTask,
-    advice_vectors,
-    advise_within,
+    TeacherLabeller,
     derive_seed,
     reset_seeds,
     sampler_seeds,
 )
 from telldrive.rl.teacher import make_teacher
-from telldrive.schemas import ACTIONS, Advice, Scene
+from telldrive.schemas import ACTIONS, Scene
 from telldrive.teachers import RuleTeacher, Teacher
 from telldrive.teachers.params import RuleParams
 
@@ -472,10 +471,12 @@ class Trainer:
             guide_prob=guide_p,
             gamma=cfg.gamma,
         )
-        shard = rollouts.collect(self.policy, task, self._label_column, lambda: self._stop)
+        labeller = TeacherLabeller(self._teacher, cfg.advice_deadline_s, self._perm)
+        shard = rollouts.collect(self.policy, task, labeller.column, lambda: self._stop)
         if shard is None:  # stopped mid-rollout
             return None
-        st.teacher_requests += shard.teacher_requests  # a remote worker's step-wise labels
+        # the step-wise labels of this process and of a remote worker's
+        st.teacher_requests += shard.teacher_requests
         st.teacher_misses += shard.teacher_misses
         ro, scenes = shard.rollout, shard.scenes
         advice_mask, teacher_probs = shard.advice_mask, shard.teacher_probs
@@ -483,7 +484,9 @@ class Trainer:
         last_values = shard.last_values
         steps = T * cfg.num_envs
         if guided and guide_p == 0:
-            self._label_rollout(scenes, advice_mask, teacher_probs)
+            labeller.rollout(scenes, advice_mask, teacher_probs)
+        st.teacher_requests += labeller.requests
+        st.teacher_misses += labeller.misses
         if isinstance(self._reflector, LocalReflector) and scenes:
             self._remember(shard)
         if advice_mask.any():
@@ -520,104 +523,19 @@ class Trainer:
 
     # -- teacher -------------------------------------------------------------------------
 
-    def _advise(self, scenes: list[Scene]) -> list[Advice | None]:
-        """Advice for a batch within the deadline; a missing answer is None (masked out)."""
-        assert self.teacher is not None
-        self.state.teacher_requests += len(scenes)
-        result = advise_within(self.teacher, scenes, self.cfg.advice_deadline_s)
-        self.state.teacher_misses += sum(r is None for r in result)
-        return result
-
-    def _fill(
-        self,
-        cells: list[tuple[int, int]],
-        advice: list[Advice | None],
-        mask: np.ndarray,
-        probs: np.ndarray,
-    ) -> None:
-        for (t, e), a in zip(cells, advice, strict=True):
-            if a is None:
-                continue
-            vec = np.asarray(a.probability_vector(), np.float32)[self._perm]
-            probs[t, e], mask[t, e] = vec, True
-
-    def _label_column(self, column: list[str | None]) -> list[np.ndarray | None]:
-        """Step-wise labelling (``--guide-prob``): one step's scenes to teacher probabilities."""
-        return advice_vectors(column, self._advise, self._perm)
-
-    def _label_rollout(
-        self, scenes: list[list[str | None]], mask: np.ndarray, probs: np.ndarray
-    ) -> None:
-        cells = [(t, e) for t, col in enumerate(scenes) for e, s in enumerate(col) if s is not None]
-        batch = [Scene.model_validate_json(scenes[t][e] or "") for t, e in cells]
-        if batch:
-            self._fill(cells, self._advise(batch), mask, probs)
+    def _teacher(self) -> Teacher:
+        assert self.teacher is not None, "only la-ppo asks a teacher"
+        return self.teacher
 
     # -- update --------------------------------------------------------------------------
 
     def _update(
         self, ro: Rollout, adv: np.ndarray, returns: np.ndarray, rng: np.random.Generator
     ) -> dict[str, float]:
-        cfg, st = self.cfg, self.state
-        clip = cfg.clip(st.global_step)
-        sigma = cfg.sigma(st.global_step) * st.sigma_scale
-        use_teacher = cfg.algo == "la-ppo" and self.teacher_data.size > 0
-        sums: dict[str, float] = {}
-        n = 0
-        kl_values: list[float] = []
-        for _ in range(cfg.epochs):
-            for mb in minibatches(ro, adv, returns, cfg.batch_size, rng):
-                out = self.policy(mb.obs)
-                dist = Categorical(logits=out.logits)
-                new_logp = dist.log_prob(mb.actions)
-                a = mb.advantages
-                if a.numel() > 1:
-                    a = (a - a.mean()) / (a.std() + 1e-8)
-                pl = losses.ppo_policy_loss(new_logp, mb.logp, a, clip)
-                v_loss = losses.value_loss(out.value, mb.returns)
-                entropy = dist.entropy().mean()
-                loss = pl.pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
-                terms = {
-                    "pg_loss": pl.pg_loss.item(),
-                    "value_loss": v_loss.item(),
-                    "entropy": entropy.item(),
-                    "approx_kl": pl.approx_kl.item(),
-                    "clipfrac": pl.clipfrac.item(),
-                }
-                if out.teacher_q is not None:
-                    q_taken = out.teacher_q.gather(1, mb.actions[:, None]).squeeze(1)
-                    q_loss = losses.value_loss(q_taken, mb.returns)
-                    loss = loss + cfg.qhat_coef * q_loss
-                    terms["qhat_loss"] = q_loss.item()
-                if out.alpha_teacher is not None:
-                    terms["alpha_teacher"] = out.alpha_teacher.mean().item()
-                if use_teacher:
-                    t_obs, t_probs, t_act = self.teacher_data.sample(cfg.batch_size, rng)
-                    t_out = self.policy(t_obs)
-                    kl = losses.kl_to_teacher(t_out.logits, t_probs)
-                    assert t_out.teacher_logits is not None
-                    distill = losses.distillation_loss(t_out.teacher_logits, t_act)
-                    loss = loss + st.multiplier * kl + cfg.distill_coef * distill
-                    kl_values.append(kl.item())
-                    # Dual ascent after every minibatch: the constraint bites within an update.
-                    st.multiplier = losses.lagrange_update(
-                        st.multiplier, kl_values[-1], sigma, cfg.lagrange_lr
-                    )
-                    terms["kl_to_teacher"] = kl.item()
-                    terms["distill_loss"] = distill.item()
-                self.optimizer.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(self.policy.parameters(), cfg.max_grad_norm)
-                self.optimizer.step()
-                for k, v in terms.items():
-                    sums[k] = sums.get(k, 0.0) + v
-                n += 1
-        metrics = {k: v / max(n, 1) for k, v in sums.items()}
-        var = float(np.var(returns))
-        metrics["explained_variance"] = (
-            float(1 - np.var(returns - ro.values) / var) if var > 1e-8 else 0.0
-        )
-        return metrics
+        return ppo_update(
+            self.policy, self.optimizer, self.cfg, self.state, self.teacher_data, ro, adv,
+            returns, rng,
+        )  # fmt: skip
 
     # -- evaluation ----------------------------------------------------------------------
 
@@ -708,6 +626,83 @@ class Trainer:
             pointer = exc.pointer
             record["warning"] = str(exc)
         self._log({**record, "version": pointer.version, **score.as_dict()})
+
+
+def ppo_update(
+    policy: StudentPolicy,
+    optimizer: torch.optim.Optimizer,
+    cfg: TrainConfig,
+    st: TrainState,
+    teacher_data: TeacherBuffer,
+    ro: Rollout,
+    adv: np.ndarray,
+    returns: np.ndarray,
+    rng: np.random.Generator,
+) -> dict[str, float]:
+    """One PPO update on a rollout, in the paper's order: for each epoch and minibatch, the
+    clipped policy loss, the value loss and the entropy bonus; la-ppo's Q_hat_T loss; while
+    the teacher-labelled buffer D_T holds states, the KL to the teacher weighted by the
+    Lagrange multiplier and the distillation loss of pi_hat_T, with dual ascent on the
+    multiplier after every minibatch (``st.multiplier``). Returns the mean of each term."""
+    clip = cfg.clip(st.global_step)
+    sigma = cfg.sigma(st.global_step) * st.sigma_scale
+    use_teacher = cfg.algo == "la-ppo" and teacher_data.size > 0
+    sums: dict[str, float] = {}
+    n = 0
+    kl_values: list[float] = []
+    for _ in range(cfg.epochs):
+        for mb in minibatches(ro, adv, returns, cfg.batch_size, rng):
+            out = policy(mb.obs)
+            dist = Categorical(logits=out.logits)
+            new_logp = dist.log_prob(mb.actions)
+            a = mb.advantages
+            if a.numel() > 1:
+                a = (a - a.mean()) / (a.std() + 1e-8)
+            pl = losses.ppo_policy_loss(new_logp, mb.logp, a, clip)
+            v_loss = losses.value_loss(out.value, mb.returns)
+            entropy = dist.entropy().mean()
+            loss = pl.pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
+            terms = {
+                "pg_loss": pl.pg_loss.item(),
+                "value_loss": v_loss.item(),
+                "entropy": entropy.item(),
+                "approx_kl": pl.approx_kl.item(),
+                "clipfrac": pl.clipfrac.item(),
+            }
+            if out.teacher_q is not None:
+                q_taken = out.teacher_q.gather(1, mb.actions[:, None]).squeeze(1)
+                q_loss = losses.value_loss(q_taken, mb.returns)
+                loss = loss + cfg.qhat_coef * q_loss
+                terms["qhat_loss"] = q_loss.item()
+            if out.alpha_teacher is not None:
+                terms["alpha_teacher"] = out.alpha_teacher.mean().item()
+            if use_teacher:
+                t_obs, t_probs, t_act = teacher_data.sample(cfg.batch_size, rng)
+                t_out = policy(t_obs)
+                kl = losses.kl_to_teacher(t_out.logits, t_probs)
+                assert t_out.teacher_logits is not None
+                distill = losses.distillation_loss(t_out.teacher_logits, t_act)
+                loss = loss + st.multiplier * kl + cfg.distill_coef * distill
+                kl_values.append(kl.item())
+                # Dual ascent after every minibatch: the constraint bites within an update.
+                st.multiplier = losses.lagrange_update(
+                    st.multiplier, kl_values[-1], sigma, cfg.lagrange_lr
+                )
+                terms["kl_to_teacher"] = kl.item()
+                terms["distill_loss"] = distill.item()
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+            optimizer.step()
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + v
+            n += 1
+    metrics = {k: v / max(n, 1) for k, v in sums.items()}
+    var = float(np.var(returns))
+    metrics["explained_variance"] = (
+        float(1 - np.var(returns - ro.values) / var) if var > 1e-8 else 0.0
+    )
+    return metrics
 
 
 def evaluate_policy(

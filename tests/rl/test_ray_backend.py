@@ -19,7 +19,13 @@ from telldrive.cli import app  # noqa: E402
 from telldrive.rl import TrainConfig, load_checkpoint  # noqa: E402
 from telldrive.rl.envs import make_vector_env  # noqa: E402
 from telldrive.rl.ray_backend import RayRollouts  # noqa: E402
-from telldrive.rl.rollout import RolloutTask, collect_rollout, reset_seeds, sampler_seeds  # noqa: E402
+from telldrive.rl.rollout import (  # noqa: E402
+    RolloutTask,
+    TeacherLabeller,
+    collect_rollout,
+    reset_seeds,
+    sampler_seeds,
+)
 from telldrive.rl.trainer import Trainer  # noqa: E402
 
 #: A local Ray cluster and real rollouts.
@@ -84,7 +90,8 @@ def test_ray_workers_collect_the_local_rollout_with_step_wise_guidance() -> None
     task = RolloutTask(8, reset_seeds(1, 0, envs), sampler_seeds(1, 0, envs), True, 0.7, 0.99)
     local_envs = make_vector_env(cfg)
     try:
-        local = collect_rollout(trainer.policy, local_envs, task, 5, trainer._label_column)
+        labeller = TeacherLabeller(trainer._teacher, cfg.advice_deadline_s, trainer._perm)
+        local = collect_rollout(trainer.policy, local_envs, task, 5, labeller.column)
     finally:
         local_envs.close()
     rollouts = RayRollouts(cfg, 2, trainer._perm)

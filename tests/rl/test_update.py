@@ -38,7 +38,7 @@ def test_updates_on_a_fixed_batch_lower_its_losses(algo: str, tmp_path: Path) ->
     trainer = Trainer(cfg, tmp_path / "run", progress=False)
     ro, adv, returns = _fixed_batch(trainer, 64)
     rng = np.random.default_rng(1)
-    first = trainer._update(ro, adv, returns, rng)
+    first = trainer._update(ro, adv, returns, rng)  # ppo_update on the trainer's parts
     for _ in range(40):
         last = trainer._update(ro, adv, returns, rng)
     assert last["value_loss"] < 0.5 * first["value_loss"], (first, last)
