@@ -53,6 +53,12 @@ def train_cmd(
     ),
     env_config: str | None = typer.Option(None, "--env-config", help="JSON file of env overrides"),
     resume: str | None = typer.Option(None, "--resume", help="continue the run in this directory"),
+    config_file: str | None = typer.Option(
+        None,
+        "--config",
+        help="a new run with exactly the settings of this TrainConfig JSON (a run's "
+        "config.json: its run again); the training options and --set are then refused",
+    ),
     rollout_steps: int = config_option("rollout_steps"),
     batch_size: int = config_option("batch_size"),
     epochs: int = config_option("epochs"),
@@ -128,6 +134,18 @@ def train_cmd(
         "videos": videos,
         "reflect_token": reflect_token or None,
     }
+    # the training options, for --config (which takes them from its file)
+    flags = {
+        "--scenario": scenario, "--algo": algo, "--teacher": teacher, "--steps": steps,
+        "--seed": seed, "--num-envs": num_envs, "--env-config": env_config,
+        "--rollout-steps": rollout_steps, "--batch-size": batch_size, "--epochs": epochs,
+        "--eval-every": eval_every, "--eval-episodes": eval_episodes, "--guide-prob": guide_prob,
+        "--reflect-url": reflect_url, "--llm-base-url": llm_base_url, "--llm-model": llm_model,
+        "--set": settings or None,
+    }  # fmt: skip
+    defaults = {flag: _default(flag) for flag in flags}
+    if resume is not None and config_file is not None:
+        fail("--config starts a new run and --resume continues one: give one of them")
     if resume is not None:
         try:
             run = run_dir(Path(resume))
@@ -140,6 +158,17 @@ def train_cmd(
             fail(f"--resume: {resume!r} has a bad meta.json (no config.num_envs)")
         if scenario is not None and one_scenario(scenario, "train") != trainer.cfg.scenario:
             fail(f"--scenario {scenario!r}: the run in --resume is for {trainer.cfg.scenario!r}")
+    elif config_file is not None:
+        given = [flag for flag, value in flags.items() if value != defaults[flag]]
+        if given:
+            fail(f"--config: {given[0]} is set in the file; edit the file, or leave --config out")
+        try:
+            cfg = TrainConfig.model_validate_json(Path(config_file).read_text())
+        except OSError as exc:
+            fail(f"--config: cannot read {config_file!r}: {exc.strerror or exc}")
+        except ValidationError as exc:
+            fail(f"--config: {config_file!r}: " + _config_error(exc).removeprefix("--"))
+        trainer = _new_trainer(cfg, out, progress, options, backend, num_workers, ray_address)
     elif scenario is None:
         fail("--scenario is required for a new run (or --resume DIR to continue one)")
     else:
@@ -173,16 +202,7 @@ def train_cmd(
             fail(f"--env-config: {exc}")
         except ValidationError as exc:
             fail(_config_error(exc))
-        llm = None
-        if cfg.algo == "la-ppo" and cfg.teacher == "llm":
-            from telldrive.rl.teacher import make_teacher
-
-            llm = make_teacher(cfg)
-            check_llm(llm, "--teacher llm")
-        options |= _backend_options(backend, num_workers, ray_address, cfg.num_envs)
-        trainer = Trainer(
-            cfg, _new_run_dir(out, name, algo), teacher=llm, progress=progress, **options
-        )
+        trainer = _new_trainer(cfg, out, progress, options, backend, num_workers, ray_address)
     try:
         state = trainer.train()
     finally:
@@ -261,6 +281,38 @@ def train_settings(items: list[str]) -> dict[str, Any]:
         except json.JSONDecodeError:
             out[key] = raw
     return out
+
+
+def _default(flag: str) -> Any:
+    """A training option's default (TrainConfig's, or none for the others)."""
+    from telldrive.rl.config import TrainConfig
+
+    if flag in ("--scenario", "--env-config", "--set"):  # no default: None when not given
+        return None
+    return TrainConfig.model_fields[flag.removeprefix("--").replace("-", "_")].default
+
+
+def _new_trainer(
+    cfg: Any,
+    out: str | None,
+    progress: bool,
+    options: dict[str, Any],
+    backend: str,
+    num_workers: int | None,
+    ray_address: str | None,
+) -> Any:
+    """A new run of ``cfg`` in ``out`` (or a fresh run dir): its LLM endpoint checked first."""
+    from telldrive.rl.trainer import Trainer
+
+    llm = None
+    if cfg.algo == "la-ppo" and cfg.teacher == "llm":
+        from telldrive.rl.teacher import make_teacher
+
+        llm = make_teacher(cfg)
+        check_llm(llm, "--teacher llm")
+    options = options | _backend_options(backend, num_workers, ray_address, cfg.num_envs)
+    run = _new_run_dir(out, cfg.scenario, cfg.algo)
+    return Trainer(cfg, run, teacher=llm, progress=progress, **options)
 
 
 def _config_error(exc: Any) -> str:

@@ -342,3 +342,39 @@ def test_cli_resume_needs_no_scenario_and_refuses_another(tmp_path: Path) -> Non
     assert state["global_step"] == 60
     missing = run.invoke(app, ["train", "--algo", "v-ppo"])
     assert missing.exit_code == 2 and "--scenario is required" in missing.output
+
+
+def test_config_runs_a_runs_settings_again(tmp_path: Path) -> None:
+    """``telldrive train --config RUN/config.json`` trains the same run again: the same config
+    and the same training records; the options the file holds are refused beside it."""
+    tiny = [
+        "--steps",
+        "64",
+        "--rollout-steps",
+        "32",
+        "--batch-size",
+        "16",
+        "--epochs",
+        "1",
+        "--eval-every",
+        "32",
+    ]
+    tiny += ["--eval-episodes", "1", "--num-envs", "1", "--seed", "4"]
+    first = CliRunner().invoke(
+        app, ["train", "--scenario", "merge", *tiny, "--out", str(tmp_path / "a"), "--no-progress"]
+    )
+    assert first.exit_code == 0, first.output
+    config = tmp_path / "a" / "config.json"
+    again = CliRunner().invoke(
+        app, ["train", "--config", str(config), "--out", str(tmp_path / "b"), "--no-progress"]
+    )
+    assert again.exit_code == 0, again.output
+    rerun = json.loads((tmp_path / "b" / "config.json").read_text())
+    assert rerun == json.loads(config.read_text())
+    a, b = strip_timing(records(tmp_path / "a")), strip_timing(records(tmp_path / "b"))
+    assert [r for r in a if r["type"] == "train"] == [r for r in b if r["type"] == "train"]
+    refused = CliRunner().invoke(app, ["train", "--config", str(config), "--seed", "5"])
+    assert refused.exit_code == 2 and "--config: --seed is set in the file" in refused.output
+    (tmp_path / "bad.json").write_text('{"scenario": "merge", "stepz": 3}')
+    bad = CliRunner().invoke(app, ["train", "--config", str(tmp_path / "bad.json")])
+    assert bad.exit_code == 2 and "stepz: Extra inputs are not permitted" in bad.output
