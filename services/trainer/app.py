@@ -103,9 +103,6 @@ router = APIRouter()
 @router.post("/runs", status_code=201, dependencies=AUTH, summary="Start (or queue) a run")
 def create_run(body: RunRequest, request: Request) -> RunView:
     manager = _manager(request)
-    problem = refusal(body)
-    if problem is not None:
-        raise StarletteHTTPException(422, problem)
     if body.algo == "la-ppo" and body.teacher == "remote" and not manager.settings.redis_url:
         raise StarletteHTTPException(
             422,
@@ -120,6 +117,9 @@ def create_run(body: RunRequest, request: Request) -> RunView:
             f"steps: at most {manager.settings.max_steps} on this trainer service "
             f"(TELLDRIVE_TRAINER_MAX_STEPS), got {body.steps}",
         )
+    problem = refusal(body, manager.settings)
+    if problem is not None:
+        raise StarletteHTTPException(422, problem)
     return manager.submit(body)
 
 

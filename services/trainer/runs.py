@@ -22,13 +22,15 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
-from services.trainer.models import DONE, cli_args
+from services.trainer.models import DONE, train_config
 from services.trainer.settings import Settings
 from telldrive.schemas import Progress, RunBase, RunRequest, RunView, Video
 
 log = logging.getLogger("telldrive.trainer")
 
 STATE_FILE = "runs.json"
+#: the TrainConfig a run's worker trains (`telldrive train --config`), in its run dir
+CONFIG_FILE = "config.json"
 STATE_VERSION = 1
 
 
@@ -261,16 +263,12 @@ class RunManager:
 
     def command(self, run: RunRecord) -> list[str]:
         out = Path(run.out)
-        cmd = [*self.settings.worker_command, *cli_args(run.request)]
+        cmd = [*self.settings.worker_command, f"--config={out / CONFIG_FILE}"]
         cmd += [f"--out={out}", "--no-progress"]
-        if run.request.env_config:
-            cmd.append(f"--env-config={out / 'env_config.json'}")
         if self.settings.registry:
             cmd.append(f"--registry={self.settings.registry}")
         if self.settings.redis_url:
             cmd.append(f"--redis-url={self.settings.redis_url}")
-        if self.settings.teacher_url and run.request.teacher == "remote":
-            cmd.append(f"--reflect-url={self.settings.teacher_url}")
         if self.settings.videos:
             cmd.append(f"--videos={self.settings.videos}")
         return cmd
@@ -286,8 +284,15 @@ class RunManager:
     def _start(self, run: RunRecord) -> None:
         out = Path(run.out)
         out.mkdir(parents=True, exist_ok=True)
-        if run.request.env_config:
-            (out / "env_config.json").write_text(json.dumps(run.request.env_config))
+        # the worker trains exactly this (telldrive train --config), and rewrites it unchanged
+        try:
+            config = train_config(run.request, self.settings)
+            (out / CONFIG_FILE).write_text(config.model_dump_json(indent=2))
+        except (ValueError, OSError) as exc:  # ValidationError, LLMConfigError: settings changed
+            run.status = "failed"
+            run.error = f"cannot write the run's config: {exc}"
+            run.finished_at = time.time()
+            return
         cmd = self.command(run)
         with (out / "worker.log").open("ab") as logf:
             try:

@@ -93,18 +93,12 @@ def llm_run_settings(teacher: str, base_url: str | None, model: str | None) -> d
     """The LLM endpoint a run records (resolved from the environment; never the key)."""
     if teacher != "llm":
         return {}
-    from telldrive.teachers.llm import LLMConfigError, llm_config
+    from telldrive.teachers.llm import LLMConfigError, run_settings
 
     try:
-        c = llm_config(base_url, model)
+        return run_settings(base_url, model)
     except LLMConfigError as exc:
         fail(f"--teacher llm: {exc}")
-    return {
-        "llm_base_url": c.openai_base_url,
-        "llm_model": c.openai_model,
-        "llm_prompt": c.prompt_version,
-        "llm_max_tokens": c.max_tokens,
-    }
 
 
 def check_llm(teacher: Any, option: str) -> None:

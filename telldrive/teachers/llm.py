@@ -80,6 +80,18 @@ def api_key() -> SecretStr | None:
     return None
 
 
+def run_settings(base_url: str | None, model: str | None) -> dict[str, Any]:
+    """The LLM endpoint a training run records in its TrainConfig, resolved from the
+    environment as ``llm_config`` does (never the key); ``LLMConfigError`` for a bad one."""
+    c = llm_config(base_url, model)
+    return {
+        "llm_base_url": c.openai_base_url,
+        "llm_model": c.openai_model,
+        "llm_prompt": c.prompt_version,
+        "llm_max_tokens": c.max_tokens,
+    }
+
+
 def llm_config(
     base_url: str | None = None, model: str | None = None, **overrides: Any
 ) -> EngineConfig:

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from telldrive.schemas import BatchResponse, DecideResponse
 from services.student.serving import ModelSet
 from services.student.settings import Settings
 from telldrive import registry
 from telldrive.rl import load_checkpoint
+from telldrive.schemas import BatchResponse, DecideResponse
 
 from .conftest import AUTH, TOKEN, obs
 from .helpers import make_checkpoint

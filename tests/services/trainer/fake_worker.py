@@ -19,7 +19,9 @@ out.mkdir(parents=True, exist_ok=True)
 (out / "argv.json").write_text(json.dumps(sys.argv[1:]))
 (out / "reflect_token").write_text(os.environ.get("TELLDRIVE_REFLECT_TOKEN", ""))
 (out / "llm_key").write_text(os.environ.get("TELLDRIVE_LLM_API_KEY", ""))
-steps, seed = int(args["steps"]), int(args["seed"])
+# the service starts a run from its config.json (telldrive train --config)
+config = json.loads(Path(args["config"]).read_text()) if "config" in args else args
+steps, seed = int(config["steps"]), int(config["seed"])
 stopping = False
 
 

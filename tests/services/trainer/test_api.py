@@ -98,7 +98,9 @@ def test_a_run_finishes_with_progress_and_the_next_one_queues(client: TestClient
     assert p["steps_done"] == 40 and p["fraction"] == 1.0 and p["iterations"] == 4
     assert p["latest_train"]["step"] == 40 and p["latest_eval"]["success_rate"] == 0.5
     argv = json.loads((Path(done["out"]) / "argv.json").read_text())
-    assert "--scenario=merge" in argv and "--algo=v-ppo" in argv and "--no-progress" in argv
+    config = json.loads((Path(done["out"]) / "config.json").read_text())
+    assert config["scenario"] == "merge" and config["algo"] == "v-ppo"  # what the worker trains
+    assert f"--config={Path(done['out']) / 'config.json'}" in argv and "--no-progress" in argv
     assert f"--out={done['out']}" in argv
     assert [r["id"] for r in client.get("/runs").json()] == [first["id"], queued["id"]]
 
@@ -136,19 +138,15 @@ def test_options_reach_the_worker(tmp_path: Path) -> None:
         done = status_of(c, run["id"], "finished")
     out = Path(done["out"])
     argv = json.loads((out / "argv.json").read_text())
-    for arg in (
-        "--rollout-steps=20",
-        "--batch-size=8",
-        "--epochs=1",
-        "--eval-every=20",
-        "--eval-episodes=1",
-        "--num-envs=1",
-        f"--registry={tmp_path / 'models'}",
-        "--redis-url=redis://x:1/0",
-        f"--env-config={out / 'env_config.json'}",
-    ):
+    for arg in (f"--registry={tmp_path / 'models'}", "--redis-url=redis://x:1/0"):
         assert arg in argv
-    assert json.loads((out / "env_config.json").read_text()) == {"duration": 5}
+    config = json.loads((out / "config.json").read_text())  # a whole TrainConfig
+    from telldrive.rl import TrainConfig
+
+    assert TrainConfig.model_validate(config).rollout_steps == 20
+    want = {"rollout_steps": 20, "batch_size": 8, "epochs": 1, "eval_every": 20,
+            "eval_episodes": 1, "num_envs": 1, "env_config": {"duration": 5}}  # fmt: skip
+    assert {k: config[k] for k in want} == want
 
 
 def test_remote_teacher_runs_reflect_on_the_teacher_service_with_its_token(
@@ -166,12 +164,13 @@ def test_remote_teacher_runs_reflect_on_the_teacher_service_with_its_token(
         rule = c.post("/runs", json={"scenario": "merge", "steps": 10}, headers=auth).json()
         status_of(c, rule["id"], "finished")
     remote_out, rule_out = Path(remote["out"]), Path(rule["out"])
-    assert "--reflect-url=http://teacher:8002" in json.loads((remote_out / "argv.json").read_text())
-    assert not any(
-        a.startswith("--reflect") for a in json.loads((rule_out / "argv.json").read_text())
-    )
+    remote_cfg = json.loads((remote_out / "config.json").read_text())
+    assert remote_cfg["reflect_url"] == "http://teacher:8002"
+    assert remote_cfg["teacher_redis_url"] == "redis://x:1/0"
+    assert json.loads((rule_out / "config.json").read_text())["reflect_url"] is None
     assert (remote_out / "reflect_token").read_text() == TOKEN  # by environment, not argv
-    assert TOKEN not in (remote_out / "argv.json").read_text()
+    for f in ("argv.json", "config.json"):
+        assert TOKEN not in (remote_out / f).read_text()
 
 
 def test_llm_teacher_runs_get_the_endpoint_and_the_key_by_environment(
@@ -198,10 +197,11 @@ def test_llm_teacher_runs_get_the_endpoint_and_the_key_by_environment(
         assert r.status_code == 503 and "TELLDRIVE_LLM_PROMPT" in r.json()["message"], r.text
         assert [v["id"] for v in c.get("/runs").json()] == [run["id"]]
     out = Path(done["out"])
-    argv = json.loads((out / "argv.json").read_text())
-    assert {"--teacher=llm", f"--llm-base-url={url}", "--llm-model=tiny"} <= set(argv)
+    config = json.loads((out / "config.json").read_text())
+    assert (config["teacher"], config["llm_base_url"], config["llm_model"]) == ("llm", url, "tiny")
     assert (out / "llm_key").read_text() == secret  # by environment, never argv or the record
-    assert secret not in (out / "argv.json").read_text()
+    for f in ("argv.json", "config.json"):
+        assert secret not in (out / f).read_text()
     assert secret not in (tmp_path / "runs" / STATE_FILE).read_text()
 
 
