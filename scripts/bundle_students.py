@@ -160,7 +160,12 @@ def main() -> int:
             "selection": f"best of the run's {len(evals)} evaluations "
             f"({SELECT_EPISODES[scenario]} episodes each, seeds 10000+k; --eval-every "
             f"{EVAL_EVERY[scenario]}: at the end of the first rollout past each, steps "
-            f"{evals[0]}, {evals[1]}, ..., {evals[-1]}); {best_rate:.0%} there"
+            + (
+                ", ".join(map(str, evals))
+                if len(evals) <= 3
+                else f"{evals[0]}, {evals[1]}, ..., {evals[-1]}"
+            )
+            + f"); {best_rate:.0%} there"
             + (
                 f"; of seeds {', '.join(map(str, SEEDS[scenario]))}, the run whose best scored "
                 "highest there"

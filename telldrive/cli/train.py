@@ -149,13 +149,18 @@ def train_cmd(
     if resume is not None:
         try:
             run = run_dir(Path(resume))
-            num_envs = int(read_meta(run / "checkpoints" / "last")["config"]["num_envs"])
-            options |= _backend_options(backend, num_workers, ray_address, num_envs)
+            meta = read_meta(run / "checkpoints" / "last")
+        except CheckpointError as exc:
+            fail(f"--resume: {exc}")
+        try:
+            num_envs = int(meta["config"]["num_envs"])
+        except (KeyError, TypeError, ValueError):
+            fail(f"--resume: {resume!r} has a bad meta.json (no config.num_envs)")
+        options |= _backend_options(backend, num_workers, ray_address, num_envs)
+        try:
             trainer = Trainer.resume(run, progress=progress, **options)
         except CheckpointError as exc:
             fail(f"--resume: {exc}")
-        except (KeyError, TypeError, ValueError):
-            fail(f"--resume: {resume!r} has a bad meta.json (no config.num_envs)")
         if scenario is not None and one_scenario(scenario, "train") != trainer.cfg.scenario:
             fail(f"--scenario {scenario!r}: the run in --resume is for {trainer.cfg.scenario!r}")
     elif config_file is not None:
@@ -168,6 +173,10 @@ def train_cmd(
             fail(f"--config: cannot read {config_file!r}: {exc.strerror or exc}")
         except ValidationError as exc:
             fail(f"--config: {config_file!r}: " + _config_error(exc).removeprefix("--"))
+        try:
+            check_config(cfg.scenario, cfg.env_config)
+        except ConfigError as exc:
+            fail(f"--config: {config_file!r}: env_config: {exc}")
         trainer = _new_trainer(cfg, out, progress, options, backend, num_workers, ray_address)
     elif scenario is None:
         fail("--scenario is required for a new run (or --resume DIR to continue one)")

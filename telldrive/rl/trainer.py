@@ -475,7 +475,7 @@ class Trainer:
         shard = rollouts.collect(self.policy, task, labeller.column, lambda: self._stop)
         if shard is None:  # stopped mid-rollout
             return None
-        # the step-wise labels of this process and of a remote worker's
+        # a Ray worker's step-wise labels (its own teacher); this process's come below
         st.teacher_requests += shard.teacher_requests
         st.teacher_misses += shard.teacher_misses
         ro, scenes = shard.rollout, shard.scenes
