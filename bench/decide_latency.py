@@ -49,7 +49,8 @@ sys.path.insert(0, str(ROOT))
 from _report import header  # bench/ (the script's own folder)  # noqa: E402
 
 from services.student.decisions import decide_json  # noqa: E402
-from services.student.engine import NumpyEngine, TorchEngine  # noqa: E402
+from services.student.engine import TorchEngine  # noqa: E402
+from services.student.fast.engine import NumpyEngine  # noqa: E402
 from services.student.metrics import StudentMetrics  # noqa: E402
 from services.student.serving import ModelSet  # noqa: E402
 from services.student.settings import Settings  # noqa: E402

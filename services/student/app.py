@@ -15,7 +15,7 @@ from starlette.types import Receive, Scope, Send
 
 from services._http.app import background, service_app
 from services.student import errors
-from services.student.fastpath import HANDLERS, Parts, answer
+from services.student.fast.asgi import HANDLERS, Parts, answer
 from services.student.metrics import StudentMetrics
 from services.student.routers import decide, models, ops
 from services.student.serving import ModelSet
@@ -40,7 +40,7 @@ started with.
 
 class StudentApp(FastAPI):
     """FastAPI, with POST /decide and /decide/batch answered in front of it when ``fast_path``
-    is on (fastpath.py): the same functions and error bodies as the routes, without FastAPI's
+    is on (fast/asgi.py): the same functions and error bodies as the routes, without FastAPI's
     per-request machinery."""
 
     fast_parts: Parts | None = None  # set: the fast path is on
@@ -94,7 +94,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = service_app(
         "TeLL-Drive student",
         settings,
-        StudentMetrics(),
+        StudentMetrics(fast=settings.fast_path),
         lifespan,
         description=DESCRIPTION,
         app_class=StudentApp,

@@ -67,9 +67,7 @@ def decide_json(models: ModelSet, metrics: StudentMetrics, raw: bytes, t0: float
         obs = scene_to_observation(body.scene, model.ego_state)
     decision = models.decide_one(model, obs, body.deterministic)
     elapsed = time.perf_counter() - t0
-    # DecideResponse's fields from a per-model template (test_api checks the reply against the
-    # schema and against json.dumps of the same fields)
-    reply = model.decide_reply(decision, body.deterministic, elapsed * 1e3)
+    reply = model.replies.decide(decision, body.deterministic, elapsed * 1e3)
     metrics.decisions.record("decide", body.scenario, model.version_label, 1, elapsed)
     return reply
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import bisect
 import itertools
-import json
 import logging
 import math
 import threading
@@ -18,15 +17,19 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal
 
 import numpy as np
 
-from services.student.engine import Engine, build_engine, softmax
+from services.student.engine import Decision, Engine, TorchEngine, softmax
+from services.student.fast.engine import NumpyEngine
+from services.student.fast.replies import ReplyTemplate
+from services.student.replies import ModelReplies, Replies
 from services.student.settings import Settings
 from telldrive import registry
 from telldrive.driving.observation import EGO_STATE_DEFAULT, observation_shape
 from telldrive.rl.checkpoint import CheckpointError, load_checkpoint
+from telldrive.rl.networks import StudentPolicy
 
 log = logging.getLogger("telldrive.student")
 
@@ -57,49 +60,16 @@ class LoadedModel:
     action_names: tuple[str, ...]
     shape: tuple[int, ...]
     engine: Engine
+    #: writes the /decide reply: the reference writer or the speed layer's template
+    replies: Replies
     path: str
     loaded_at: float  # unix time
     #: trained with the env option ``ego_state``: scenes get the ego-state rows too
     ego_state: bool = EGO_STATE_DEFAULT
     version_label: str = field(init=False)
-    #: the /decide reply (DecideResponse) as a %-format of action, action name (JSON),
-    #: probabilities, value, deterministic (JSON) and server time; see ``decide_reply``
-    reply_format: str = field(init=False, repr=False)
-    names_json: tuple[str, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "version_label", f"v{self.version}")
-        keys = [json.dumps(n).replace("%", "%%") for n in self.action_names]
-        probs = ", ".join(f"{k}: %r" for k in keys)
-        scenario = json.dumps(self.scenario).replace("%", "%%")
-        fmt = (
-            f'{{"action": %d, "action_name": %s, "probabilities": {{{probs}}}, "value": %r, '
-            f'"scenario": {scenario}, "model_version": {self.version:d}, "deterministic": %s, '
-            f'"server_time_ms": %r}}'
-        )
-        object.__setattr__(self, "reply_format", fmt)
-        object.__setattr__(self, "names_json", tuple(json.dumps(n) for n in self.action_names))
-
-    def decide_reply(self, d: Decision, deterministic: bool, server_time_ms: float) -> bytes:
-        """DecideResponse as JSON (the same text as ``json.dumps`` of its fields, in a
-        fraction of the time: the keys and constants are in ``reply_format`` already).
-
-        Every number is a finite Python float or int here (``decide_one`` checks)."""
-        text = self.reply_format % (
-            d.action,
-            self.names_json[d.action],
-            *d.probabilities,
-            d.value,
-            "true" if deterministic else "false",
-            server_time_ms,
-        )
-        return text.encode()
-
-
-class Decision(NamedTuple):  # a tuple: cheaper to make than a frozen dataclass
-    action: int
-    probabilities: list[float]  # [A], float64 arithmetic
-    value: float
 
 
 @dataclass(frozen=True)
@@ -116,6 +86,14 @@ def _describe(obs: Sequence[Any]) -> str:
     if lengths == [-1]:
         return f"a flat list of {len(obs)} numbers"
     return f"{len(obs)} rows of length {', '.join(str(n) for n in lengths)}"
+
+
+def build_engine(kind: str, policy: StudentPolicy, shape: tuple[int, ...]) -> Engine:
+    if kind == "numpy":
+        return NumpyEngine(policy, shape)
+    if kind == "torch":
+        return TorchEngine(policy, shape)
+    raise ValueError(f"unknown engine {kind!r}; expected numpy or torch")
 
 
 def check_observation(obs: Sequence[Sequence[float]], shape: tuple[int, ...]) -> None:
@@ -230,13 +208,16 @@ class ModelSet:
                     f"v{version}: output on the golden input differs from the one recorded "
                     "at publish (corrupt weights?)"
                 )
+        names = tuple(spec.action_names)
+        writer = ReplyTemplate if self.settings.fast_path else ModelReplies
         return LoadedModel(
             scenario=scenario,
             version=version,
             algo=str(cfg.algo),
-            action_names=tuple(spec.action_names),
+            action_names=names,
             shape=shape,
             engine=engine,
+            replies=writer(scenario, version, names),
             path=str(path),
             loaded_at=time.time(),
             ego_state=ego_state,

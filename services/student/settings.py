@@ -33,8 +33,8 @@ class Settings(ServiceSettings):
     )
     engine: Engine = Field(
         default="numpy",
-        description="numpy: the policy compiled to preallocated numpy ops (fastest measured); "
-        "torch: eager PyTorch",
+        description="numpy: the policy compiled to preallocated numpy ops (fastest measured; "
+        "services/student/fast/); torch: eager PyTorch, the reference",
     )
     obs_shape: tuple[int, int] | None = Field(
         default=None,
@@ -43,8 +43,11 @@ class Settings(ServiceSettings):
     )
     fast_path: bool = Field(
         default=True,
-        description="answer POST /decide[/batch] in a fast path in front of FastAPI (same code "
-        "and errors, without FastAPI's per-request machinery, its OpenTelemetry spans included)",
+        description="the speed layer (services/student/fast/): answer POST /decide[/batch] in "
+        "a fast path in front of FastAPI (same code and errors, without FastAPI's per-request "
+        "machinery, its OpenTelemetry spans included), write /decide replies from a template and "
+        "count decisions in a light collector; false: the reference path (FastAPI routes, "
+        "pydantic replies, prometheus_client's Counter and Histogram), the same answers",
     )
     max_batch: int = Field(default=1024, ge=1, description="observations per /decide/batch")
     max_body_bytes: int = Field(

@@ -1,6 +1,6 @@
 """POST /decide and /decide/batch as FastAPI routes: read the body, hand it to decisions.py.
 
-With ``fast_path`` on (the default) the fast path (fastpath.py) answers these two paths in front
+With ``fast_path`` on (the default) the fast path (fast/asgi.py) answers these two paths in front
 of FastAPI, with the same functions; these routes then document the API and serve it when the
 fast path is off. The handlers read ``app.state`` themselves instead of declaring
 dependencies: FastAPI's dependency solver alone cost more than the forward pass.

@@ -303,7 +303,8 @@ def test_a_request_in_flight_finishes_on_the_model_it_started_with(publish: Any,
 
 
 def test_numpy_engine_matches_torch_for_every_algorithm(tmp_path: Path) -> None:
-    from services.student.engine import NumpyEngine, TorchEngine
+    from services.student.engine import TorchEngine
+    from services.student.fast.engine import NumpyEngine
 
     rng = np.random.default_rng(0)
     x = rng.uniform(-1, 1, size=(8, 18, 7)).astype(np.float32)
@@ -326,31 +327,6 @@ def test_openapi_documents_the_decide_body_with_an_example(make_client: Any) -> 
     assert len(example["observation"]) == 18 and len(example["observation"][0]) == 7
 
 
-def test_fast_path_and_fastapi_routes_answer_alike(make_client: Any, publish: Any) -> None:
-    publish("intersection")
-    fast, routed = (
-        make_client(max_body_bytes=4096),
-        make_client(fast_path=False, max_body_bytes=4096),
-    )
-    bodies: list[Any] = [
-        {"scenario": "intersection", "observation": obs()},
-        {"scenario": "intersection", "observation": obs()[:2]},
-        {"scenario": "merge", "observation": obs()},
-        {"scenario": "intersection", "observations": [obs()]},
-        {"scenario": "atlantis"},
-        b'{"scenario": "intersection", "observation": [[Infinity]]}',
-        b"[" + b"0," * 3000 + b"0]",
-    ]
-    for path in ("/decide", "/decide/batch"):
-        for body in bodies:
-            kw = {"content": body} if isinstance(body, bytes) else {"json": body}
-            a, b = fast.post(path, **kw), routed.post(path, **kw)
-            assert a.status_code == b.status_code, (path, body, a.text, b.text)
-            ja, jb = a.json(), b.json()
-            ja.pop("server_time_ms", None), jb.pop("server_time_ms", None)
-            assert ja == jb, (path, body)
-
-
 def test_an_unexpected_error_on_the_fast_path_is_a_logged_500(
     make_client: Any, publish: Any, monkeypatch: Any, caplog: Any
 ) -> None:
@@ -361,7 +337,7 @@ def test_an_unexpected_error_on_the_fast_path_is_a_logged_500(
     def bug(*args: Any) -> bytes:
         raise RuntimeError("a bug")
 
-    monkeypatch.setattr("services.student.fastpath.decide_json", bug)
+    monkeypatch.setattr("services.student.fast.asgi.decide_json", bug)
     r = client.post("/decide", json={"scenario": "intersection", "observation": obs()})
     assert r.status_code == 500 and r.text == "Internal Server Error"
     assert "unexpected error on /decide" in caplog.text

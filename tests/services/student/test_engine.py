@@ -1,4 +1,4 @@
-"""The served fast path against the torch policy: engines, decisions, the reply template."""
+"""The speed layer against the torch policy: engines, decisions, the reply template."""
 
 from __future__ import annotations
 
@@ -9,8 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from services.student.engine import NumpyEngine, TorchEngine
-from services.student.serving import BadObservation, Decision, LoadedModel, ModelSet
+from services.student.engine import TorchEngine
+from services.student.fast.engine import NumpyEngine
+from services.student.fast.replies import ReplyTemplate
+from services.student.replies import ModelReplies
+from services.student.serving import BadObservation, Decision, ModelSet
 from services.student.settings import Settings
 from telldrive import registry
 from telldrive.rl import load_checkpoint
@@ -109,18 +112,9 @@ def test_a_number_past_float32_is_refused_with_its_index(tmp_path: Path) -> None
     assert np.isfinite(models.decide_one(model, obs, True).value)
 
 
-def test_the_reply_template_writes_what_json_dumps_writes() -> None:
+def test_the_reply_template_writes_what_json_dumps_and_the_reference_write() -> None:
     names = ("IDLE", 'say "hi"', "100% left", "ünïcode", "back\\slash")
-    model = LoadedModel(
-        scenario="merge",
-        version=12,
-        algo="la-ppo",
-        action_names=names,
-        shape=SHAPE,
-        engine=None,  # type: ignore[arg-type]
-        path="-",
-        loaded_at=0.0,
-    )
+    template, reference = ReplyTemplate("merge", 12, names), ModelReplies("merge", 12, names)
     probs = [0.1, 1e-300, 0.30000000000000004, 2.5e-08, 0.6]
     for action, deterministic, value in [(0, True, -0.0), (3, False, 12345.678), (1, True, 1e20)]:
         d = Decision(action, probs, value)
@@ -134,6 +128,7 @@ def test_the_reply_template_writes_what_json_dumps_writes() -> None:
             "deterministic": deterministic,
             "server_time_ms": 0.0421,
         }
-        reply = model.decide_reply(d, deterministic, 0.0421)
+        reply = template.decide(d, deterministic, 0.0421)
         assert reply == json.dumps(expected).encode()
         assert json.loads(reply) == expected
+        assert json.loads(reference.decide(d, deterministic, 0.0421)) == expected

@@ -3,8 +3,8 @@
 For a decision of tens of microseconds the framework would be most of every request: FastAPI's
 own ``__call__`` (checks for OpenTelemetry providers), its body-limit and error middleware, then
 the routing, the request object and the response object (bench/decide_latency.py). So
-``StudentApp.__call__`` (app.py) hands these two paths straight to ``answer``, which calls the
-same functions as the FastAPI routes (decisions.py) and maps errors with the same
+``StudentApp.__call__`` (services/student/app.py) hands these two paths straight to ``answer``,
+which calls the same functions as the FastAPI routes (decisions.py) and maps errors with the same
 ``errors.reply_for``; everything else, and everything when ``fast_path`` is off, goes through
 FastAPI as usual. An exception that ``reply_for`` does not know (a bug) is logged and answered
 500, as Starlette's error middleware would, then re-raised for the server to log.
