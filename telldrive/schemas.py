@@ -13,14 +13,15 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from telldrive.names import SCENARIOS as SCENARIOS  # re-exported: one name for clients
+from telldrive.names import Algo, ScenarioName, TeacherName
+from telldrive.rl.config import TrainConfig
+
 SCHEMA_VERSION = 1
 
 ActionName = Literal["slow_down", "cruise", "speed_up", "turn_left", "turn_right"]
 #: The paper's five high-level maneuvers, in a fixed order used for probability vectors.
 ACTIONS: tuple[ActionName, ...] = ("slow_down", "cruise", "speed_up", "turn_left", "turn_right")
-
-ScenarioName = Literal["intersection", "merge", "highway"]
-SCENARIOS: tuple[ScenarioName, ...] = ("intersection", "merge", "highway")
 
 DangerLevel = Literal["none", "low", "medium", "high", "critical"]
 ConflictKind = Literal["crossing", "following", "behind"]
@@ -672,53 +673,70 @@ def example() -> dict[str, Any]:
 
 # -- the trainer service's bodies (POST /runs, GET /runs, GET /runs/{id}/videos) ----------------
 
-Algo = Literal["la-ppo", "a-ppo", "v-ppo"]
-#: rule: the in-process expert; remote: the teacher service over its Redis Streams queue; llm:
-#: an OpenAI-compatible endpoint, in-process (telldrive.teachers.llm).
-TeacherName = Literal["rule", "remote", "llm"]
 RunStatus = Literal["queued", "running", "finished", "failed", "stopped"]
-TRAINCONFIG_DEFAULT = "default: TrainConfig's (docs/training.md)"
+_BOUNDS = ("gt", "ge", "lt", "le", "min_length", "max_length")
+
+
+def _option(name: str, *, optional: bool = False, **own: Any) -> Any:
+    """A ``RunRequest`` field declared by ``TrainConfig``'s: its default, description and
+    bounds. ``optional``: null, the default, means TrainConfig's default. ``own``: the HTTP
+    API's own tighter limits, or its own description."""
+    info = TrainConfig.model_fields[name]
+    kw: dict[str, Any] = {
+        key: getattr(m, key) for m in info.metadata for key in _BOUNDS if hasattr(m, key)
+    }
+    kw["description"] = info.description
+    kw.update(own)
+    if optional:
+        kw["description"] = f"{kw['description']}; null: TrainConfig's default, {info.default!r}"
+        return Field(default=None, **kw)
+    if info.default_factory is not None:
+        return Field(default_factory=info.default_factory, **kw)
+    if info.is_required():
+        return Field(**kw)
+    return Field(default=info.default, **kw)
 
 
 class RunRequest(BaseModel):
-    """A training run: the arguments of ``telldrive train``, overrides of ``TrainConfig``'s
-    defaults. The trainer service also checks them against ``TrainConfig`` and the env config
-    keys (a 422 naming the field), and adds its own settings (Redis, registry, run dir)."""
+    """A training run: overrides of ``TrainConfig``, which declares each field's default,
+    description and bounds (``_option``). The trainer service checks the whole request against
+    ``TrainConfig`` and the env config keys (a 422 naming the field), and adds its own settings
+    (Redis, registry, run dir): a request never names a server to contact or a path to write."""
 
     model_config = ConfigDict(extra="forbid")
 
-    scenario: ScenarioName
-    algo: Algo = "la-ppo"
-    teacher: TeacherName = Field(
-        default="rule",
+    scenario: ScenarioName = _option("scenario")
+    algo: Algo = _option("algo")
+    teacher: TeacherName = _option(
+        "teacher",
         description="la-ppo teacher: rule (in-process), remote (the teacher service's queue, "
         "on the trainer's redis_url) or llm (an OpenAI-compatible endpoint, in the worker: "
         "llm_base_url, llm_model; the key from the service's environment, never the request)",
     )
-    llm_base_url: str | None = Field(
-        default=None,
+    llm_base_url: str | None = _option(
+        "llm_base_url",
         max_length=2000,
         pattern=r"^https?://\S+$",
         description="teacher llm: the endpoint, ending before /chat/completions (default: the "
         "service's TELLDRIVE_LLM_BASE_URL)",
     )
-    llm_model: str | None = Field(
-        default=None,
+    llm_model: str | None = _option(
+        "llm_model",
         min_length=1,
         max_length=200,
         pattern=r"^\S+$",
         description="teacher llm: the model name (default: the service's TELLDRIVE_LLM_MODEL)",
     )
-    steps: int = Field(default=100_000, ge=1, description="total env steps")
-    seed: int = Field(default=0, ge=0)
-    env_config: dict[str, Any] = Field(default_factory=dict, description="env overrides")
-    num_envs: int = Field(default=2, ge=1, le=64)
-    rollout_steps: int | None = Field(default=None, ge=2, description=TRAINCONFIG_DEFAULT)
-    batch_size: int | None = Field(default=None, ge=1, description=TRAINCONFIG_DEFAULT)
-    epochs: int | None = Field(default=None, ge=1, description=TRAINCONFIG_DEFAULT)
-    eval_every: int | None = Field(default=None, ge=1, description=TRAINCONFIG_DEFAULT)
-    eval_episodes: int | None = Field(default=None, ge=1, description=TRAINCONFIG_DEFAULT)
-    guide_prob: float | None = Field(default=None, ge=0.0, le=1.0, description=TRAINCONFIG_DEFAULT)
+    steps: int = _option("steps")
+    seed: int = _option("seed", ge=0)
+    env_config: dict[str, Any] = _option("env_config")
+    num_envs: int = _option("num_envs")
+    rollout_steps: int | None = _option("rollout_steps", optional=True)
+    batch_size: int | None = _option("batch_size", optional=True)
+    epochs: int | None = _option("epochs", optional=True)
+    eval_every: int | None = _option("eval_every", optional=True)
+    eval_episodes: int | None = _option("eval_episodes", optional=True)
+    guide_prob: float | None = _option("guide_prob", optional=True)
 
     @field_validator("env_config")
     @classmethod

@@ -6,7 +6,7 @@ from typing import Any, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from telldrive.schemas import Algo, ScenarioName, TeacherName
+from telldrive.names import Algo, ScenarioName, TeacherName
 
 ALGOS: tuple[Algo, ...] = ("la-ppo", "a-ppo", "v-ppo")
 TEACHERS: tuple[TeacherName, ...] = get_args(TeacherName)
@@ -134,7 +134,7 @@ class TrainConfig(BaseModel):
         if self.rollout_steps < self.num_envs:
             raise ValueError("rollout_steps must be >= num_envs")
         if self.llm_prompt is not None:
-            from telldrive.teachers.llm import prompt_versions
+            from telldrive.teachers.config import prompt_versions
 
             if self.llm_prompt not in prompt_versions():
                 raise ValueError(

@@ -92,3 +92,11 @@ def engine_config_of(settings: EngineConfig, api_token: SecretStr | None) -> Eng
     fields = {name: getattr(settings, name) for name in EngineConfig.model_fields}
     fields["memory_token"] = settings.memory_token or api_token
     return EngineConfig(**fields)
+
+
+def prompt_versions() -> list[str]:
+    """The prompt versions shipped in telldrive/teachers/prompts/ (each a folder with meta.json)."""
+    from importlib import resources
+
+    root = resources.files("telldrive.teachers") / "prompts"
+    return sorted(p.name for p in root.iterdir() if (p / "meta.json").is_file())

@@ -28,7 +28,7 @@ from typing import Any
 from pydantic import SecretStr
 
 from telldrive.schemas import Advice, Scene
-from telldrive.teachers.config import EngineConfig
+from telldrive.teachers.config import EngineConfig, prompt_versions
 from telldrive.teachers.metrics import NullMetrics
 
 __all__ = [
@@ -64,13 +64,6 @@ class LLMUnreachable(RuntimeError):
 
 class LLMConfigError(ValueError):
     """A bad setting in the environment; the message names the variable."""
-
-
-def prompt_versions() -> list[str]:
-    from importlib import resources
-
-    root = resources.files("telldrive.teachers") / "prompts"
-    return sorted(p.name for p in root.iterdir() if (p / "meta.json").is_file())
 
 
 def api_key() -> SecretStr | None:

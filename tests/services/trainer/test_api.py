@@ -331,3 +331,26 @@ def test_videos_are_listed_newest_first_and_served_by_name_only(tmp_path: Path) 
             assert r.status_code == 404 and b"ftyp" not in r.content, bad
         assert c.get("/runs/nope/videos").status_code == 404
         assert c.get("/runs/nope/videos/a.mp4").status_code == 404
+
+
+def test_run_requests_are_declared_by_trainconfig(client: TestClient) -> None:
+    """Each POST /runs field is TrainConfig's field: same type (or that or null), default
+    (or null, meaning TrainConfig's), description and bounds, the API's own limits on top."""
+    from telldrive.rl.config import TrainConfig
+    from telldrive.schemas import RunRequest
+
+    for name, field in RunRequest.model_fields.items():
+        source = TrainConfig.model_fields[name]
+        assert field.annotation in (source.annotation, source.annotation | None), name
+        if field.default is None and source.default is not None:
+            assert field.annotation == source.annotation | None, name
+            assert f"null: TrainConfig's default, {source.default!r}" in str(field.description)
+        else:
+            assert field.get_default(call_default_factory=True) == source.get_default(
+                call_default_factory=True
+            ), name
+        assert all(m in field.metadata for m in source.metadata), name
+    # null for an optional field is TrainConfig's default, as before
+    r = client.post("/runs", json={"scenario": "merge", "steps": 100, "rollout_steps": None})
+    assert r.status_code == 201, r.text
+    assert r.json()["request"]["rollout_steps"] is None
