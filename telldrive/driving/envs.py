@@ -67,6 +67,15 @@ def _five_actions(target_speeds: list[float]) -> dict[str, Any]:
     }
 
 
+def _main_road_io() -> dict[str, Any]:
+    """Observation and actions of the two scenarios at highway speed (merge, highway)."""
+    return {
+        "observation": _observation(10, 150.0, 20.0, 40.0),
+        # Down to 10 m/s: abnormal slow drivers (~13 m/s) must not force a crash.
+        "action": _five_actions([10.0, 15.0, 20.0, 25.0, 30.0]),
+    }
+
+
 class EgoStateObservation(ObservationType):
     """The Kinematics rows, then the ego-state rows computed from this step's Scene."""
 
@@ -113,6 +122,31 @@ class TellDriveMixin:
             # (the paper's o_t); false: the Kinematics matrix alone.
             "ego_state": EGO_STATE_DEFAULT,
         }
+
+    @classmethod
+    def scenario_config(cls) -> dict[str, Any]:
+        """The scenario's own keys, over ``common_config`` and its highway-env defaults."""
+        raise NotImplementedError
+
+    @classmethod
+    def default_config(cls) -> dict[str, Any]:
+        config: dict[str, Any] = super().default_config()  # type: ignore[misc]
+        return utils.update_config(config, {**cls.common_config(), **cls.scenario_config()})
+
+    def _build_road(self) -> None:
+        raise NotImplementedError
+
+    def _build_vehicles(self) -> None:
+        raise NotImplementedError
+
+    def _reset(self) -> None:
+        """highway-env's reset (road, then vehicles) with the scenarios' steps in between."""
+        self._build_road()
+        self._accelerate_road()
+        self._install_traffic()
+        self._build_vehicles()
+        self._maybe_idm_ego()
+        self._check_simulation()
 
     def _fast(self) -> bool:
         mode = self.config.get("simulation", "fast")
@@ -193,28 +227,20 @@ class IntersectionScenario(TellDriveMixin, IntersectionEnv):
     scenario = "intersection"
 
     @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        config = super().default_config()
-        utils.update_config(
-            config,
-            {
-                **cls.common_config(),
-                "observation": _observation(10, 100.0, 100.0, 20.0),
-                "action": _five_actions([0.0, 4.5, 9.0]),
-                "duration": 20,  # [s] stock 13 s leaves no time to yield
-                "other_vehicles_type": f"{__name__}.IntersectionDriver",
-                "traffic": {"mean_speed": 8.0, "speed_std": 1.0},
-            },
-        )
-        return config
+    def scenario_config(cls) -> dict[str, Any]:
+        return {
+            "observation": _observation(10, 100.0, 100.0, 20.0),
+            "action": _five_actions([0.0, 4.5, 9.0]),
+            "duration": 20,  # [s] stock 13 s leaves no time to yield
+            "other_vehicles_type": f"{__name__}.IntersectionDriver",
+            "traffic": {"mean_speed": 8.0, "speed_std": 1.0},
+        }
 
-    def _reset(self) -> None:
+    def _build_road(self) -> None:
         self._make_road()
-        self._accelerate_road()
-        self._install_traffic()
+
+    def _build_vehicles(self) -> None:
         self._make_vehicles(self.config["initial_vehicle_count"])
-        self._maybe_idm_ego()
-        self._check_simulation()
 
     def is_success(self) -> bool:
         return bool(self.has_arrived(self.vehicle) and not self.vehicle.crashed)
@@ -231,37 +257,28 @@ class MergeScenario(TellDriveMixin, MergeEnv):
     scenario = "merge"
 
     @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        config = super().default_config()
-        utils.update_config(
-            config,
-            {
-                **cls.common_config(),
-                "observation": _observation(10, 150.0, 20.0, 40.0),
-                "action": _five_actions([10.0, 15.0, 20.0, 25.0, 30.0]),
-                "duration": 30,  # [s]
-                "other_vehicles_type": f"{__name__}.MergeDriver",
-                "traffic": {"mean_speed": 24.0, "speed_std": 2.0},
-                "vehicles_count": 8,  # on the main road
-                "ego_start": 60.0,  # [m] along the ramp
-                "ego_speed": 20.0,  # [m/s]
-                "goal_x": 370.0,  # [m]
-                "collision_reward": -1.0,
-                "high_speed_reward": 0.3,
-                "main_road_reward": 0.2,
-                "arrived_reward": 1.0,
-                "reward_speed_range": [15, 30],
-            },
-        )
-        return config
+    def scenario_config(cls) -> dict[str, Any]:
+        return {
+            **_main_road_io(),
+            "duration": 30,  # [s]
+            "other_vehicles_type": f"{__name__}.MergeDriver",
+            "traffic": {"mean_speed": 24.0, "speed_std": 2.0},
+            "vehicles_count": 8,  # on the main road
+            "ego_start": 60.0,  # [m] along the ramp
+            "ego_speed": 20.0,  # [m/s]
+            "goal_x": 370.0,  # [m]
+            "collision_reward": -1.0,
+            "high_speed_reward": 0.3,
+            "main_road_reward": 0.2,
+            "arrived_reward": 1.0,
+            "reward_speed_range": [15, 30],
+        }
 
-    def _reset(self) -> None:
+    def _build_road(self) -> None:
         self._make_road()
-        self._accelerate_road()
-        self._install_traffic()
+
+    def _build_vehicles(self) -> None:
         self._make_vehicles()
-        self._maybe_idm_ego()
-        self._check_simulation()
 
     def _make_vehicles(self) -> None:
         road = self.road
@@ -333,31 +350,21 @@ class HighwayScenario(TellDriveMixin, HighwayEnv):
     scenario = "highway"
 
     @classmethod
-    def default_config(cls) -> dict[str, Any]:
-        config = super().default_config()
-        utils.update_config(
-            config,
-            {
-                **cls.common_config(),
-                "observation": _observation(10, 150.0, 20.0, 40.0),
-                # Down to 10 m/s: abnormal slow drivers (~13 m/s) must not force a crash.
-                "action": _five_actions([10.0, 15.0, 20.0, 25.0, 30.0]),
-                "lanes_count": 4,
-                "vehicles_count": 20,  # stock 50 runs at ~5 steps/s here
-                "duration": 30,  # [s]
-                "other_vehicles_type": f"{__name__}.HighwayDriver",
-                "traffic": {"mean_speed": 24.0, "speed_std": 2.0},
-            },
-        )
-        return config
+    def scenario_config(cls) -> dict[str, Any]:
+        return {
+            **_main_road_io(),
+            "lanes_count": 4,
+            "vehicles_count": 20,  # stock 50 runs at ~5 steps/s here
+            "duration": 30,  # [s]
+            "other_vehicles_type": f"{__name__}.HighwayDriver",
+            "traffic": {"mean_speed": 24.0, "speed_std": 2.0},
+        }
 
-    def _reset(self) -> None:
+    def _build_road(self) -> None:
         self._create_road()
-        self._accelerate_road()
-        self._install_traffic()
+
+    def _build_vehicles(self) -> None:
         self._create_vehicles()
-        self._maybe_idm_ego()
-        self._check_simulation()
 
     def is_success(self) -> bool:
         return bool(not self.vehicle.crashed and self.time >= self.config["duration"])
