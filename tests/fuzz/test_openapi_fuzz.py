@@ -74,51 +74,22 @@ def load(service: Service) -> Any:
     return schemathesis.openapi.from_url(service.url + "/openapi.json", config=config())
 
 
-@pytest.fixture(scope="module")
-def memory_api(memory: Service) -> Any:
-    return load(memory)
+def service_tests(name: str) -> tuple[Any, Any]:
+    """Service ``name``'s schema, as the module-scoped fixture ``<name>_api``, and its test."""
+
+    @pytest.fixture(scope="module", name=f"{name}_api")
+    def api(request: pytest.FixtureRequest) -> Any:
+        return load(request.getfixturevalue(name))
+
+    @schemathesis.pytest.from_fixture(f"{name}_api").parametrize()
+    def test(case: Any) -> None:
+        check(case)
+
+    return api, test
 
 
-@pytest.fixture(scope="module")
-def teacher_api(teacher: Service) -> Any:
-    return load(teacher)
-
-
-@pytest.fixture(scope="module")
-def student_api(student: Service) -> Any:
-    return load(student)
-
-
-@pytest.fixture(scope="module")
-def trainer_api(trainer: Service) -> Any:
-    return load(trainer)
-
-
-@pytest.fixture(scope="module")
-def dashboard_api(dashboard: Service) -> Any:
-    return load(dashboard)
-
-
-@schemathesis.pytest.from_fixture("memory_api").parametrize()
-def test_memory(case: Any) -> None:
-    check(case)
-
-
-@schemathesis.pytest.from_fixture("teacher_api").parametrize()
-def test_teacher(case: Any) -> None:
-    check(case)
-
-
-@schemathesis.pytest.from_fixture("student_api").parametrize()
-def test_student(case: Any) -> None:
-    check(case)
-
-
-@schemathesis.pytest.from_fixture("trainer_api").parametrize()
-def test_trainer(case: Any) -> None:
-    check(case)
-
-
-@schemathesis.pytest.from_fixture("dashboard_api").parametrize()
-def test_dashboard(case: Any) -> None:
-    check(case)
+memory_api, test_memory = service_tests("memory")
+teacher_api, test_teacher = service_tests("teacher")
+student_api, test_student = service_tests("student")
+trainer_api, test_trainer = service_tests("trainer")
+dashboard_api, test_dashboard = service_tests("dashboard")
