@@ -471,6 +471,30 @@ class TeacherLoop:
     def _version(self) -> int:
         return len(self.state.lessons) + 1
 
+    def _record_update(
+        self,
+        r: int,
+        kind: str,
+        text: str,
+        keep: bool,
+        diff: float,
+        ci: tuple[float, float],
+        summary: dict[str, Any],
+        log: Callable[[str], None],
+        what: str,
+        **extra: Any,
+    ) -> None:
+        """Version an update of round ``r``, kept or rolled back on its paired difference, into
+        the state and the round's summary; log the decision about ``what``."""
+        status = "kept" if keep else "rolled_back"
+        record = LessonRecord(self._version(), r, kind, text, status, diff, ci, **extra)
+        self.state.lessons.append(record)
+        summary["updates"].append(record)
+        log(
+            f"round {r}: {what}: paired {diff:+.3f} [{ci[0]:+.3f}, {ci[1]:+.3f}] -> "
+            f"{'kept' if keep else 'rolled back'}"
+        )
+
     def _memory_update(
         self,
         r: int,
@@ -499,22 +523,8 @@ class TeacherLoop:
             created = [w.id for w in written.results if w.status == "created"]
             for rid in created:
                 self.store.delete(rid)
-        st.lessons.append(
-            LessonRecord(
-                self._version(),
-                r,
-                "memory",
-                text,
-                "kept" if keep else "rolled_back",
-                diff,
-                ci,
-                memory_ids=ids,
-            )
-        )
-        summary["updates"].append(st.lessons[-1])
-        log(
-            f"round {r}: {text}: paired {diff:+.3f} [{ci[0]:+.3f}, {ci[1]:+.3f}] -> "
-            f"{'kept' if keep else 'rolled back'}"
+        self._record_update(
+            r, "memory", text, keep, diff, ci, summary, log, what=text, memory_ids=ids
         )
 
     def _constraint_update(
@@ -542,22 +552,17 @@ class TeacherLoop:
             keep = diff > 0
             if keep:
                 st.params, st.validation = lesson.apply(st.params), new
-            st.lessons.append(
-                LessonRecord(
-                    self._version(),
-                    r,
-                    "constraint",
-                    lesson.text(),
-                    "kept" if keep else "rolled_back",
-                    diff,
-                    ci,
-                    lesson=lesson.model_dump(),
-                )
-            )
-            summary["updates"].append(st.lessons[-1])
-            log(
-                f"round {r}: {param} {old:g} -> {value:g}: paired {diff:+.3f} "
-                f"[{ci[0]:+.3f}, {ci[1]:+.3f}] -> {'kept' if keep else 'rolled back'}"
+            self._record_update(
+                r,
+                "constraint",
+                lesson.text(),
+                keep,
+                diff,
+                ci,
+                summary,
+                log,
+                what=f"{param} {old:g} -> {value:g}",
+                lesson=lesson.model_dump(),
             )
             if keep or trials >= MAX_TRIALS:
                 break  # one kept constraint per round
