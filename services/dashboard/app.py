@@ -26,7 +26,13 @@ from services._http.health import Check, Health, add_probes
 from services.dashboard.metrics import DashboardMetrics
 from services.dashboard.scraper import Scraper
 from services.dashboard.settings import Settings
-from services.dashboard.training import VIDEO_NAME, LocalRuns, TrainerRuns, merge_sources
+from services.dashboard.training import (
+    VIDEO_NAME,
+    LocalRuns,
+    TrainerRuns,
+    TrainerUnreadable,
+    merge_sources,
+)
 
 log = logging.getLogger("telldrive.dashboard")
 
@@ -109,8 +115,9 @@ def create_app(
             try:
                 from_trainer = await trainer.runs(request.app.state.client)
                 sources["trainer"] = "ok"
-            except (httpx.HTTPError, ValueError) as exc:
-                sources["trainer"] = f"unavailable: {type(exc).__name__}"
+            except (httpx.HTTPError, TrainerUnreadable) as exc:
+                why = str(exc) if isinstance(exc, TrainerUnreadable) else type(exc).__name__
+                sources["trainer"] = f"unavailable: {why}"
                 metrics.training_errors.labels(source="trainer").inc()
         if local is not None:
             try:

@@ -22,7 +22,9 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import httpx
+from pydantic import ValidationError
 
+from services._http.health import Health
 from services.dashboard.metrics import DashboardMetrics
 from services.dashboard.promtext import Histogram, Samples
 from services.dashboard.settings import Settings
@@ -63,12 +65,13 @@ class Scrape:
         }
 
 
-def _body(response: httpx.Response) -> dict[str, Any]:
+def _health(response: httpx.Response) -> Health | None:
+    """The probe's body as every service writes it (services/_http/health.py); None when it is
+    not one (a proxy's error page, a service from before the shared body)."""
     try:
-        body = response.json()
-    except ValueError:
-        return {}
-    return body if isinstance(body, dict) else {}
+        return Health.model_validate_json(response.content)
+    except ValidationError:
+        return None
 
 
 def classify(
@@ -76,13 +79,11 @@ def classify(
 ) -> tuple[Status, int, str | None, list[str]]:
     """(status, the deciding probe's HTTP status, state, degraded parts) from the probes."""
     probe = health if ready is None or ready.status_code == 404 else ready
-    body = _body(probe)
-    state = body.get("state")
-    state = str(state) if state is not None else None
+    body = _health(probe)
+    state = body.state if body is not None else None
     if not probe.is_success:
         return "not_ready", probe.status_code, state, []
-    degraded = body.get("degraded")
-    parts = [str(p) for p in degraded] if isinstance(degraded, list) else []
+    parts = list(body.degraded) if body is not None else []
     return ("degraded" if parts else "up"), probe.status_code, state, parts
 
 

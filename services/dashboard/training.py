@@ -1,12 +1,13 @@
-"""Training curves: from the trainer service (GET /runs, /runs/{id}) and from local log.jsonl.
+"""Training curves: from the trainer service (GET /runs) and from local log.jsonl.
 
-The trainer's run documents carry the run's ``out`` folder and its latest records
-(``progress.latest_train``, ``latest_eval``); see TrainerRuns for what is read from them.
+The trainer's runs are ``RunView`` bodies (telldrive.schemas): the run's ``out`` folder and its
+latest records (``progress.latest_train``, ``latest_eval``); see TrainerRuns.
 
 Both sources give records shaped like the trainer's log: ``{"type": "train", "step", "ep_return",
 "ep_success", "kl_to_teacher", "teacher_coverage", "lagrange_multiplier"}`` and ``{"type": "eval",
-"step", "success_rate", "mean_return", "mean_speed"}``. Anything else is skipped: a source whose
-JSON does not look like that shows nothing rather than failing the page.
+"step", "success_rate", "mean_return", "mean_speed"}``. A log line that is not such a record is
+skipped (a line being written); a trainer whose GET /runs is not a list of runs is reported as
+unavailable, with the reason, and the local runs are still shown.
 """
 
 from __future__ import annotations
@@ -21,11 +22,13 @@ from typing import Any
 from urllib.parse import quote
 
 import httpx
+from pydantic import TypeAdapter, ValidationError
+
+from telldrive.schemas import RunView, Video
+from telldrive.validation import one_line
 
 TRAIN_KEYS = ("ep_return", "ep_success", "kl_to_teacher", "teacher_coverage", "lagrange_multiplier")
 EVAL_KEYS = ("success_rate", "mean_return", "mean_speed")
-#: Keys under which a trainer's run document may hold its log records.
-RECORD_KEYS = ("records", "log", "history", "metrics", "points")
 
 Series = dict[str, list[list[float]]]
 #: a run's directory, kept while merging the two sources (not sent to the page)
@@ -120,38 +123,6 @@ class LocalRuns:
         return sorted(out, key=lambda r: r["id"])
 
 
-def _run_ids(listing: Any) -> list[str]:
-    items = listing.get("runs") if isinstance(listing, dict) else listing
-    if not isinstance(items, list):
-        return []
-    ids = []
-    for item in items:
-        if isinstance(item, str | int) and not isinstance(item, bool):
-            ids.append(str(item))
-        elif isinstance(item, dict):
-            for key in ("id", "run_id", "name"):
-                if isinstance(item.get(key), str | int):
-                    ids.append(str(item[key]))
-                    break
-    return ids
-
-
-def _records(doc: Any) -> list[Any]:
-    """Log records from a run document, whatever its likely shape."""
-    if isinstance(doc, list):
-        return doc
-    if not isinstance(doc, dict):
-        return []
-    for key in RECORD_KEYS:
-        if isinstance(doc.get(key), list):
-            return list(doc[key])
-    out: list[Any] = []
-    for kind in ("train", "eval"):
-        if isinstance(doc.get(kind), list):
-            out += [{"type": kind, **r} for r in doc[kind] if isinstance(r, dict)]
-    return out
-
-
 def _read_log(path: Path) -> list[Any]:
     records = []
     with path.open(encoding="utf-8", errors="replace") as f:
@@ -163,12 +134,20 @@ def _read_log(path: Path) -> list[Any]:
     return records
 
 
-class TrainerRuns:
-    """Runs known to the trainer service (GET /runs, GET /runs/{id}).
+RUNS = TypeAdapter(list[RunView])
+VIDEOS = TypeAdapter(list[Video])
 
-    A run document's curves come from, in order: log records inside it; its ``out`` folder's
-    log.jsonl when that is readable here (the trainer on this machine); else its
-    ``progress.latest_train`` / ``latest_eval``, collected poll after poll.
+
+class TrainerUnreadable(ValueError):
+    """The trainer's GET /runs is not a list of runs (``RunView``); the message says why."""
+
+
+class TrainerRuns:
+    """Runs known to the trainer service: GET /runs, a list of ``RunView`` (telldrive.schemas).
+
+    A run's curves come from its ``out`` folder's log.jsonl when that is readable here (the
+    trainer on this machine), else from its ``progress.latest_train`` / ``latest_eval``,
+    collected poll after poll.
     """
 
     def __init__(self, url: str, max_runs: int, max_points: int) -> None:
@@ -178,8 +157,8 @@ class TrainerRuns:
         self._logs: dict[Path, tuple[tuple[int, int], list[Any]]] = {}
         self._seen: dict[str, dict[tuple[str, float], dict[str, Any]]] = {}
 
-    def _out_log(self, out: Any) -> list[Any]:
-        if not isinstance(out, str) or not out:
+    def _out_log(self, out: str) -> list[Any]:
+        if not out:
             return []
         path = Path(out) / "log.jsonl"
         try:
@@ -193,80 +172,61 @@ class TrainerRuns:
         except OSError:
             return []
 
-    def _progress(self, run_id: str, doc: dict[str, Any]) -> list[Any]:
-        progress = doc.get("progress")
-        if not isinstance(progress, dict):
+    def _progress(self, run: RunView) -> list[Any]:
+        if run.progress is None:
             return []
-        seen = self._seen.setdefault(run_id, {})
-        for kind in ("train", "eval"):
-            rec = progress.get(f"latest_{kind}")
-            step = _number(rec.get("step")) if isinstance(rec, dict) else None
-            if isinstance(rec, dict) and step is not None:
+        seen = self._seen.setdefault(run.id, {})
+        for kind, rec in (("train", run.progress.latest_train), ("eval", run.progress.latest_eval)):
+            step = _number(rec.get("step")) if rec is not None else None
+            if rec is not None and step is not None:
                 seen[(kind, step)] = {**rec, "type": kind}
         return [seen[k] for k in sorted(seen, key=lambda k: k[1])]
 
-    def records(self, run_id: str, doc: Any) -> list[Any]:
-        found = _records(doc)
-        if not found and isinstance(doc, dict):
-            found = self._out_log(doc.get("out")) or self._progress(run_id, doc)
-        return found
+    def records(self, run: RunView) -> list[Any]:
+        return self._out_log(run.out) or self._progress(run)
 
     async def runs(self, client: httpx.AsyncClient) -> list[dict[str, Any]]:
-        """Raises httpx.HTTPError or ValueError when the trainer or its listing is unreadable."""
+        """Raises httpx.HTTPError when the trainer does not answer, TrainerUnreadable when its
+        listing is not a list of runs."""
         listing = await client.get(f"{self.url}/runs")
         listing.raise_for_status()
-        ids = _run_ids(listing.json())[-self.max_runs :]
-        docs = await asyncio.gather(
-            *(client.get(f"{self.url}/runs/{quote(i, safe='')}") for i in ids),
-            return_exceptions=True,
-        )
+        try:
+            views = RUNS.validate_json(listing.content)
+        except ValidationError as exc:
+            raise TrainerUnreadable(f"GET /runs is not a list of runs: {one_line(exc)}") from None
         out = []
-        for run_id, r in zip(ids, docs, strict=True):
-            if not isinstance(r, httpx.Response) or not r.is_success:
-                continue
-            try:
-                doc = r.json()
-            except ValueError:
-                continue
-            found = await asyncio.to_thread(self.records, run_id, doc)
+        for view in views[-self.max_runs :]:
+            found = await asyncio.to_thread(self.records, view)
             run: dict[str, Any] = {
-                "id": run_id,
+                "id": view.id,
                 "source": "trainer",
                 **curves(found, self.max_points),
             }
-            out_dir = doc.get("out") if isinstance(doc, dict) else None
-            if isinstance(out_dir, str) and out_dir:
-                run[DIR_KEY] = str(Path(out_dir).resolve())
+            if view.out:
+                run[DIR_KEY] = str(Path(view.out).resolve())
             if _has_points(run):
-                run["video"] = await self.latest_video(client, run_id, doc)
+                run["video"] = await self.latest_video(client, view)
                 out.append(run)
         return out
 
-    async def latest_video(
-        self, client: httpx.AsyncClient, run_id: str, doc: Any
-    ) -> dict[str, Any] | None:
+    async def latest_video(self, client: httpx.AsyncClient, run: RunView) -> dict[str, Any] | None:
         """The run's newest video (GET /runs/{id}/videos) as the dashboard serves it
         (``/api/videos/{id}/{name}``, proxied: the browser may not reach the trainer); None
         when it has none or the listing fails."""
         try:
-            r = await client.get(f"{self.url}/runs/{quote(run_id, safe='')}/videos")
-            listing = r.json() if r.is_success else []
-        except (httpx.HTTPError, ValueError):
+            r = await client.get(f"{self.url}/runs/{quote(run.id, safe='')}/videos")
+            videos = VIDEOS.validate_json(r.content) if r.is_success else []
+        except (httpx.HTTPError, ValidationError):
             return None
-        if not isinstance(listing, list) or not listing or not isinstance(listing[0], dict):
+        if not videos or not VIDEO_NAME.fullmatch(videos[0].name):
             return None
-        newest = listing[0]
-        name = newest.get("name")
-        if not isinstance(name, str) or not VIDEO_NAME.fullmatch(name):
-            return None
-        request = doc.get("request") if isinstance(doc, dict) else None
-        scenario = request.get("scenario") if isinstance(request, dict) else None
+        newest = videos[0]
         return {
-            "name": name,
-            "url": f"/api/videos/{quote(run_id, safe='')}/{name}",
-            "step": _number(newest.get("step")),
-            "scenario": scenario if isinstance(scenario, str) else None,
-            "media_type": "image/gif" if name.endswith(".gif") else "video/mp4",
+            "name": newest.name,
+            "url": f"/api/videos/{quote(run.id, safe='')}/{newest.name}",
+            "step": newest.step,
+            "scenario": run.request.scenario,
+            "media_type": newest.media_type,
         }
 
     async def video(self, client: httpx.AsyncClient, run_id: str, name: str) -> httpx.Response:

@@ -8,6 +8,7 @@ from pydantic import ValidationError
 from services.trainer.settings import Settings
 from telldrive.rl.config import TrainConfig
 from telldrive.schemas import RunRequest, RunStatus
+from telldrive.validation import one_line
 
 STATUSES: tuple[RunStatus, ...] = ("queued", "running", "finished", "failed", "stopped")
 DONE: frozenset[str] = frozenset({"finished", "failed", "stopped"})
@@ -53,8 +54,5 @@ def refusal(request: RunRequest, settings: Settings) -> str | None:
     try:
         train_config(request, settings)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        where = ".".join(str(p) for p in err["loc"])
-        text = str(err["msg"]).removeprefix("Value error, ")
-        return f"{where}: {text}" if where else text
+        return one_line(exc)
     return None

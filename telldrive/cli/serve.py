@@ -32,11 +32,12 @@ def serve_cmd(
     import uvicorn
     from pydantic import ValidationError
 
+    from telldrive.validation import one_line
+
     try:
         application = importlib.import_module(f"services.{name}.app").create_app()
     except ValidationError as exc:
-        err = exc.errors()[0]
-        fail(f"settings of {name}: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}")
+        fail(f"settings of {name}: {one_line(exc)}")
     settings = getattr(application.state, "settings", None)
     bind = host or str(getattr(settings, "host", "127.0.0.1"))
     tcp = port or int(getattr(settings, "port", 8000))

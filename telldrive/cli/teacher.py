@@ -35,6 +35,8 @@ def worker_cmd(
     """Answer teacher requests from Redis until SIGTERM; settings from TELLDRIVE_TEACHER_*."""
     from pydantic import ValidationError
 
+    from telldrive.validation import one_line
+
     if workers < 1:
         fail(f"--workers must be >= 1, got {workers}")
     settings_mod: Any = importlib.import_module("services.teacher.settings")
@@ -46,8 +48,7 @@ def worker_cmd(
     try:
         settings = settings_mod.Settings(**overrides)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        fail(f"settings: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}")
+        fail(f"settings: {one_line(exc)}")
     if not settings.redis_url:
         fail("no Redis: give --redis-url or set TELLDRIVE_TEACHER_REDIS_URL")
     asyncio.run(_serve_queue(settings))

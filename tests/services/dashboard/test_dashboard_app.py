@@ -14,6 +14,7 @@ import pytest
 from fastapi.testclient import TestClient
 from prometheus_client import generate_latest
 
+from services._http.health import Health
 from services.dashboard.app import create_app
 from services.dashboard.promtext import Histogram, Samples
 from services.dashboard.scraper import classify
@@ -22,8 +23,29 @@ from services.dashboard.training import LocalRuns, curves
 from services.memory.metrics import MemoryMetrics
 from services.student.metrics import StudentMetrics
 from services.teacher.metrics import TeacherMetrics
+from telldrive.schemas import Progress, RunRequest, RunView
 
 Handler = Callable[[httpx.Request], httpx.Response]
+
+
+def _health(state: str, degraded: tuple[str, ...] = (), ready: bool = True) -> dict[str, Any]:
+    """A probe's body as every service writes it."""
+    status = "degraded" if degraded else "ok" if ready else "not_ready"
+    body = Health(service="s", status=status, ready=ready, state=state, degraded=list(degraded))
+    return body.model_dump(mode="json")
+
+
+def _run_view(run_id: str, out: str, progress: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A trainer GET /runs item (RunView) as the trainer service writes it."""
+    view = RunView(
+        id=run_id,
+        status="running",
+        request=RunRequest(scenario="merge"),
+        out=out,
+        created_at=0.0,
+        progress=Progress.model_validate(progress) if progress is not None else None,
+    )
+    return view.model_dump(mode="json")
 
 
 def _stack(trainer: Handler | None = None) -> tuple[Handler, dict[str, Any]]:
@@ -49,12 +71,12 @@ def _stack(trainer: Handler | None = None) -> tuple[Handler, dict[str, Any]]:
                 stu.decisions.record("decide", "intersection", "1", 1, 0.0002)
             stu.version.labels(scenario="intersection").set(1)
         if path == "/healthz":
-            return httpx.Response(200, json={"status": "x", "state": "alive"})
+            return httpx.Response(200, json=_health("alive"))
         if path == "/readyz":
             if host == "student":
-                return httpx.Response(503, json={"status": "not_ready", "state": "no model yet"})
-            degraded = ["memory"] if host == "teacher" else []
-            return httpx.Response(200, json={"status": "ok", "state": "x", "degraded": degraded})
+                return httpx.Response(503, json=_health("no model yet", ready=False))
+            degraded = ("memory",) if host == "teacher" else ()
+            return httpx.Response(200, json=_health("x", degraded))
         if path == "/metrics":
             services: dict[str, Any] = {"memory": mem, "teacher": tea, "student": stu}
             reg = services[host].registry
@@ -163,11 +185,12 @@ def test_overview_shows_health_metrics_and_history() -> None:
 @pytest.mark.parametrize(
     ("healthz", "readyz", "expect"),
     [
-        ((200, {}), (200, {"degraded": []}), "up"),
-        ((200, {}), (200, {"degraded": ["memory"]}), "degraded"),
-        ((200, {}), (503, {"state": "no model yet"}), "not_ready"),
+        ((200, {}), (200, _health("ok")), "up"),
+        ((200, {}), (200, _health("ok", ("memory",))), "degraded"),
+        ((200, {}), (503, _health("no model yet", ready=False)), "not_ready"),
         ((200, {}), (404, {}), "up"),  # a service without /readyz: by its /healthz
         ((503, {}), (404, {}), "not_ready"),
+        ((200, {}), (200, {"degraded": ["memory"]}), "up"),  # not a health body: by its status
     ],
 )
 def test_states_come_from_the_probes(
@@ -259,35 +282,28 @@ def test_curves_are_thinned_keeping_the_last_point() -> None:
 
 
 @pytest.mark.parametrize(
-    ("listing", "doc", "expect"),
+    "listing",
     [
-        (
-            {"runs": [{"id": "r1"}]},
-            {"records": [{"type": "train", "step": 5, "ep_return": 1.0}]},
-            1,
-        ),
-        (["r1"], [{"type": "eval", "step": 5, "success_rate": 0.5}], 1),
-        ([{"run_id": "r1"}], {"train": [{"step": 5, "teacher_coverage": 0.4}]}, 1),
-        ({"runs": "nope"}, {}, 0),
-        ([{"id": "r1"}], {"unexpected": True}, 0),
-        ([{"id": "r1"}], None, 0),  # /runs/r1 answers 404
+        {"runs": [{"id": "r1"}]},
+        ["r1"],
+        [{"id": "r1", "status": "running"}],  # a RunView lacks request, out, ...
     ],
 )
-def test_trainer_runs_are_read_defensively(listing: Any, doc: Any, expect: int) -> None:
+def test_a_trainer_listing_that_is_not_run_views_is_reported_with_its_reason(
+    tmp_path: Path, listing: Any
+) -> None:
+    _log(tmp_path / "mine", [{"type": "train", "step": 1, "ep_return": 2.0}])
+
     def trainer(request: httpx.Request) -> httpx.Response:
-        if request.url.path == "/runs":
-            return httpx.Response(200, json=listing)
-        if request.url.path == "/runs/r1" and doc is not None:
-            return httpx.Response(200, json=doc)
-        return httpx.Response(404)
+        return httpx.Response(200, json=listing)
 
     handler, _ = _stack(trainer)
-    with TestClient(create_app(_settings(), transport=httpx.MockTransport(handler))) as client:
+    settings = _settings(runs_dir=str(tmp_path))
+    with TestClient(create_app(settings, transport=httpx.MockTransport(handler))) as client:
         body = client.get("/api/training").json()
-    assert body["sources"] == {"trainer": "ok"}
-    assert len(body["runs"]) == expect
-    if expect:
-        assert body["runs"][0]["id"] == "r1" and body["runs"][0]["source"] == "trainer"
+    assert body["sources"]["trainer"].startswith("unavailable: GET /runs is not a list of runs")
+    assert body["sources"]["local"] == "ok"
+    assert [r["id"] for r in body["runs"]] == ["mine"]  # the local runs are still shown
 
 
 def test_trainer_answering_garbage_shows_nothing() -> None:
@@ -319,14 +335,11 @@ def test_settings_come_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> 
 
 
 def _trainer_view(docs: list[dict[str, Any]]) -> Handler:
-    """The trainer service's shape: GET /runs lists RunViews, GET /runs/{id} gives one."""
+    """The trainer service: GET /runs lists RunViews; a run has no videos."""
 
     def trainer(request: httpx.Request) -> httpx.Response:
         if request.url.path == "/runs":
             return httpx.Response(200, json=docs)
-        for doc in docs:
-            if request.url.path == f"/runs/{doc['id']}":
-                return httpx.Response(200, json=doc)
         return httpx.Response(404)
 
     return trainer
@@ -334,7 +347,7 @@ def _trainer_view(docs: list[dict[str, Any]]) -> Handler:
 
 def test_trainer_run_views_read_their_out_folder(tmp_path: Path) -> None:
     _log(tmp_path / "r1", [{"type": "train", "step": s, "kl_to_teacher": 1 / s} for s in (1, 2)])
-    docs = [{"id": "r1", "status": "running", "out": str(tmp_path / "r1"), "progress": None}]
+    docs = [_run_view("r1", str(tmp_path / "r1"))]
     handler, _ = _stack(_trainer_view(docs))
     with TestClient(create_app(_settings(), transport=httpx.MockTransport(handler))) as client:
         (run,) = client.get("/api/training").json()["runs"]
@@ -342,7 +355,7 @@ def test_trainer_run_views_read_their_out_folder(tmp_path: Path) -> None:
 
 
 def test_trainer_progress_is_collected_poll_after_poll() -> None:
-    doc: dict[str, Any] = {"id": "r2", "out": "/nonexistent/r2", "progress": {"steps": 10}}
+    doc = _run_view("r2", "/nonexistent/r2", {"steps": 10})
     handler, _ = _stack(_trainer_view([doc]))
     with TestClient(create_app(_settings(), transport=httpx.MockTransport(handler))) as client:
         assert client.get("/api/training").json()["runs"] == []
@@ -359,7 +372,7 @@ def test_a_run_in_both_sources_is_listed_once(tmp_path: Path) -> None:
     (and two datasets with one label broke the page's charts)."""
     _log(tmp_path / "r1", [{"type": "train", "step": 1, "ep_return": 1.0}])
     _log(tmp_path / "mine", [{"type": "train", "step": 1, "ep_return": 2.0}])
-    docs = [{"id": "r1", "status": "finished", "out": str(tmp_path / "r1"), "progress": None}]
+    docs = [_run_view("r1", str(tmp_path / "r1"))]
     handler, _ = _stack(_trainer_view(docs))
     settings = _settings(runs_dir=str(tmp_path))
     with TestClient(create_app(settings, transport=httpx.MockTransport(handler))) as client:
