@@ -10,7 +10,12 @@ import pytest
 from services.memory.app import create_app
 from services.memory.settings import Settings
 from telldrive.testing import client_factory
-from tests.memory.conftest import DIM, random_z, rng  # noqa: F401 (rng: the fixture)
+from tests.memory.conftest import (  # noqa: F401 (rng: the fixture)
+    DIM,
+    random_z,
+    rng,
+    store_config_factory,
+)
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # starlette's notice about httpx; the client works
@@ -30,12 +35,7 @@ def record(z: Any, action: str = "cruise", scenario: str = "intersection", **kw:
 
 @pytest.fixture
 def make_settings(tmp_path: Path) -> Any:
-    def make(**kw: Any) -> Settings:
-        kw.setdefault("db_path", str(tmp_path / "memory.sqlite3"))
-        kw.setdefault("synchronous", "NORMAL")  # durability is tested by the system tests
-        return Settings(**kw)
-
-    return make
+    return store_config_factory(Settings, tmp_path)
 
 
 @pytest.fixture
