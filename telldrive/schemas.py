@@ -28,6 +28,12 @@ ConflictKind = Literal["crossing", "following", "behind"]
 AdviceSource = Literal["rule", "llm", "cache", "fallback"]
 
 
+def _same_scenario(scene: Scene | None, scenario: str | None) -> None:
+    """A request's scene belongs to the request's scenario (when both are given)."""
+    if scene is not None and scenario is not None and scene.scenario != scenario:
+        raise ValueError(f"scene.scenario is {scene.scenario!r} but scenario is {scenario!r}")
+
+
 class _Model(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -263,10 +269,7 @@ class MemoryCreate(_Model):
             raise ValueError("give z (the scene feature vector) or scene")
         if self.scene_text is None and self.scene is None:
             raise ValueError("give scene_text or scene")
-        if self.scene is not None and self.scene.scenario != self.scenario:
-            raise ValueError(
-                f"scene.scenario is {self.scene.scenario!r} but scenario is {self.scenario!r}"
-            )
+        _same_scenario(self.scene, self.scenario)
         return self
 
 
@@ -337,10 +340,7 @@ class SearchRequest(_Model):
             raise ValueError("give exactly one of z and scene")
         if self.z is not None and self.scenario is None:
             raise ValueError("scenario is required with z")
-        if self.scene is not None and self.scenario not in (None, self.scene.scenario):
-            raise ValueError(
-                f"scene.scenario is {self.scene.scenario!r} but scenario is {self.scenario!r}"
-            )
+        _same_scenario(self.scene, self.scenario)
         return self
 
     @property
@@ -577,10 +577,7 @@ class DecideRequest(_Model):
     def _one_input(self) -> DecideRequest:
         if (self.observation is None) == (self.scene is None):
             raise ValueError("give exactly one of observation and scene")
-        if self.scene is not None and self.scene.scenario != self.scenario:
-            raise ValueError(
-                f"scene.scenario is {self.scene.scenario!r} but scenario is {self.scenario!r}"
-            )
+        _same_scenario(self.scene, self.scenario)
         return self
 
 

@@ -172,11 +172,16 @@ class RunManager:
             self.tick()
             return self.view(run_id)
 
+    def _run(self, run_id: str) -> RunRecord:
+        """The run (call under the lock); NotFound for an unknown id."""
+        run = self._runs.get(run_id)
+        if run is None:
+            raise NotFound(f"no run {run_id!r}")
+        return run
+
     def view(self, run_id: str) -> RunView:
         with self._lock:
-            run = self._runs.get(run_id)
-            if run is None:
-                raise NotFound(f"no run {run_id!r}")
+            run = self._run(run_id)
             data = run.model_dump(exclude={"stop_requested_at"})
         progress = None
         if run.status != "queued":
@@ -219,9 +224,7 @@ class RunManager:
 
     def _videos_dir(self, run_id: str) -> Path:
         with self._lock:
-            run = self._runs.get(run_id)
-            if run is None:
-                raise NotFound(f"no run {run_id!r}")
+            run = self._run(run_id)
             return Path(run.out) / "videos"
 
     def views(self) -> list[RunView]:
@@ -238,9 +241,7 @@ class RunManager:
 
     def stop(self, run_id: str) -> RunView:
         with self._lock:
-            run = self._runs.get(run_id)
-            if run is None:
-                raise NotFound(f"no run {run_id!r}")
+            run = self._run(run_id)
             if run.status in DONE:
                 raise Conflict(f"run {run_id!r} is already {run.status}")
             run.stop_requested = True

@@ -9,6 +9,8 @@ dependencies: FastAPI's dependency solver alone cost more than the forward pass.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from typing import Any
 
 from fastapi import APIRouter, Request, Response
 from pydantic import BaseModel
@@ -52,6 +54,22 @@ async def read_body(request: Request, limit: int) -> bytes:
     return b"".join(chunks)
 
 
+def _decide(state: Any, raw: bytes, t0: float) -> bytes:
+    return decide_json(state.models, state.metrics, raw, t0)
+
+
+def _batch(state: Any, raw: bytes, t0: float) -> bytes:
+    return batch_json(state.models, state.metrics, state.settings.max_batch, raw, t0)
+
+
+async def _answer(request: Request, work: Callable[[Any, bytes, float], bytes]) -> Response:
+    """Read the body and let ``work`` answer it from the app's state."""
+    t0 = time.perf_counter()
+    state = request.app.state
+    raw = await read_body(request, state.settings.max_body_bytes)
+    return Response(work(state, raw, t0), media_type="application/json")
+
+
 @router.post(
     "/decide",
     response_model=DecideResponse,
@@ -61,12 +79,7 @@ async def read_body(request: Request, limit: int) -> bytes:
 )
 async def decide(request: Request) -> Response:
     """Give the observation (training layout) or a Scene; the reply names the action taken."""
-    t0 = time.perf_counter()
-    state = request.app.state
-    raw = await read_body(request, state.settings.max_body_bytes)
-    return Response(
-        decide_json(state.models, state.metrics, raw, t0), media_type="application/json"
-    )
+    return await _answer(request, _decide)
 
 
 @router.post(
@@ -78,8 +91,4 @@ async def decide(request: Request) -> Response:
 )
 async def decide_batch(request: Request) -> Response:
     """Observations of one scenario, answered in order, by one model version."""
-    t0 = time.perf_counter()
-    state = request.app.state
-    raw = await read_body(request, state.settings.max_body_bytes)
-    reply = batch_json(state.models, state.metrics, state.settings.max_batch, raw, t0)
-    return Response(reply, media_type="application/json")
+    return await _answer(request, _batch)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import asyncio
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Body
 from fastapi.responses import JSONResponse
@@ -60,13 +60,8 @@ async def reload_models(
     public = _public(results)
     refused = [r for r in public if r.status == "refused"]
     if refused:
-        return JSONResponse(
-            status_code=409,
-            content={
-                "detail": [r.model_dump() for r in public],
-                "message": "; ".join(f"{r.scenario}: {r.message}" for r in refused),
-            },
-        )
+        message = "; ".join(f"{r.scenario}: {r.message}" for r in refused)
+        return _conflict([r.model_dump() for r in public], message)
     return ReloadResponse(results=public)
 
 
@@ -84,7 +79,10 @@ async def rollback_model(
     record_reloads(metrics, models, [result])
     public = _public([result])[0]
     if result.status == "refused":
-        return JSONResponse(
-            status_code=409, content={"detail": public.model_dump(), "message": public.message}
-        )
+        return _conflict(public.model_dump(), public.message)
     return public
+
+
+def _conflict(detail: Any, message: str) -> JSONResponse:
+    """409: a version was refused (the old one keeps serving); ``detail``: the results."""
+    return JSONResponse(status_code=409, content={"detail": detail, "message": message})
