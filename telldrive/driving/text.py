@@ -4,15 +4,35 @@ from __future__ import annotations
 
 import math
 
-from telldrive.schemas import Scene, VehicleState
+from telldrive.schemas import ConflictZone, LaneGap, Scene, VehicleState
 
 
-def _t(x: float | None) -> str:
+def time_or_never(x: float | None) -> str:
     return "never" if x is None else f"{x:.1f} s"
 
 
-def _m(x: float | None) -> str:
+def gap_or_free(x: float | None) -> str:
     return "free" if x is None else f"{x:.1f} m"
+
+
+def scene_heading(scene: Scene) -> str:
+    return f"Scenario: {scene.scenario} (t = {scene.time:.1f} s)."
+
+
+def describe_gap(g: LaneGap) -> str:
+    ahead = gap_or_free(g.gap_ahead) + (
+        f" (leader {g.speed_ahead:.1f} m/s)" if g.speed_ahead is not None else ""
+    )
+    behind = gap_or_free(g.gap_behind) + (
+        f" (follower {g.speed_behind:.1f} m/s)" if g.speed_behind is not None else ""
+    )
+    return f"- {g.relation} lane {g.lane}: ahead {ahead}, behind {behind}"
+
+
+def describe_zones(zones: list[ConflictZone]) -> str:
+    return "; ".join(
+        f"({z.x:.1f}, {z.y:.1f}) with vehicle {z.vehicle_id} [{z.danger}]" for z in zones
+    )
 
 
 def describe_vehicle(v: VehicleState) -> str:
@@ -38,15 +58,16 @@ def describe_vehicle(v: VehicleState) -> str:
         )
     delta = "n/a" if c.delta_ttcp is None else f"{c.delta_ttcp:+.1f} s"
     return (
-        f"{line}; {what}. TTCP ego {_t(c.ttcp_ego)}, other {_t(c.ttcp_other)}, "
-        f"time to conflict {_t(c.ttcp)}, delta TTCP {delta}, danger {c.danger.upper()}."
+        f"{line}; {what}. TTCP ego {time_or_never(c.ttcp_ego)}, "
+        f"other {time_or_never(c.ttcp_other)}, time to conflict {time_or_never(c.ttcp)}, "
+        f"delta TTCP {delta}, danger {c.danger.upper()}."
     )
 
 
 def describe_scene(scene: Scene) -> str:
     e = scene.ego
     lines = [
-        f"Scenario: {scene.scenario} (t = {scene.time:.1f} s).",
+        scene_heading(scene),
         f"Road: {scene.geometry.description}",
         f"Goal: {scene.geometry.goal}.",
         (
@@ -60,25 +81,13 @@ def describe_scene(scene: Scene) -> str:
         ),
         "Lane gaps:",
     ]
-    for g in scene.gaps:
-        lines.append(
-            f"- {g.relation} lane {g.lane}: ahead {_m(g.gap_ahead)}"
-            + (f" (leader {g.speed_ahead:.1f} m/s)" if g.speed_ahead is not None else "")
-            + f", behind {_m(g.gap_behind)}"
-            + (f" (follower {g.speed_behind:.1f} m/s)" if g.speed_behind is not None else "")
-        )
+    lines.extend(describe_gap(g) for g in scene.gaps)
     lines.append(f"Surrounding vehicles ({len(scene.vehicles)}):")
     lines.extend(describe_vehicle(v) for v in scene.vehicles)
     if not scene.vehicles:
         lines.append("- none")
-    zones = scene.geometry.conflict_zones
-    if zones:
-        lines.append(
-            "Conflict zones: "
-            + "; ".join(
-                f"({z.x:.1f}, {z.y:.1f}) with vehicle {z.vehicle_id} [{z.danger}]" for z in zones
-            )
-        )
-    lines.append(f"Minimum TTCP: {_t(scene.tau_min)}.")
+    if scene.geometry.conflict_zones:
+        lines.append("Conflict zones: " + describe_zones(scene.geometry.conflict_zones))
+    lines.append(f"Minimum TTCP: {time_or_never(scene.tau_min)}.")
     lines.append("Available actions: " + ", ".join(scene.available_actions) + ".")
     return "\n".join(lines)

@@ -14,7 +14,13 @@ from functools import lru_cache
 from importlib import resources
 from string import Template
 
-from telldrive.driving.text import describe_vehicle
+from telldrive.driving.text import (
+    describe_gap,
+    describe_vehicle,
+    describe_zones,
+    scene_heading,
+    time_or_never,
+)
 from telldrive.schemas import ActionName, Conflict, LessonPublic, MemoryPublic, Scene
 
 Message = dict[str, str]
@@ -66,28 +72,16 @@ def load_templates(version: str) -> Templates:
         raise PromptError(f"prompt version {version!r}: {exc}") from exc
 
 
-def _t(x: float | None) -> str:
-    return "never" if x is None else f"{x:.1f} s"
-
-
-def _m(x: float | None) -> str:
-    return "free" if x is None else f"{x:.1f} m"
-
-
 def geometry_section(scene: Scene) -> str:
     g = scene.geometry
     lines = [
-        f"Scenario: {scene.scenario} (t = {scene.time:.1f} s).",
+        scene_heading(scene),
         f"Road: {g.description}",
         f"Lanes on the ego road: {g.lanes_count}; speed limit {g.speed_limit:.1f} m/s.",
         f"Goal: {g.goal}.",
     ]
     if g.conflict_zones:
-        zones = "; ".join(
-            f"({z.x:.1f}, {z.y:.1f}) with vehicle {z.vehicle_id} [{z.danger}]"
-            for z in g.conflict_zones
-        )
-        lines.append(f"Conflict zones: {zones}.")
+        lines.append(f"Conflict zones: {describe_zones(g.conflict_zones)}.")
     else:
         lines.append("Conflict zones: none.")
     return "\n".join(lines)
@@ -125,16 +119,7 @@ def vehicles_section(scene: Scene) -> str:
 def gaps_section(scene: Scene) -> str:
     if not scene.gaps:
         return "- none reported"
-    lines = []
-    for g in scene.gaps:
-        ahead = _m(g.gap_ahead) + (
-            f" (leader {g.speed_ahead:.1f} m/s)" if g.speed_ahead is not None else ""
-        )
-        behind = _m(g.gap_behind) + (
-            f" (follower {g.speed_behind:.1f} m/s)" if g.speed_behind is not None else ""
-        )
-        lines.append(f"- {g.relation} lane {g.lane}: ahead {ahead}, behind {behind}")
-    return "\n".join(lines)
+    return "\n".join(describe_gap(g) for g in scene.gaps)
 
 
 def _ttcp_line(vid: int, c: Conflict) -> str:
@@ -143,8 +128,9 @@ def _ttcp_line(vid: int, c: Conflict) -> str:
     if c.delta_ttcp is not None and c.kind == "crossing":
         who = " (ego first)" if c.delta_ttcp > 0 else " (vehicle first)"
     return (
-        f"- Vehicle {vid} [{c.kind}]: TTCP ego {_t(c.ttcp_ego)}, other {_t(c.ttcp_other)}, "
-        f"tau {_t(c.ttcp)}, delta TTCP {delta}{who}, danger {c.danger.upper()}"
+        f"- Vehicle {vid} [{c.kind}]: TTCP ego {time_or_never(c.ttcp_ego)}, "
+        f"other {time_or_never(c.ttcp_other)}, tau {time_or_never(c.ttcp)}, "
+        f"delta TTCP {delta}{who}, danger {c.danger.upper()}"
     )
 
 
@@ -152,7 +138,7 @@ def ttcp_section(scene: Scene) -> str:
     rows = [(v.id, v.conflict) for v in scene.vehicles if v.conflict is not None]
     rows.sort(key=lambda r: math.inf if r[1].ttcp is None else r[1].ttcp)
     lines = [_ttcp_line(vid, c) for vid, c in rows] or ["- no vehicle conflicts with the ego path"]
-    lines.append(f"Minimum TTCP (tau_min): {_t(scene.tau_min)}.")
+    lines.append(f"Minimum TTCP (tau_min): {time_or_never(scene.tau_min)}.")
     return "\n".join(lines)
 
 
