@@ -17,7 +17,14 @@ import numpy as np
 
 from telldrive.driving import batched
 
-__all__ = ["BatchedVectorEnv", "same_step", "seed_list", "stack_steps", "step_group"]
+__all__ = [
+    "BatchedVectorEnv",
+    "PerEnvVectorEnv",
+    "same_step",
+    "seed_list",
+    "stack_steps",
+    "step_group",
+]
 
 
 def seed_list(seed: int | Sequence[int | None] | None, n: int) -> list[int | None]:
@@ -69,7 +76,29 @@ def stack_steps(
     )
 
 
-class BatchedVectorEnv(gym.vector.VectorEnv):
+class PerEnvVectorEnv(gym.vector.VectorEnv):
+    """A vector env of separate gymnasium envs (this one, ``telldrive.rl.vecenv.VectorEnv``):
+    its reset is one reset per env (``_reset_each``), the results stacked."""
+
+    def _reset_each(self, kwargs: list[dict[str, Any]]) -> list[tuple[Any, dict[str, Any]]]:
+        """``reset(**kwargs[i])`` of every env i, in order."""
+        raise NotImplementedError
+
+    def reset(
+        self,
+        *,
+        seed: int | Sequence[int | None] | None = None,
+        options: dict[str, Any] | None = None,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        seeds = seed_list(seed, self.num_envs)
+        results = self._reset_each([{"seed": s, "options": options} for s in seeds])
+        infos: dict[str, Any] = {}
+        for i, (_, info) in enumerate(results):
+            infos = self._add_info(infos, info, i)
+        return np.stack([obs for obs, _ in results]), infos
+
+
+class BatchedVectorEnv(PerEnvVectorEnv):
     """``len(env_fns)`` envs of one scenario in this process, simulated as one batch."""
 
     def __init__(self, env_fns: Sequence[Callable[[], gym.Env]]) -> None:
@@ -100,20 +129,8 @@ class BatchedVectorEnv(gym.vector.VectorEnv):
         self.metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
         self.closed = False
 
-    def reset(
-        self,
-        *,
-        seed: int | Sequence[int | None] | None = None,
-        options: dict[str, Any] | None = None,
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        seeds = seed_list(seed, self.num_envs)
-        infos: dict[str, Any] = {}
-        obs = []
-        for i, (env, s) in enumerate(zip(self.envs, seeds, strict=True)):
-            o, info = env.reset(seed=s, options=options)
-            obs.append(o)
-            infos = self._add_info(infos, info, i)
-        return np.stack(obs), infos
+    def _reset_each(self, kwargs: list[dict[str, Any]]) -> list[tuple[Any, dict[str, Any]]]:
+        return [env.reset(**kw) for env, kw in zip(self.envs, kwargs, strict=True)]
 
     def step(
         self, actions: Any

@@ -32,7 +32,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from telldrive.driving.vector import seed_list, stack_steps, step_group
+from telldrive.driving.vector import PerEnvVectorEnv, stack_steps, step_group
 
 __all__ = ["VecEnvError", "VectorEnv"]
 
@@ -87,7 +87,7 @@ def _worker(
         conn.close()
 
 
-class VectorEnv(gym.vector.VectorEnv):
+class VectorEnv(PerEnvVectorEnv):
     """``num_envs`` copies of an env: the first ``local`` in this process, the rest in workers."""
 
     def __init__(
@@ -193,19 +193,8 @@ class VectorEnv(gym.vector.VectorEnv):
             here = [local(env, d) for env, d in zip(self._envs, mine, strict=True)]
         return here + [r for group in self._recv_all() for r in group]
 
-    def reset(
-        self,
-        *,
-        seed: int | Sequence[int | None] | None = None,
-        options: dict[str, Any] | None = None,
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        seeds = seed_list(seed, self.num_envs)
-        kwargs = [{"seed": s, "options": options} for s in seeds]
-        results = self._broadcast("reset", kwargs, lambda env, kw: env.reset(**kw))
-        infos: dict[str, Any] = {}
-        for i, (_, info) in enumerate(results):
-            infos = self._add_info(infos, info, i)
-        return np.stack([obs for obs, _ in results]), infos
+    def _reset_each(self, kwargs: list[dict[str, Any]]) -> list[tuple[Any, dict[str, Any]]]:
+        return self._broadcast("reset", kwargs, lambda env, kw: env.reset(**kw))
 
     def step(
         self, actions: Any
