@@ -39,6 +39,12 @@ def fake_llm() -> Iterator[tuple[FakeLLM, AppServer]]:
 
 
 @pytest.fixture
+def llm(fake_llm: tuple[FakeLLM, AppServer]) -> FakeLLM:
+    """The fake LLM alone, for the tests that only script its replies."""
+    return fake_llm[0]
+
+
+@pytest.fixture
 def memory_server(tmp_path: Path) -> Iterator[AppServer]:
     from services.memory.app import create_app as memory_app
     from services.memory.settings import Settings as MemorySettings

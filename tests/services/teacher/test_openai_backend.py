@@ -24,9 +24,8 @@ def advise(client: Any, scene: Scene) -> Advice:
 
 
 def test_llm_advice_carries_reasoning_and_prompt_version(
-    llm_client: Any, fake_llm: tuple[FakeLLM, AppServer], scene: Scene
+    llm_client: Any, llm: FakeLLM, scene: Scene
 ) -> None:
-    llm, _ = fake_llm
     llm.default = Planned(content=GOOD)
     advice = advise(llm_client, scene)
     assert (advice.source, advice.action, advice.prompt_version) == ("llm", "slow_down", "v1")
@@ -37,19 +36,15 @@ def test_llm_advice_carries_reasoning_and_prompt_version(
 
 
 def test_same_scene_again_is_served_from_the_cache(
-    llm_client: Any, fake_llm: tuple[FakeLLM, AppServer], scene: Scene
+    llm_client: Any, llm: FakeLLM, scene: Scene
 ) -> None:
-    llm, _ = fake_llm
     llm.default = Planned(content=GOOD)
     first, second = advise(llm_client, scene), advise(llm_client, scene)
     assert (first.source, second.source) == ("llm", "cache")
     assert second.action == first.action and len(llm.requests) == 1
 
 
-def test_429_is_retried_after_retry_after(
-    llm_client: Any, fake_llm: tuple[FakeLLM, AppServer], scene: Scene
-) -> None:
-    llm, _ = fake_llm
+def test_429_is_retried_after_retry_after(llm_client: Any, llm: FakeLLM, scene: Scene) -> None:
     llm.script = [Planned(status=429, headers={"Retry-After": "0.3"})]
     llm.default = Planned(content=GOOD)
     advice = advise(llm_client, scene)
@@ -74,9 +69,8 @@ def test_slow_llm_times_out_into_a_counted_fallback(
 
 
 def test_persistent_500_falls_back_after_the_retries(
-    llm_client: Any, fake_llm: tuple[FakeLLM, AppServer], scene: Scene
+    llm_client: Any, llm: FakeLLM, scene: Scene
 ) -> None:
-    llm, _ = fake_llm
     llm.default = Planned(status=500)
     advice = advise(llm_client, scene)
     assert advice.source == "fallback" and advice.detail.startswith("server_error")
@@ -86,9 +80,8 @@ def test_persistent_500_falls_back_after_the_retries(
 
 
 def test_one_500_then_success_is_not_a_fallback(
-    llm_client: Any, fake_llm: tuple[FakeLLM, AppServer], scene: Scene
+    llm_client: Any, llm: FakeLLM, scene: Scene
 ) -> None:
-    llm, _ = fake_llm
     llm.script = [Planned(status=503)]
     llm.default = Planned(content=GOOD)
     assert advise(llm_client, scene).source == "llm"
@@ -110,10 +103,7 @@ def test_refused_connection_is_a_fallback_for_every_scene_of_a_batch(
     assert metric(text, "telldrive_teacher_fallbacks_total", cause="connection") == 5
 
 
-def test_a_garbage_reply_is_repaired_once(
-    llm_client: Any, fake_llm: tuple[FakeLLM, AppServer], scene: Scene
-) -> None:
-    llm, _ = fake_llm
+def test_a_garbage_reply_is_repaired_once(llm_client: Any, llm: FakeLLM, scene: Scene) -> None:
     llm.script = [Planned(content="I cannot decide that.")]
     llm.default = Planned(content='{"action": "cruise"}')
     advice = advise(llm_client, scene)
