@@ -16,7 +16,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -109,12 +109,24 @@ class Up:
         return kids
 
 
+@contextlib.contextmanager
+def running_up(
+    data: Path, log: Path, what: str = "telldrive up to be ready", **kw: Any
+) -> Iterator[Up]:
+    """``Up(data, log, **kw)`` once ready (waiting for ``what``); closed however the block ends
+    (``Up.close``: nothing left running after a failure)."""
+    up = Up(data, log, **kw)
+    try:
+        wait_for(up.ready, 90, what)
+        yield up
+    finally:
+        up.close()
+
+
 @needs_redis
 def test_up_trains_publishes_serves_and_stops(tmp_path: Path) -> None:
     data = tmp_path / "data"
-    up = Up(data, tmp_path / "up1.log")
-    try:
-        wait_for(up.ready, 90, "telldrive up to be ready")
+    with running_up(data, tmp_path / "up1.log") as up:
         for name in SERVICES:
             assert up.urls[name] in up.log.read_text()
         trainer = up.urls["trainer"]
@@ -202,13 +214,10 @@ def test_up_trains_publishes_serves_and_stops(tmp_path: Path) -> None:
         assert len(kids) == 1 + len(SERVICES) + TEACHER_WORKERS  # redis, services, workers
         for pid in kids:
             assert not Path(f"/proc/{pid}").exists(), f"child {pid} still there"
-    finally:
-        up.close()
     assert (data / "memory.sqlite3").exists() and (data / "runs" / "runs.json").exists()
 
-    again = Up(data, tmp_path / "up2.log")  # the second `up` finds what the first one left
-    try:
-        wait_for(again.ready, 90, "the second telldrive up")
+    # the second `up` finds what the first one left
+    with running_up(data, tmp_path / "up2.log", "the second telldrive up") as again:
         runs = httpx.get(f"{again.urls['trainer']}/runs").json()
         assert [r["id"] for r in runs] == [run_id, long_id]
         assert [r["status"] for r in runs] == ["finished", "stopped"]
@@ -216,8 +225,6 @@ def test_up_trains_publishes_serves_and_stops(tmp_path: Path) -> None:
         assert ready.status_code == 200 and ready.json()["models"]["intersection"] == int(latest)
         for pid in again.stop():
             assert not Path(f"/proc/{pid}").exists(), f"child {pid} still there"
-    finally:
-        again.close()
 
 
 def _probed(ready: bool) -> Any:
@@ -290,9 +297,7 @@ def test_up_refuses_a_port_in_use(tmp_path: Path) -> None:
 
 @needs_redis
 def test_a_dying_service_stops_everything(tmp_path: Path) -> None:
-    up = Up(tmp_path / "data", tmp_path / "up.log")
-    try:
-        wait_for(up.ready, 90, "telldrive up to be ready")
+    with running_up(tmp_path / "data", tmp_path / "up.log") as up:
         kids = children_of(up.proc.pid)
         memory_port = ports(up.base)["memory"]
         (victim,) = [
@@ -305,8 +310,6 @@ def test_a_dying_service_stops_everything(tmp_path: Path) -> None:
         assert "memory exited with -9" in up.log.read_text()
         for pid in kids:
             assert not Path(f"/proc/{pid}").exists(), f"child {pid} still there"
-    finally:
-        up.close()
 
 
 def _gone(pid: int) -> bool:
@@ -319,15 +322,11 @@ def _gone(pid: int) -> bool:
 
 @needs_redis
 def test_children_die_with_a_killed_up(tmp_path: Path) -> None:
-    up = Up(tmp_path / "data", tmp_path / "up.log")
-    try:
-        wait_for(up.ready, 90, "telldrive up to be ready")
+    with running_up(tmp_path / "data", tmp_path / "up.log") as up:
         kids = children_of(up.proc.pid)
         up.proc.kill()
         up.proc.wait()
         wait_for(lambda: all(_gone(pid) for pid in kids), 30, "the orphans to exit")
-    finally:
-        up.close()
 
 
 def worker_pids(up: Up) -> list[int]:
@@ -349,19 +348,20 @@ def test_a_killed_teacher_worker_loses_no_advice_and_flagged_episodes_become_les
     llm = socket.socket()
     llm.bind(("127.0.0.1", 0))
     llm.listen(1024)
-    up = Up(
-        tmp_path / "data",
-        tmp_path / "up.log",
-        TELLDRIVE_TEACHER_BACKEND="openai",
-        TELLDRIVE_TEACHER_OPENAI_BASE_URL=f"http://127.0.0.1:{llm.getsockname()[1]}/v1",
-        TELLDRIVE_TEACHER_OPENAI_API_KEY="unused",
-        TELLDRIVE_TEACHER_MAX_RETRIES="0",
-        TELLDRIVE_TEACHER_TIMEOUT_S="0.4",
-        TELLDRIVE_TEACHER_CLAIM_IDLE_MS="1500",
-    )
-    r = redis.Redis(port=up.redis_port)
-    try:
-        wait_for(up.ready, 90, "telldrive up to be ready")
+    with (
+        contextlib.closing(llm),
+        running_up(
+            tmp_path / "data",
+            tmp_path / "up.log",
+            TELLDRIVE_TEACHER_BACKEND="openai",
+            TELLDRIVE_TEACHER_OPENAI_BASE_URL=f"http://127.0.0.1:{llm.getsockname()[1]}/v1",
+            TELLDRIVE_TEACHER_OPENAI_API_KEY="unused",
+            TELLDRIVE_TEACHER_MAX_RETRIES="0",
+            TELLDRIVE_TEACHER_TIMEOUT_S="0.4",
+            TELLDRIVE_TEACHER_CLAIM_IDLE_MS="1500",
+        ) as up,
+        contextlib.closing(redis.Redis(port=up.redis_port)) as r,
+    ):
         ready_at = time.monotonic()
         workers = worker_pids(up)
         assert len(workers) == TEACHER_WORKERS
@@ -437,7 +437,3 @@ def test_a_killed_teacher_worker_loses_no_advice_and_flagged_episodes_become_les
         assert len(lessons.json()) == reflect["reflect_lessons"] > 0
         for pid in up.stop():
             assert not Path(f"/proc/{pid}").exists(), f"child {pid} still there"
-    finally:
-        r.close()
-        up.close()
-        llm.close()
