@@ -19,7 +19,7 @@ from telldrive.teachers.loop import (
 )
 from telldrive.teachers.params import DEFAULT_PARAMS, parse_param_lesson
 from tests.teachers.test_learning import waiting_scene
-from tests.teachers.test_rule import highway_scene, vehicle
+from tests.teachers.test_rule import crossing_scene
 
 
 def trace(scenes: list, actions: list[str], crashed: bool) -> EpisodeTrace:
@@ -43,12 +43,7 @@ def test_a_timeout_behind_a_crawling_crossing_vehicle_proposes_taking_it_as_yiel
 
 
 def test_a_crash_into_a_crossing_vehicle_proposes_more_separation() -> None:
-    scene = highway_scene(
-        [vehicle("crossing", 15.0, 15.0, 9.0)],
-        speed=9.0,
-        target_speed=9.0,
-        target_speeds=[0.0, 4.5, 9.0],
-    )
+    scene = crossing_scene(15.0, 15.0)
     param, sign, why = propose_constraint(trace([scene], ["speed_up"], True), DEFAULT_PARAMS)  # type: ignore[misc]
     assert (param, sign) == ("buffer_s", +1)
     assert "crossing" in why

@@ -85,6 +85,17 @@ def vehicle(kind: str, ego_d: float, other_d: float, speed: float) -> VehicleSta
     )
 
 
+def crossing_scene(ego_d: float, other_d: float) -> Scene:
+    """The ego vehicle at 9 m/s, the top of the intersection's set-points, ``ego_d`` m from a
+    conflict point that a crossing vehicle, also at 9 m/s, is ``other_d`` m from."""
+    return highway_scene(
+        [vehicle("crossing", ego_d, other_d, 9.0)],
+        speed=9.0,
+        target_speed=9.0,
+        target_speeds=[0.0, 4.5, 9.0],
+    )
+
+
 def test_rule_teacher_implements_the_protocol() -> None:
     assert isinstance(RuleTeacher(), Teacher)
 
@@ -102,12 +113,7 @@ def test_stopped_vehicle_close_ahead_brakes() -> None:
 
 def test_crossing_vehicle_arriving_together_is_yielded_to() -> None:
     # Both 15 m from the conflict point at 9 m/s: arriving together, too close to wait.
-    scene = highway_scene(
-        [vehicle("crossing", 15.0, 15.0, 9.0)],
-        speed=9.0,
-        target_speed=9.0,
-        target_speeds=[0.0, 4.5, 9.0],
-    )
+    scene = crossing_scene(15.0, 15.0)
     advice = RuleTeacher().advise_one(scene)
     assert advice.action == "slow_down"
     assert "crossing" in advice.reasoning
@@ -147,12 +153,7 @@ def test_rule_teacher_drives_an_episode_without_crashing(scenario: str) -> None:
 
 def test_far_conflict_is_approached_while_it_can_still_stop() -> None:
     # 30 m away: keep going now, braking at the next step still stops before the zone.
-    scene = highway_scene(
-        [vehicle("crossing", 30.0, 30.0, 9.0)],
-        speed=9.0,
-        target_speed=9.0,
-        target_speeds=[0.0, 4.5, 9.0],
-    )
+    scene = crossing_scene(30.0, 30.0)
     assert RuleTeacher().advise_one(scene).action != "slow_down"
 
 
