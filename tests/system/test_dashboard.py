@@ -12,6 +12,7 @@ after a real run (docs/dashboard.md).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -57,6 +58,18 @@ if not CHROMIUM.exists() or not CHROMEDRIVER.exists():
 def _serve(name: str, env: dict[str, str], log: Path) -> tuple[subprocess.Popen[bytes], str]:
     service = spawn_service(name, env, log)
     return service.proc, service.url
+
+
+def _stop_all(procs: list[subprocess.Popen[bytes]], timeout_s: float) -> None:
+    """SIGTERM to every process first (they stop side by side), then SIGKILL to each one still
+    there after ``timeout_s``."""
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
 
 
 def _training_run(root: Path) -> None:
@@ -152,13 +165,7 @@ def stack(tmp_path: Path) -> Iterator[dict[str, Any]]:
         stop.set()
         for t in threads:
             t.join(10)
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        _stop_all(procs, timeout_s=10)
 
 
 def _browser(profile: Path) -> Any:
@@ -181,6 +188,20 @@ def _browser(profile: Path) -> Any:
         options.add_argument(flag)
     options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
     return webdriver.Chrome(options=options, service=Service(str(CHROMEDRIVER)))
+
+
+@contextlib.contextmanager
+def browser(profile: Path) -> Iterator[Any]:
+    """A headless chromium session, quit however the block ends; a block that ends well also
+    asserts that the page logged no console error."""
+    driver = _browser(profile)
+    try:
+        yield driver
+        logs = driver.get_log("browser")
+    finally:
+        driver.quit()
+    errors = [e for e in logs if e["level"] in ("SEVERE", "ERROR")]
+    assert errors == [], errors
 
 
 VIDEO_JS = """
@@ -223,8 +244,7 @@ return out;
 
 
 def test_dashboard_shows_live_data_without_console_errors(stack: dict[str, Any]) -> None:
-    driver = _browser(stack["tmp"] / "chromium-profile")
-    try:
+    with browser(stack["tmp"] / "chromium-profile") as driver:
         driver.get(stack["url"] + "/")
         deadline = time.monotonic() + 30
         while True:
@@ -252,11 +272,6 @@ def test_dashboard_shows_live_data_without_console_errors(stack: dict[str, Any])
         shot = stack["tmp"] / "dashboard.png"
         driver.save_screenshot(str(shot))
         assert shot.stat().st_size > 10_000
-        logs = driver.get_log("browser")
-    finally:
-        driver.quit()
-    errors = [e for e in logs if e["level"] in ("SEVERE", "ERROR")]
-    assert errors == [], errors
 
 
 SERIES_JS = """
@@ -272,7 +287,6 @@ return out;
 def test_dashboard_shows_a_run_of_the_trainer_service(tmp_path: Path) -> None:
     """A real tiny run through the trainer service; the page draws that run's own numbers."""
     procs: list[subprocess.Popen[bytes]] = []
-    driver = None
     try:
         trainer, trainer_url = _serve(
             "trainer",
@@ -314,59 +328,50 @@ def test_dashboard_shows_a_run_of_the_trainer_service(tmp_path: Path) -> None:
             tmp_path / "d.log",
         )
         procs.append(dashboard)
-        driver = _browser(tmp_path / "chromium-profile")
-        driver.get(dashboard_url + "/")
-        deadline = time.monotonic() + 30
-        while True:
-            series = driver.execute_script(SERIES_JS)
-            status = driver.execute_script(STATUS_JS)
-            if f"{run_id} (eval)" in series.get("chart-success", {}) and status.get("trainer"):
-                break
-            assert time.monotonic() < deadline, (series, status)
-            time.sleep(0.25)
-        assert status == {"trainer": "up"}
-        success, ret = series["chart-success"], series["chart-return"]
-        assert success[f"{run_id} (eval)"] == [[r["step"], r["success_rate"]] for r in evals]
-        assert ret[f"{run_id} (eval)"] == [[r["step"], r["mean_return"]] for r in evals]
-        expected = [[r["step"], r["ep_return"]] for r in train if r["ep_return"] is not None]
-        assert ret.get(run_id, []) == expected
-        coverage = series["chart-coverage"][run_id]
-        assert coverage == [[r["step"], r["teacher_coverage"]] for r in train]
-        assert coverage[0][1] == 1.0  # the rule teacher labelled every state of the first rollout
-        note = driver.find_element("css selector", "#training-note").text
-        assert "training runs: 1" in note and "trainer: ok" in note
-        # The run's newest best checkpoint was recorded (the trainer service's default), and
-        # the page plays it: the dashboard proxies the MP4 from the trainer service.
-        videos = httpx.get(f"{trainer_url}/runs/{run_id}/videos").json()
-        assert videos, "the trainer service recorded no video"
-        deadline = time.monotonic() + 30
-        while True:
-            state = driver.execute_script(VIDEO_JS, run_id)
-            if state and state["time"] > 0.2:
-                break
-            assert time.monotonic() < deadline, state
-            time.sleep(0.25)
-        assert state["error"] is None and state["width"] > 0 and state["ready"] >= 2
-        assert state["brightness"] > 50, state  # frames of the road, not black
-        assert state["src"].endswith(f"/api/videos/{run_id}/{videos[0]['name']}")
-        assert (
-            "intersection" in state["caption"] and f"step {videos[0]['step']}" in state["caption"]
-        )
-        gone = httpx.get(f"{dashboard_url}/api/videos/{run_id}/nope.mp4")
-        assert gone.status_code == 404 and "has no video" in gone.json()["message"]
-        logs = driver.get_log("browser")
+        with browser(tmp_path / "chromium-profile") as driver:
+            driver.get(dashboard_url + "/")
+            deadline = time.monotonic() + 30
+            while True:
+                series = driver.execute_script(SERIES_JS)
+                status = driver.execute_script(STATUS_JS)
+                if f"{run_id} (eval)" in series.get("chart-success", {}) and status.get("trainer"):
+                    break
+                assert time.monotonic() < deadline, (series, status)
+                time.sleep(0.25)
+            assert status == {"trainer": "up"}
+            success, ret = series["chart-success"], series["chart-return"]
+            assert success[f"{run_id} (eval)"] == [[r["step"], r["success_rate"]] for r in evals]
+            assert ret[f"{run_id} (eval)"] == [[r["step"], r["mean_return"]] for r in evals]
+            expected = [[r["step"], r["ep_return"]] for r in train if r["ep_return"] is not None]
+            assert ret.get(run_id, []) == expected
+            coverage = series["chart-coverage"][run_id]
+            assert coverage == [[r["step"], r["teacher_coverage"]] for r in train]
+            # the rule teacher labelled every state of the first rollout
+            assert coverage[0][1] == 1.0
+            note = driver.find_element("css selector", "#training-note").text
+            assert "training runs: 1" in note and "trainer: ok" in note
+            # The run's newest best checkpoint was recorded (the trainer service's default), and
+            # the page plays it: the dashboard proxies the MP4 from the trainer service.
+            videos = httpx.get(f"{trainer_url}/runs/{run_id}/videos").json()
+            assert videos, "the trainer service recorded no video"
+            deadline = time.monotonic() + 30
+            while True:
+                state = driver.execute_script(VIDEO_JS, run_id)
+                if state and state["time"] > 0.2:
+                    break
+                assert time.monotonic() < deadline, state
+                time.sleep(0.25)
+            assert state["error"] is None and state["width"] > 0 and state["ready"] >= 2
+            assert state["brightness"] > 50, state  # frames of the road, not black
+            assert state["src"].endswith(f"/api/videos/{run_id}/{videos[0]['name']}")
+            assert (
+                "intersection" in state["caption"]
+                and f"step {videos[0]['step']}" in state["caption"]
+            )
+            gone = httpx.get(f"{dashboard_url}/api/videos/{run_id}/nope.mp4")
+            assert gone.status_code == 404 and "has no video" in gone.json()["message"]
     finally:
-        if driver is not None:
-            driver.quit()
-        for p in procs:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(30)
-            except subprocess.TimeoutExpired:
-                p.kill()
-    errors = [e for e in logs if e["level"] in ("SEVERE", "ERROR")]
-    assert errors == [], errors
+        _stop_all(procs, timeout_s=30)
 
 
 LABELS_JS = """
@@ -384,16 +389,13 @@ def test_dashboard_of_telldrive_up_after_a_real_run(tmp_path: Path) -> None:
     The page shows the run once, the workers' advice and latency, the run's video playing, and
     no console error. TELLDRIVE_DASHBOARD_SCREENSHOT=docs/dashboard.png keeps the picture."""
     from telldrive.driving import make_env
-    from tests.system.test_up import AUTH, Up, wait_for
+    from tests.system.test_up import AUTH, running_up, wait_for
 
     if shutil.which("redis-server") is None:
         pytest.skip("redis-server is not installed")
     from telldrive.bundled import bundled_students
 
-    up = Up(tmp_path / "data", tmp_path / "up.log", students=True)
-    driver = None
-    try:
-        wait_for(up.ready, 90, "telldrive up to be ready")
+    with running_up(tmp_path / "data", tmp_path / "up.log", students=True) as up:
         # a fresh stack serves the bundled students at once (seeded into the empty registry)
         bundled = bundled_students()
         assert bundled, "no bundled student in telldrive/students"
@@ -426,41 +428,34 @@ def test_dashboard_of_telldrive_up_after_a_real_run(tmp_path: Path) -> None:
                 json={"scenario": "merge", "observation": obs.tolist()},
             )
             assert r.status_code == 200, r.text
-        driver = _browser(tmp_path / "chromium-profile")
-        driver.get(up.urls["dashboard"] + "/")
-        deadline = time.monotonic() + 60
-        while True:
-            labels = driver.execute_script(LABELS_JS)
-            stats = driver.find_element("css selector", "#stats").text
-            video = driver.execute_script(VIDEO_JS, run_id)
-            ready = (
-                f"{run_id} (eval)" in labels.get("chart-success", [])
-                and "teacher advice (all processes)" in stats
-                and video is not None
-                and video["time"] > 0.2
-            )
-            if ready:
-                break
-            assert time.monotonic() < deadline, (labels, stats, video)
-            time.sleep(0.5)
-        assert video["brightness"] > 50, video  # frames of the road, not black
-        for chart, names in labels.items():  # each run once in every legend
-            assert len(names) == len(set(names)), (chart, names)
-        note = driver.find_element("css selector", "#training-note").text
-        assert "training runs: 1" in note, note
-        advice = int(stats.split("teacher advice (all processes): ")[1].split()[0])
-        assert advice >= 200, stats  # the guided rollout's states, answered by the workers
-        teacher_latency = driver.execute_script(POINTS_JS)["chart-teacher-latency"]
-        assert any(n > 0 for n in teacher_latency), teacher_latency
-        target = os.environ.get("TELLDRIVE_DASHBOARD_SCREENSHOT")
-        shot = tmp_path / "dashboard.png"
-        driver.save_screenshot(str(shot))
-        if target:
-            shutil.copyfile(shot, ROOT / target)
-        logs = driver.get_log("browser")
-    finally:
-        if driver is not None:
-            driver.quit()
-        up.close()
-    errors = [e for e in logs if e["level"] in ("SEVERE", "ERROR")]
-    assert errors == [], errors
+        with browser(tmp_path / "chromium-profile") as driver:
+            driver.get(up.urls["dashboard"] + "/")
+            deadline = time.monotonic() + 60
+            while True:
+                labels = driver.execute_script(LABELS_JS)
+                stats = driver.find_element("css selector", "#stats").text
+                video = driver.execute_script(VIDEO_JS, run_id)
+                ready = (
+                    f"{run_id} (eval)" in labels.get("chart-success", [])
+                    and "teacher advice (all processes)" in stats
+                    and video is not None
+                    and video["time"] > 0.2
+                )
+                if ready:
+                    break
+                assert time.monotonic() < deadline, (labels, stats, video)
+                time.sleep(0.5)
+            assert video["brightness"] > 50, video  # frames of the road, not black
+            for chart, names in labels.items():  # each run once in every legend
+                assert len(names) == len(set(names)), (chart, names)
+            note = driver.find_element("css selector", "#training-note").text
+            assert "training runs: 1" in note, note
+            advice = int(stats.split("teacher advice (all processes): ")[1].split()[0])
+            assert advice >= 200, stats  # the guided rollout's states, answered by the workers
+            teacher_latency = driver.execute_script(POINTS_JS)["chart-teacher-latency"]
+            assert any(n > 0 for n in teacher_latency), teacher_latency
+            target = os.environ.get("TELLDRIVE_DASHBOARD_SCREENSHOT")
+            shot = tmp_path / "dashboard.png"
+            driver.save_screenshot(str(shot))
+            if target:
+                shutil.copyfile(shot, ROOT / target)
