@@ -45,21 +45,14 @@ def runs() -> Any:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("simulation", ["fast", "batched"])
 @pytest.mark.parametrize("scenario", SCENARIOS)
-def test_fast_simulation_matches_stock(runs: Any, scenario: str) -> None:
-    summary = compare(runs[scenario, "stock"], runs[scenario, "fast"], tol=TOL)
+def test_simulation_matches_stock(runs: Any, scenario: str, simulation: str) -> None:
+    """``fast`` and the structure-of-arrays simulator (``batched``, issue 17), single env:
+    bit-identical to stock."""
+    summary = compare(runs[scenario, "stock"], runs[scenario, simulation], tol=TOL)
     assert summary["steps"] == SEEDS * STEPS_PER_SEED
     # Not only within 1e-6: the same floating-point operations give the same bits.
-    assert summary["max_state_diff"] == 0.0
-    assert summary["max_obs_diff"] == 0.0
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("scenario", SCENARIOS)
-def test_batched_simulation_matches_stock(runs: Any, scenario: str) -> None:
-    """The structure-of-arrays simulator (issue 17), single env: bit-identical to stock."""
-    summary = compare(runs[scenario, "stock"], runs[scenario, "batched"], tol=TOL)
-    assert summary["steps"] == SEEDS * STEPS_PER_SEED
     assert summary["max_state_diff"] == 0.0
     assert summary["max_obs_diff"] == 0.0
 
