@@ -17,6 +17,10 @@ from telldrive.schemas import ActionName, Scene
 from telldrive.teachers import RandomPolicy, RuleTeacher
 
 POLICIES = ("rule", "random", "idm", "llm")
+#: Policies whose decision depends on the state alone: evaluated batched (the same episodes).
+#: Not ``random`` (its draws follow the order of the calls) nor ``llm`` (its cache and its
+#: endpoint's latency).
+STATE_ONLY = ("rule", "idm")
 
 #: Torch threads while decisions are timed. The student is a tiny network: more threads only
 #: contend (on a busy machine, 100x slower), and the student service runs it on one thread too.
@@ -70,6 +74,19 @@ class EpisodeTrace:
     observations: list[Any] = field(default_factory=list)
     crashed: bool = False
     success: bool = False
+
+    def stepped(
+        self, obs: Any, scene: Scene, action: ActionName, reward: float, crashed: bool
+    ) -> None:
+        """Step t: what the policy saw, what it did, and what came of it."""
+        self.observations.append(obs)
+        self.scenes.append(scene)
+        self.actions.append(action)
+        self.rewards.append(float(reward))
+        self.infractions.append(bool(crashed))
+
+    def ended(self, info: dict[str, Any]) -> None:
+        self.crashed, self.success = bool(info["crashed"]), bool(info["success"])
 
 
 @dataclass(frozen=True)
@@ -216,22 +233,18 @@ def _episodes(
                 t0 = time.perf_counter()
                 action = chooser(env, scene, obs)
                 tally.decided(scene, time.perf_counter() - t0)
-                if trace is not None:
-                    trace.observations.append(obs)
                 if video is not None and record is not None:
                     video.decided(names[int(action)], record.advice(scene), scene.tau_min)
+                seen = obs
                 obs, reward, terminated, truncated, info = env.step(action)
                 if video is not None:
                     video.stepped()
                 tally.stepped(float(reward), info)
                 done = terminated or truncated
                 if trace is not None:
-                    trace.scenes.append(scene)
-                    trace.actions.append(names[int(action)])
-                    trace.rewards.append(float(reward))
-                    trace.infractions.append(bool(info["crashed"]))
+                    trace.stepped(seen, scene, names[int(action)], reward, info["crashed"])
             if trace is not None and on_episode is not None:
-                trace.crashed, trace.success = bool(info["crashed"]), bool(info["success"])
+                trace.ended(info)
                 on_episode(trace)
             if video is not None and record is not None:
                 record.written.append(video.close(outcome_label(info)))
@@ -240,47 +253,119 @@ def _episodes(
         env.close()
 
 
+#: Episodes simulated as one batch at most (a longer evaluation runs batch after batch).
+MAX_BATCH = 64
+
+
 def run_episodes_batched(
     scenario: str,
     chooser: Chooser,
     episodes: int,
     seed: int,
     env_config: dict[str, Any] | None = None,
+    on_episode: Callable[[EpisodeTrace], None] | None = None,
+    batch: int = MAX_BATCH,
 ) -> list[EpisodeResult]:
-    """``run_episodes``' episodes, all at once: one env per episode (seed ``seed + k``), their
-    vehicles simulated as one batch at each step (``simulation: "batched"``, which follows the
-    trajectory of each env run alone). The chooser decides for each env on its own, so for a
+    """``run_episodes``' episodes, ``batch`` at a time: one env per episode (seed ``seed + k``),
+    their vehicles simulated as one batch at each step (``simulation: "batched"``, which follows
+    the trajectory of each env run alone). The chooser decides for each env on its own, so for a
     chooser that depends on the state alone (a greedy student, the rule teacher; not ``random``,
-    whose draws follow the order of the calls) the results are those of ``run_episodes``
-    (tests/test_evaluation.py), several times faster (5.5x for 20 merge episodes here)."""
+    whose draws follow the order of the calls) the results and the traces are those of
+    ``run_episodes`` (tests/test_evaluation.py), about twice as fast for 5 to 50 episodes here.
+    ``on_episode`` gets each batch's traces in episode order once the batch has ended.
+
+    Raises ``BatchedUnsupported`` (at the first reset) for a config the batched simulator does
+    not reproduce; ``evaluation_episodes`` falls back to one by one then."""
+    if batch < 1:
+        raise ValueError(f"batch must be at least 1, got {batch}")
     config = {**(env_config or {}), "simulation": "batched"}
-    envs = [make_env(scenario, config) for _ in range(episodes)]
+    results: list[EpisodeResult] = []
+    for start in range(0, episodes, batch):
+        n = min(batch, episodes - start)
+        results += _batch_of_episodes(scenario, chooser, n, seed + start, config, on_episode)
+    return results
+
+
+def _batch_of_episodes(
+    scenario: str,
+    chooser: Chooser,
+    episodes: int,
+    seed: int,
+    config: dict[str, Any],
+    on_episode: Callable[[EpisodeTrace], None] | None,
+) -> list[EpisodeResult]:
+    envs: list[Any] = []
     try:
+        for _ in range(episodes):
+            envs.append(make_env(scenario, config))
+        names = action_names(envs[0])
         obs = [env.reset(seed=seed + k)[0] for k, env in enumerate(envs)]
         tallies = [_Tally() for _ in envs]
+        traces = [EpisodeTrace(scenario, seed + k) for k in range(episodes)] if on_episode else []
         results: list[EpisodeResult | None] = [None] * episodes
         active = list(range(episodes))
         with decision_threads():
             while active:
-                actions = []
+                actions, scenes = [], []
                 for i in active:
                     scene = scene_from_env(envs[i])
                     t0 = time.perf_counter()
                     actions.append(chooser(envs[i], scene, obs[i]))
                     tallies[i].decided(scene, time.perf_counter() - t0)
+                    scenes.append(scene)
                 group = [envs[i] for i in active]
-                for i, (o, reward, terminated, truncated, info) in zip(
-                    active, _step_batch(group, actions), strict=True
+                steps = _step_batch(group, actions)
+                for i, scene, action, (o, reward, terminated, truncated, info) in zip(
+                    active, scenes, actions, steps, strict=True
                 ):
+                    if traces:
+                        traces[i].stepped(
+                            obs[i], scene, names[int(action)], reward, info["crashed"]
+                        )
                     obs[i] = o
                     tallies[i].stepped(float(reward), info)
                     if terminated or truncated:
                         results[i] = tallies[i].result(info)
+                        if traces:
+                            traces[i].ended(info)
                 active = [i for i in active if results[i] is None]
     finally:
         for env in envs:
             env.close()
+    if on_episode is not None:
+        for trace in traces:
+            on_episode(trace)
     return [r for r in results if r is not None]
+
+
+def evaluation_episodes(
+    scenario: str,
+    chooser: Chooser,
+    episodes: int,
+    seed: int,
+    env_config: dict[str, Any] | None = None,
+    on_episode: Callable[[EpisodeTrace], None] | None = None,
+) -> list[EpisodeResult]:
+    """The episodes of a chooser that depends on the state alone, batched
+    (``run_episodes_batched``), or one by one where the batched simulator does not apply: a
+    config it does not reproduce, or one that names another simulation."""
+    from telldrive.driving.batched import BatchedUnsupported
+
+    if (env_config or {}).get("simulation", "batched") == "batched":
+        handed: list[EpisodeTrace] = []
+
+        def hand_on(trace: EpisodeTrace) -> None:
+            handed.append(trace)
+            assert on_episode is not None
+            on_episode(trace)
+
+        sink = hand_on if on_episode is not None else None
+        try:
+            return run_episodes_batched(scenario, chooser, episodes, seed, env_config, sink)
+        except BatchedUnsupported:
+            if handed:  # not at the first reset: never hand an episode on twice
+                raise
+    return list(run_episodes(scenario, chooser, episodes, seed, env_config, on_episode))
 
 
 def _step_batch(envs: list[Any], actions: list[int]) -> list[Any]:
@@ -359,9 +444,11 @@ def evaluate(
 ) -> EvalSummary:
     chooser, policy_config = make_chooser(policy, seed, llm)
     config = {**(env_config or {}), **policy_config}
-    results = []
-    for r in run_episodes(scenario, chooser, episodes, seed, config, record=record):
-        results.append(r)
+    if policy in STATE_ONLY and record is None:
+        results = evaluation_episodes(scenario, chooser, episodes, seed, config)
+    else:
+        results = list(run_episodes(scenario, chooser, episodes, seed, config, record=record))
+    for r in results:
         if progress is not None:
             progress(r)
     return summarize(scenario, policy, seed, results)

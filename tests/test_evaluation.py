@@ -2,9 +2,19 @@
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
 import pytest
 
-from telldrive.evaluation import make_chooser, run_episodes, run_episodes_batched
+from telldrive.driving.batched import BatchedUnsupported
+from telldrive.evaluation import (
+    EpisodeTrace,
+    evaluation_episodes,
+    make_chooser,
+    run_episodes,
+    run_episodes_batched,
+)
 from telldrive.schemas import SCENARIOS
 
 
@@ -25,3 +35,57 @@ def test_batched_episodes_are_the_episodes_run_one_by_one(scenario: str) -> None
         assert a.episode_return == pytest.approx(b.episode_return, abs=1e-9)
         assert a.mean_speed == pytest.approx(b.mean_speed, abs=1e-9)
     assert len({(r.steps, r.episode_return) for r in together}) > 1  # not one episode four times
+
+
+def _traces(run: Any, *args: Any) -> list[tuple[Any, ...]]:
+    traces: list[EpisodeTrace] = []
+    run(*args, on_episode=traces.append)
+    return [
+        (
+            t.seed,
+            t.actions,
+            t.rewards,
+            t.infractions,
+            t.crashed,
+            t.success,
+            [s.model_dump_json() for s in t.scenes],
+            [np.asarray(o).tobytes() for o in t.observations],
+        )
+        for t in traces
+    ]
+
+
+def test_batched_evaluation_hands_on_the_same_traces_in_episode_order() -> None:
+    """What reflection reads (scenes, actions, rewards, observations), batch after batch."""
+    rule, _ = make_chooser("rule", 0)
+    short = {"duration": 6}
+    alone = _traces(
+        lambda *a, on_episode: list(run_episodes(*a, on_episode=on_episode)),
+        "intersection",
+        rule,
+        5,
+        40,
+        short,
+    )
+    batched = _traces(
+        lambda *a, on_episode: run_episodes_batched(*a, on_episode=on_episode, batch=2),
+        "intersection",
+        rule,
+        5,
+        40,
+        short,
+    )
+    assert [t[0] for t in alone] == [40, 41, 42, 43, 44]
+    assert batched == alone
+
+
+def test_a_config_the_batched_simulator_refuses_is_evaluated_one_by_one() -> None:
+    rule, _ = make_chooser("rule", 0)
+    config = {"duration": 4, "show_trajectories": True}  # batched does not record histories
+    with pytest.raises(BatchedUnsupported, match="show_trajectories"):
+        run_episodes_batched("merge", rule, 2, 5, config)
+    got = evaluation_episodes("merge", rule, 2, 5, config)
+    want = list(run_episodes("merge", rule, 2, 5, config))
+    assert [(r.steps, r.episode_return) for r in got] == [(r.steps, r.episode_return) for r in want]
+    with pytest.raises(ValueError, match="batch must be at least 1, got 0"):
+        run_episodes_batched("merge", rule, 2, 5, config, batch=0)

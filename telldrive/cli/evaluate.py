@@ -174,13 +174,15 @@ def _evaluate_student(
     tick: Any,
     record: Any = None,
 ) -> Any:
-    from telldrive.evaluation import policy_chooser, run_episodes, summarize
+    from telldrive.evaluation import evaluation_episodes, policy_chooser, run_episodes, summarize
 
     policy, cfg, overrides = student
-    results = []
     chooser = policy_chooser(policy)
-    for r in run_episodes(scenario, chooser, episodes, seed, overrides, record=record):
-        results.append(r)
+    if record is None:  # greedy: batched gives the same episodes
+        results = evaluation_episodes(scenario, chooser, episodes, seed, overrides)
+    else:
+        results = list(run_episodes(scenario, chooser, episodes, seed, overrides, record=record))
+    for r in results:
         tick(r)
     return summarize(scenario, cfg.algo, seed, results)
 

@@ -30,7 +30,13 @@ from torch.distributions import Categorical
 
 from telldrive.driving import action_names, make_env
 from telldrive.driving.risk import DEFAULT_BETA
-from telldrive.evaluation import EpisodeTrace, policy_chooser, run_episodes, summarize
+from telldrive.evaluation import (
+    EpisodeTrace,
+    evaluation_episodes,
+    policy_chooser,
+    run_episodes,
+    summarize,
+)
 from telldrive.rl import losses
 from telldrive.rl.buffer import Rollout, TeacherBuffer, compute_gae, minibatches
 from telldrive.rl.checkpoint import ObservationSpec, load_checkpoint, run_dir, save_checkpoint
@@ -712,8 +718,10 @@ def evaluate_policy(
     seed: int,
     on_episode: Callable[[EpisodeTrace], Any] | None = None,
 ) -> dict[str, Any]:
+    """The greedy policy over ``episodes`` (seeds ``seed + k``), batched: the same episodes as
+    one by one (``telldrive.evaluation.evaluation_episodes``)."""
     chooser = policy_chooser(policy)
-    results = list(run_episodes(cfg.scenario, chooser, episodes, seed, cfg.env_config, on_episode))
+    results = evaluation_episodes(cfg.scenario, chooser, episodes, seed, cfg.env_config, on_episode)
     return summarize(cfg.scenario, cfg.algo, seed, results).as_dict()
 
 
