@@ -9,6 +9,7 @@ import pytest
 
 from telldrive.driving.batched import BatchedUnsupported
 from telldrive.evaluation import (
+    STATE_ONLY,
     EpisodeTrace,
     evaluation_episodes,
     make_chooser,
@@ -18,12 +19,13 @@ from telldrive.evaluation import (
 from telldrive.schemas import SCENARIOS
 
 
+@pytest.mark.parametrize("policy", STATE_ONLY)
 @pytest.mark.parametrize("scenario", SCENARIOS)
-def test_batched_episodes_are_the_episodes_run_one_by_one(scenario: str) -> None:
-    short = {"duration": 6} if scenario != "merge" else {}
-    rule, _ = make_chooser("rule", 0)
-    alone = list(run_episodes(scenario, rule, 4, 700, short))
-    together = run_episodes_batched(scenario, rule, 4, 700, short)
+def test_batched_episodes_are_the_episodes_run_one_by_one(scenario: str, policy: str) -> None:
+    chooser, config = make_chooser(policy, 0)
+    short = {**config, **({"duration": 6} if scenario != "merge" else {})}
+    alone = list(run_episodes(scenario, chooser, 4, 700, short))
+    together = run_episodes_batched(scenario, chooser, 4, 700, short)
     assert len(together) == 4
     for a, b in zip(alone, together, strict=True):
         assert (a.success, a.crashed, a.timed_out, a.steps) == (
@@ -34,7 +36,9 @@ def test_batched_episodes_are_the_episodes_run_one_by_one(scenario: str) -> None
         )
         assert a.episode_return == pytest.approx(b.episode_return, abs=1e-9)
         assert a.mean_speed == pytest.approx(b.mean_speed, abs=1e-9)
-    assert len({(r.steps, r.episode_return) for r in together}) > 1  # not one episode four times
+        assert a.mean_delta_ttcp == pytest.approx(b.mean_delta_ttcp, abs=1e-9)
+    # not one episode four times (idm on merge never merges: only the traffic differs)
+    assert len({(r.steps, r.episode_return, r.mean_delta_ttcp) for r in together}) > 1
 
 
 def _traces(run: Any, *args: Any) -> list[tuple[Any, ...]]:
