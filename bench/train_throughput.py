@@ -3,7 +3,8 @@
     python bench/train_throughput.py --scenario intersection --steps 3200 --la-steps 4800 \\
         --num-envs 2 --rounds 3
 
-Every round runs SB3, v-ppo and la-ppo one after the other (the order rotates from round to
+Every round runs SB3 (on our env and on highway-env's stock simulation), v-ppo and la-ppo one
+after the other (the order rotates from round to
 round) and the table shows medians over rounds; the ratio to SB3 is the median of the per-round
 ratios, since this machine is shared and its load drifts. Each run is timed end to end: build the
 envs and the model, train, close the envs; evaluation is off.
@@ -71,7 +72,9 @@ def _row(steps: int, wall: float, learn: float, cpu0: tuple[float, float]) -> Ro
     }
 
 
-def run_sb3(scenario: str, steps: int, num_envs: int, seed: int) -> Row:
+def run_sb3(scenario: str, steps: int, num_envs: int, seed: int, stock: bool = False) -> Row:
+    """SB3 PPO on our env; ``stock``: on highway-env's own simulation (``simulation: stock``,
+    the same scenario and observation, upstream's vehicle and road code each step)."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
@@ -100,7 +103,7 @@ def run_sb3(scenario: str, steps: int, num_envs: int, seed: int) -> Row:
 
     cpu0, t0 = _cpu_s(), time.perf_counter()
     venv = make_vec_env(
-        lambda: make_env(scenario),
+        lambda: make_env(scenario, {"simulation": "stock"} if stock else None),
         n_envs=num_envs,
         seed=seed,
         vec_env_cls=SubprocVecEnv,
@@ -241,17 +244,20 @@ def main() -> None:
     from telldrive.rl import TrainConfig
 
     fraction = TrainConfig(scenario=a.scenario).teacher_fraction
-    runs: dict[str, list[Row]] = {"sb3": [], "v": [], "la": [], "g": [], "u": [], "w": []}
-    ratios: dict[str, list[float]] = {k: [] for k in ("v", "la", "g", "u", "w")}
+    runs: dict[str, list[Row]] = {k: [] for k in ("sb3", "sb3s", "v", "la", "g", "u", "w")}
+    ratios: dict[str, list[float]] = {k: [] for k in ("sb3s", "v", "la", "g", "u", "w")}
     cpu_ratios: dict[str, list[float]] = {k: [] for k in ratios}
+    stock_ratios: dict[str, list[float]] = {k: [] for k in ("sb3", "v", "la", "g", "u", "w")}
     loads: list[float] = []
-    order = ["sb3", "v", "la"]
+    order = ["sb3", "sb3s", "v", "la"]
     for r in range(a.rounds):
         this: dict[str, Row] = {}
-        for name in order[r % 3 :] + order[: r % 3]:
+        for name in order[r % len(order) :] + order[: r % len(order)]:
             loads.append(os.getloadavg()[0])
             if name == "sb3":
                 this["sb3"] = run_sb3(a.scenario, a.steps, a.num_envs, a.seed)
+            elif name == "sb3s":
+                this["sb3s"] = run_sb3(a.scenario, a.steps, a.num_envs, a.seed, stock=True)
             elif name == "v":
                 this["v"] = run_ours(a.scenario, "v-ppo", a.steps, a.num_envs, a.seed, a.local)[0]
             else:
@@ -268,8 +274,11 @@ def main() -> None:
             if k != "sb3":
                 ratios[k].append(row["sps"] / this["sb3"]["sps"])
                 cpu_ratios[k].append(row["cpu_ms"] / this["sb3"]["cpu_ms"])
+            if k != "sb3s":
+                stock_ratios[k].append(row["sps"] / this["sb3s"]["sps"])
     names = {
         "sb3": "sb3-ppo",
+        "sb3s": "sb3-ppo, stock highway-env simulation",
         "v": "v-ppo (ours)",
         "la": f"la-ppo (ours), whole {a.la_steps}-step run",
         "g": "la-ppo, guided rollout",
@@ -277,9 +286,9 @@ def main() -> None:
         "w": f"**la-ppo, {fraction:.0%} guided (weighted)**",
     }
     lines = [
-        "| trainer | steps/s | ratio to SB3 | learning share of wall time "
-        "| CPU ms/step (main + workers) | CPU/step vs SB3 | wall s |",
-        "|---|---|---|---|---|---|---|",
+        "| trainer | steps/s | ratio to SB3 | ratio to SB3 on stock | learning share of wall "
+        "time | CPU ms/step (main + workers) | CPU/step vs SB3 | wall s |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for k, name in names.items():
         if not runs[k]:
@@ -287,11 +296,13 @@ def main() -> None:
         m = median_rows(runs[k])
         ratio = 1.0 if k == "sb3" else statistics.median(ratios[k])
         cpu_ratio = 1.0 if k == "sb3" else statistics.median(cpu_ratios[k])
+        stock = 1.0 if k == "sb3s" else statistics.median(stock_ratios[k])
         lines.append(
-            f"| {name} | {m['sps']:.1f} | {ratio:.2f}x | {fmt(m['learn_share'], '.1%')} "
+            f"| {name} | {m['sps']:.1f} | {ratio:.2f}x | {stock:.2f}x "
+            f"| {fmt(m['learn_share'], '.1%')} "
             f"| {fmt(m['cpu_ms'], '.1f')} | {cpu_ratio:.2f}x | {fmt(m.get('wall_s'), '.0f')} |"
         )
-    shown = ("sb3", "v", "g", "u", "w")
+    shown = ("sb3", "sb3s", "v", "g", "u", "w")
     per_round = [
         "| round | 1-min load | "
         + " | ".join(names[k].strip("*").removesuffix(" (ours)") for k in shown)
@@ -303,7 +314,8 @@ def main() -> None:
             f"{runs[k][r]['sps']:.1f} ({runs[k][r]['cpu_ms']:.1f})" if r < len(runs[k]) else "-"
             for k in shown
         ]
-        here = loads[4 * r : 4 * r + 4]  # before each of the 3 runs and at the round's end
+        per = len(order) + 1  # before each run of the round and at its end
+        here = loads[per * r : per * r + per]
         load = f"{min(here):.1f}-{max(here):.1f}"
         per_round.append(f"| {r + 1} | {load} | " + " | ".join(cells) + " |")
     table, rounds_table = "\n".join(lines), "\n".join(per_round)
@@ -319,10 +331,13 @@ Scenario {a.scenario}, {a.num_envs} envs, rollout 1600, minibatch 128, 10 epochs
 clip 0.2 decayed linearly, MLP 128x128 for every trainer; no evaluation during the timed runs.
 The same env for every trainer: the default observation, [18, 7] with the ego-state rows, whose
 Scene every env step builds (`ego-state-cost.md`).
-SB3: `SubprocVecEnv` (fork), one worker per env. Ours: `telldrive.rl.vecenv.VectorEnv` with
-{a.local} env(s) in the main process and one worker per other env. {a.rounds} rounds of SB3 and
-v-ppo ({a.steps} steps each) and la-ppo ({a.la_steps} steps), interleaved; medians over rounds,
-the ratio is the median of per-round ratios. Each run is timed end to end (envs and model built,
+SB3: `SubprocVecEnv` (fork), one worker per env, on the same env as ours and, as a second peer,
+on highway-env's own simulation (`simulation: stock`: the same scenario and observation,
+upstream's vehicle and road code at every simulation step). Ours:
+`telldrive.rl.vecenv.VectorEnv` with {a.local} env(s) in the main process and one worker per
+other env. {a.rounds} rounds of SB3 (both envs) and v-ppo ({a.steps} steps each) and la-ppo
+({a.la_steps} steps), interleaved; medians over rounds, the ratio is the median of per-round
+ratios. Each run is timed end to end (envs and model built,
 trained, envs closed).
 
 la-ppo's teacher labels whole rollouts while the step count is below 10% of the run's steps, so
