@@ -271,7 +271,7 @@ def run_episodes_batched(
     the trajectory of each env run alone). The chooser decides for each env on its own, so for a
     chooser that depends on the state alone (a greedy student, the rule teacher; not ``random``,
     whose draws follow the order of the calls) the results and the traces are those of
-    ``run_episodes`` (tests/test_evaluation.py), about twice as fast for 5 to 50 episodes here.
+    ``run_episodes`` (tests/test_evaluation.py), faster (measured in docs/simulation.md).
     ``on_episode`` gets each batch's traces in episode order once the batch has ended.
 
     Raises ``BatchedUnsupported`` (at the first reset) for a config the batched simulator does
