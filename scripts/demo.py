@@ -66,7 +66,7 @@ def compare(checkpoint: Path) -> list[tuple[str, Any]]:
     """The trained student, the untrained policy and the rule teacher on the same seeds."""
     import torch
 
-    from telldrive.evaluation import policy_chooser, run_episodes_batched, summarize
+    from telldrive.evaluation import MAX_BATCH, policy_chooser, run_episodes, summarize
     from telldrive.rl import load_checkpoint
     from telldrive.rl.networks import StudentPolicy
 
@@ -84,8 +84,10 @@ def compare(checkpoint: Path) -> list[tuple[str, Any]]:
             ("untrained policy", untrained),
         ):
             choose = policy_chooser(policy.eval())
-            results = run_episodes_batched(
-                SCENARIO, choose, EVAL_EPISODES, EVAL_SEED, cfg.env_config
+            results = list(
+                run_episodes(
+                    SCENARIO, choose, EVAL_EPISODES, EVAL_SEED, cfg.env_config, batch=MAX_BATCH
+                )
             )
             rows.append((name, summarize(SCENARIO, name, EVAL_SEED, results)))
         rows.append(("rule teacher", rule.result()))
@@ -93,10 +95,11 @@ def compare(checkpoint: Path) -> list[tuple[str, Any]]:
 
 
 def rule_episodes(env_config: dict[str, Any]) -> Any:
-    from telldrive.evaluation import make_chooser, run_episodes_batched, summarize
+    from telldrive.evaluation import MAX_BATCH, make_chooser, run_episodes, summarize
 
     choose, _ = make_chooser("rule", EVAL_SEED)
-    results = run_episodes_batched(SCENARIO, choose, EVAL_EPISODES, EVAL_SEED, env_config)
+    run = run_episodes(SCENARIO, choose, EVAL_EPISODES, EVAL_SEED, env_config, batch=MAX_BATCH)
+    results = list(run)
     return summarize(SCENARIO, "rule", EVAL_SEED, results)
 
 

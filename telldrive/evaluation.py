@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -157,6 +157,10 @@ def policy_chooser(policy: Any, deterministic: bool = True) -> Chooser:
     return choose
 
 
+#: Episodes simulated as one batch at most (a longer evaluation runs batch after batch).
+MAX_BATCH = 64
+
+
 def run_episodes(
     scenario: str,
     chooser: Chooser,
@@ -165,6 +169,7 @@ def run_episodes(
     env_config: dict[str, Any] | None = None,
     on_episode: Callable[[EpisodeTrace], None] | None = None,
     record: Recording | None = None,
+    batch: int | None = None,
 ) -> Iterator[EpisodeResult]:
     """Episode k uses seed ``seed + k``: the same seed gives the same episodes for every policy.
 
@@ -172,7 +177,34 @@ def run_episodes(
     handed to it when the episode ends, before its result is yielded. With ``record``, each
     episode is also written as a video (``telldrive.video``); rendering does not change the
     simulation, so the episodes are the same.
+
+    With ``batch`` (``MAX_BATCH``, say), for a chooser that depends on the state alone: up to
+    ``batch`` episodes at a time are simulated as one batch (``run_episodes_batched``), the
+    same episodes and traces faster. They run one by one where the batched simulator does not
+    apply: with ``record``, or a config that names another simulation or that the batched
+    simulator does not reproduce.
     """
+    simulation = (env_config or {}).get("simulation", "batched")
+    if batch is not None and record is None and simulation == "batched":
+        from telldrive.driving.batched import BatchedUnsupported
+
+        handed: list[EpisodeTrace] = []
+
+        def hand_on(trace: EpisodeTrace) -> None:
+            handed.append(trace)
+            assert on_episode is not None
+            on_episode(trace)
+
+        sink = hand_on if on_episode is not None else None
+        seeds = range(seed, seed + episodes)
+        try:
+            batched = run_episodes_batched(scenario, chooser, seeds, env_config, sink, batch)
+        except BatchedUnsupported:
+            if handed:  # not at the first reset: never hand an episode on twice
+                raise
+        else:
+            yield from batched
+            return
     env = make_env(scenario, env_config, render_mode="rgb_array" if record else None)
     names = action_names(env)
     with decision_threads():
@@ -253,57 +285,52 @@ def _episodes(
         env.close()
 
 
-#: Episodes simulated as one batch at most (a longer evaluation runs batch after batch).
-MAX_BATCH = 64
-
-
 def run_episodes_batched(
     scenario: str,
     chooser: Chooser,
-    episodes: int,
-    seed: int,
+    seeds: Sequence[int],
     env_config: dict[str, Any] | None = None,
     on_episode: Callable[[EpisodeTrace], None] | None = None,
     batch: int = MAX_BATCH,
 ) -> list[EpisodeResult]:
-    """``run_episodes``' episodes, ``batch`` at a time: one env per episode (seed ``seed + k``),
-    their vehicles simulated as one batch at each step (``simulation: "batched"``, which follows
-    the trajectory of each env run alone). The chooser decides for each env on its own, so for a
-    chooser that depends on the state alone (a greedy student, the rule teacher; not ``random``,
-    whose draws follow the order of the calls) the results and the traces are those of
-    ``run_episodes`` (tests/test_evaluation.py), faster (measured in docs/simulation.md).
+    """One episode per seed, ``batch`` at a time: one env per episode, their vehicles simulated
+    as one batch at each step (``simulation: "batched"``, which follows the trajectory of each
+    env run alone). The chooser decides for each env on its own, so for a chooser that depends
+    on the state alone (a greedy student, the rule teacher; not ``random``, whose draws follow
+    the order of the calls) the results and the traces are those of ``run_episodes`` on the
+    same seeds (tests/test_evaluation.py), faster (measured in docs/simulation.md).
     ``on_episode`` gets each batch's traces in episode order once the batch has ended.
 
     Raises ``BatchedUnsupported`` (at the first reset) for a config the batched simulator does
-    not reproduce; ``evaluation_episodes`` falls back to one by one then."""
+    not reproduce; ``run_episodes(batch=...)`` runs one by one then."""
     if batch < 1:
         raise ValueError(f"batch must be at least 1, got {batch}")
     config = {**(env_config or {}), "simulation": "batched"}
     results: list[EpisodeResult] = []
-    for start in range(0, episodes, batch):
-        n = min(batch, episodes - start)
-        results += _batch_of_episodes(scenario, chooser, n, seed + start, config, on_episode)
+    for start in range(0, len(seeds), batch):
+        results += _batch_of_episodes(
+            scenario, chooser, seeds[start : start + batch], config, on_episode
+        )
     return results
 
 
 def _batch_of_episodes(
     scenario: str,
     chooser: Chooser,
-    episodes: int,
-    seed: int,
+    seeds: Sequence[int],
     config: dict[str, Any],
     on_episode: Callable[[EpisodeTrace], None] | None,
 ) -> list[EpisodeResult]:
     envs: list[Any] = []
     try:
-        for _ in range(episodes):
+        for _ in seeds:
             envs.append(make_env(scenario, config))
         names = action_names(envs[0])
-        obs = [env.reset(seed=seed + k)[0] for k, env in enumerate(envs)]
+        obs = [env.reset(seed=seed)[0] for seed, env in zip(seeds, envs, strict=True)]
         tallies = [_Tally() for _ in envs]
-        traces = [EpisodeTrace(scenario, seed + k) for k in range(episodes)] if on_episode else []
-        results: list[EpisodeResult | None] = [None] * episodes
-        active = list(range(episodes))
+        traces = [EpisodeTrace(scenario, seed) for seed in seeds] if on_episode else []
+        results: list[EpisodeResult | None] = [None] * len(seeds)
+        active = list(range(len(seeds)))
         with decision_threads():
             while active:
                 actions, scenes = [], []
@@ -336,36 +363,6 @@ def _batch_of_episodes(
         for trace in traces:
             on_episode(trace)
     return [r for r in results if r is not None]
-
-
-def evaluation_episodes(
-    scenario: str,
-    chooser: Chooser,
-    episodes: int,
-    seed: int,
-    env_config: dict[str, Any] | None = None,
-    on_episode: Callable[[EpisodeTrace], None] | None = None,
-) -> list[EpisodeResult]:
-    """The episodes of a chooser that depends on the state alone, batched
-    (``run_episodes_batched``), or one by one where the batched simulator does not apply: a
-    config it does not reproduce, or one that names another simulation."""
-    from telldrive.driving.batched import BatchedUnsupported
-
-    if (env_config or {}).get("simulation", "batched") == "batched":
-        handed: list[EpisodeTrace] = []
-
-        def hand_on(trace: EpisodeTrace) -> None:
-            handed.append(trace)
-            assert on_episode is not None
-            on_episode(trace)
-
-        sink = hand_on if on_episode is not None else None
-        try:
-            return run_episodes_batched(scenario, chooser, episodes, seed, env_config, sink)
-        except BatchedUnsupported:
-            if handed:  # not at the first reset: never hand an episode on twice
-                raise
-    return list(run_episodes(scenario, chooser, episodes, seed, env_config, on_episode))
 
 
 def _step_batch(envs: list[Any], actions: list[int]) -> list[Any]:
@@ -444,10 +441,10 @@ def evaluate(
 ) -> EvalSummary:
     chooser, policy_config = make_chooser(policy, seed, llm)
     config = {**(env_config or {}), **policy_config}
-    if policy in STATE_ONLY and record is None:
-        results = evaluation_episodes(scenario, chooser, episodes, seed, config)
-    else:
-        results = list(run_episodes(scenario, chooser, episodes, seed, config, record=record))
+    batch = MAX_BATCH if policy in STATE_ONLY else None
+    results = list(
+        run_episodes(scenario, chooser, episodes, seed, config, record=record, batch=batch)
+    )
     for r in results:
         if progress is not None:
             progress(r)

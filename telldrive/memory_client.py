@@ -8,13 +8,12 @@ Nothing connects until the first request.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, Self
+from typing import Any, Generic, Self, TypeVar
 
 import httpx
 
 from telldrive.schemas import (
     LessonCreate,
-    LessonKind,
     LessonPublic,
     LessonUpdate,
     MemoryCreate,
@@ -22,7 +21,6 @@ from telldrive.schemas import (
     MemoryPublic,
     MemoryWriteResponse,
     ScenarioName,
-    Scene,
     SearchRequest,
     SearchResponse,
 )
@@ -80,29 +78,6 @@ def _records(records: MemoryCreate | Sequence[MemoryCreate]) -> Any:
     return [_top_level(r) for r in records]
 
 
-def _search(
-    scenario: ScenarioName | None,
-    z: Sequence[float] | None,
-    scene: Scene | None,
-    k: int,
-    min_similarity: float | None,
-) -> Any:
-    request = SearchRequest(
-        scenario=scenario,
-        z=None if z is None else [float(v) for v in z],
-        scene=scene,
-        k=k,
-        min_similarity=min_similarity,
-    )
-    return _top_level(request)
-
-
-def _lesson_update(
-    kind: LessonKind | None, text: str | None, active: bool | None
-) -> dict[str, Any]:
-    return LessonUpdate(kind=kind, text=text, active=active).model_dump(exclude_none=True)
-
-
 def _params(**kwargs: Any) -> dict[str, Any]:
     return {
         k: (str(v).lower() if isinstance(v, bool) else v)
@@ -111,19 +86,27 @@ def _params(**kwargs: Any) -> dict[str, Any]:
     }
 
 
-class MemoryClient:
-    """Blocking client: ``with MemoryClient(url, token) as memory: memory.search(...)``."""
+_H = TypeVar("_H", httpx.Client, httpx.AsyncClient)
+
+
+class _Connection(Generic[_H]):
+    """The service at ``base_url``, with the bearer ``token`` if any. ``transport``: an httpx
+    transport of the client's kind (sync or async), such as one that mounts an app in-process."""
+
+    _kind: type[_H]
 
     def __init__(
-        self,
-        base_url: str,
-        token: str | None = None,
-        timeout: float = 10.0,
-        transport: httpx.BaseTransport | None = None,
+        self, base_url: str, token: str | None = None, timeout: float = 10.0, transport: Any = None
     ) -> None:
-        self._http = httpx.Client(
+        self._http: _H = self._kind(
             base_url=base_url, headers=_headers(token), timeout=timeout, transport=transport
         )
+
+
+class MemoryClient(_Connection[httpx.Client]):
+    """Blocking client: ``with MemoryClient(url, token) as memory: memory.search(...)``."""
+
+    _kind = httpx.Client
 
     def __enter__(self) -> Self:
         return self
@@ -145,18 +128,10 @@ class MemoryClient:
         response = self._call("POST", "/memories", json=_records(records))
         return MemoryWriteResponse.model_validate(response.json())
 
-    def search(
-        self,
-        scenario: ScenarioName | None = None,
-        z: Sequence[float] | None = None,
-        scene: Scene | None = None,
-        k: int = 3,
-        min_similarity: float | None = None,
-    ) -> SearchResponse:
-        body = _search(scenario, z, scene, k, min_similarity)
-        return SearchResponse.model_validate(
-            self._call("POST", "/memories/search", json=body).json()
-        )
+    def search(self, request: SearchRequest) -> SearchResponse:
+        """``MemoryStore.search`` over HTTP: the records nearest to the request's z or scene."""
+        response = self._call("POST", "/memories/search", json=_top_level(request))
+        return SearchResponse.model_validate(response.json())
 
     def get(self, memory_id: int) -> MemoryPublic:
         return MemoryPublic.model_validate(self._call("GET", f"/memories/{memory_id}").json())
@@ -180,14 +155,9 @@ class MemoryClient:
         response = self._call("GET", "/lessons", params=_params(scenario=scenario, active=active))
         return [LessonPublic.model_validate(x) for x in response.json()]
 
-    def update_lesson(
-        self,
-        lesson_id: int,
-        kind: LessonKind | None = None,
-        text: str | None = None,
-        active: bool | None = None,
-    ) -> LessonPublic:
-        body = _lesson_update(kind, text, active)
+    def update_lesson(self, lesson_id: int, update: LessonUpdate) -> LessonPublic:
+        """``MemoryStore.update_lesson`` over HTTP: the fields ``update`` sets, nothing else."""
+        body = update.model_dump(mode="json", exclude_none=True)
         response = self._call("PATCH", f"/lessons/{lesson_id}", json=body)
         return LessonPublic.model_validate(response.json())
 
@@ -204,19 +174,10 @@ class MemoryClient:
         return _ready(response)
 
 
-class AsyncMemoryClient:
+class AsyncMemoryClient(_Connection[httpx.AsyncClient]):
     """The same API for asyncio callers (the teacher service)."""
 
-    def __init__(
-        self,
-        base_url: str,
-        token: str | None = None,
-        timeout: float = 10.0,
-        transport: httpx.AsyncBaseTransport | None = None,
-    ) -> None:
-        self._http = httpx.AsyncClient(
-            base_url=base_url, headers=_headers(token), timeout=timeout, transport=transport
-        )
+    _kind = httpx.AsyncClient
 
     async def __aenter__(self) -> Self:
         return self
@@ -237,16 +198,8 @@ class AsyncMemoryClient:
         response = await self._call("POST", "/memories", json=_records(records))
         return MemoryWriteResponse.model_validate(response.json())
 
-    async def search(
-        self,
-        scenario: ScenarioName | None = None,
-        z: Sequence[float] | None = None,
-        scene: Scene | None = None,
-        k: int = 3,
-        min_similarity: float | None = None,
-    ) -> SearchResponse:
-        body = _search(scenario, z, scene, k, min_similarity)
-        response = await self._call("POST", "/memories/search", json=body)
+    async def search(self, request: SearchRequest) -> SearchResponse:
+        response = await self._call("POST", "/memories/search", json=_top_level(request))
         return SearchResponse.model_validate(response.json())
 
     async def get(self, memory_id: int) -> MemoryPublic:

@@ -77,7 +77,9 @@ class Conflict(_Model):
     danger: DangerLevel
 
 
-class EgoState(_Model):
+class _Kinematics(_Model):
+    """Where a vehicle is and how it moves, the ego vehicle's or another's."""
+
     lane: str = Field(description="lane index as 'from>to:id'")
     lane_id: int
     x: Bounded
@@ -86,6 +88,9 @@ class EgoState(_Model):
     vy: Bounded
     speed: Bounded = Field(description="[m/s]")
     heading: Bounded = Field(description="[rad]")
+
+
+class EgoState(_Kinematics):
     acceleration: Bounded = Field(description="[m/s^2], last commanded")
     target_speed: Bounded = Field(description="speed set-point of the cruise controller [m/s]")
     target_speeds: list[Bounded] = Field(description="set-points reachable by speed_up/slow_down")
@@ -102,18 +107,10 @@ class EgoState(_Model):
     crashed: bool
 
 
-class VehicleState(_Model):
+class VehicleState(_Kinematics):
     id: int = Field(description="index in the road's vehicle list at this instant")
-    lane: str
-    lane_id: int
-    x: Bounded
-    y: Bounded
     rel_x: Bounded = Field(description="longitudinal offset in the ego frame [m] (+ ahead)")
     rel_y: Bounded = Field(description="lateral offset in the ego frame [m] (+ left)")
-    vx: Bounded
-    vy: Bounded
-    speed: Bounded
-    heading: Bounded
     length: Bounded
     profile: str = Field(description="driver profile: conservative, standard, aggressive, abnormal")
     destination: str | None = Field(description="last node of its route, if it has one")
@@ -220,8 +217,6 @@ class MemoryCreate(_Model):
     """
 
     model_config = ConfigDict(
-        frozen=True,
-        extra="forbid",
         json_schema_extra={
             "examples": [
                 {
@@ -319,8 +314,6 @@ class SearchRequest(_Model):
     """Search by a feature vector z (with its scenario) or by a Scene."""
 
     model_config = ConfigDict(
-        frozen=True,
-        extra="forbid",
         json_schema_extra={
             "examples": [{"scenario": "intersection", "z": _Z_EXAMPLE, "k": 3}],
         },
@@ -366,8 +359,6 @@ class LessonCreate(_Model):
     """A reflection lesson (Delta Constraint / Delta Prompt / Delta Policy) for one scenario."""
 
     model_config = ConfigDict(
-        frozen=True,
-        extra="forbid",
         json_schema_extra={
             "examples": [
                 {
@@ -390,9 +381,7 @@ class LessonCreate(_Model):
 
 
 class LessonUpdate(_Model):
-    model_config = ConfigDict(
-        frozen=True, extra="forbid", json_schema_extra={"examples": [{"active": False}]}
-    )
+    model_config = ConfigDict(json_schema_extra={"examples": [{"active": False}]})
 
     kind: LessonKind | None = None
     text: str | None = Field(default=None, min_length=1, max_length=MAX_MEMORY_TEXT)
@@ -421,8 +410,6 @@ class AdviseRequest(_Model):
 
     # what _one_of enforces, declared for clients and OpenAPI fuzzers
     model_config = ConfigDict(
-        frozen=True,
-        extra="forbid",
         json_schema_extra={
             "oneOf": [
                 {"required": ["scene"], "properties": {"scene": {"type": "object"}}},
@@ -555,8 +542,6 @@ class DecideRequest(_Model):
     """One decision: the scenario and either its observation or a Scene."""
 
     model_config = ConfigDict(
-        frozen=True,
-        extra="forbid",
         json_schema_extra={
             "examples": [
                 {"scenario": "intersection", "observation": _EXAMPLE_OBS, "deterministic": True}
@@ -583,8 +568,6 @@ class DecideRequest(_Model):
 
 class BatchRequest(_Model):
     model_config = ConfigDict(
-        frozen=True,
-        extra="forbid",
         json_schema_extra={
             "examples": [{"scenario": "merge", "observations": [_EXAMPLE_OBS, _EXAMPLE_OBS]}]
         },
@@ -759,7 +742,11 @@ class Progress(BaseModel):
     steps: int
     fraction: float = 0.0
     iterations: int = 0
-    best_success: float | None = None
+    best_success: float | None = Field(
+        default=None,
+        description="the best evaluation's success rate; with select_every, the best "
+        "validation's (the best checkpoint's)",
+    )
     published_version: str | None = None
     latest_eval: dict[str, Any] | None = None
     latest_train: dict[str, Any] | None = None

@@ -1,4 +1,5 @@
-"""Batched evaluation (``run_episodes_batched``) gives ``run_episodes``' episodes."""
+"""Batched evaluation (``run_episodes_batched``, and ``run_episodes`` with ``batch``) gives
+``run_episodes``' episodes one by one."""
 
 from __future__ import annotations
 
@@ -7,11 +8,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from telldrive import evaluation
 from telldrive.driving.batched import BatchedUnsupported
 from telldrive.evaluation import (
     STATE_ONLY,
     EpisodeTrace,
-    evaluation_episodes,
     make_chooser,
     run_episodes,
     run_episodes_batched,
@@ -25,7 +26,7 @@ def test_batched_episodes_are_the_episodes_run_one_by_one(scenario: str, policy:
     chooser, config = make_chooser(policy, 0)
     short = {**config, **({"duration": 6} if scenario != "merge" else {})}
     alone = list(run_episodes(scenario, chooser, 4, 700, short))
-    together = run_episodes_batched(scenario, chooser, 4, 700, short)
+    together = run_episodes_batched(scenario, chooser, range(700, 704), short)
     assert len(together) == 4
     for a, b in zip(alone, together, strict=True):
         assert (a.success, a.crashed, a.timed_out, a.steps) == (
@@ -75,21 +76,38 @@ def test_batched_evaluation_hands_on_the_same_traces_in_episode_order() -> None:
         lambda *a, on_episode: run_episodes_batched(*a, on_episode=on_episode, batch=2),
         "intersection",
         rule,
-        5,
-        40,
+        range(40, 45),
         short,
     )
+    # run_episodes(batch=...) goes through the batched simulator, batch after batch
+    batches: list[int] = []
+    real = evaluation._batch_of_episodes
+
+    def counted(*a: Any) -> Any:
+        batches.append(len(a[2]))
+        return real(*a)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(evaluation, "_batch_of_episodes", counted)
+        through_run = _traces(
+            lambda *a, on_episode: list(run_episodes(*a, on_episode=on_episode, batch=2)),
+            "intersection",
+            rule,
+            5,
+            40,
+            short,
+        )
     assert [t[0] for t in alone] == [40, 41, 42, 43, 44]
-    assert batched == alone
+    assert batched == alone and through_run == alone and batches == [2, 2, 1]
 
 
 def test_a_config_the_batched_simulator_refuses_is_evaluated_one_by_one() -> None:
     rule, _ = make_chooser("rule", 0)
     config = {"duration": 4, "show_trajectories": True}  # batched does not record histories
     with pytest.raises(BatchedUnsupported, match="show_trajectories"):
-        run_episodes_batched("merge", rule, 2, 5, config)
-    got = evaluation_episodes("merge", rule, 2, 5, config)
+        run_episodes_batched("merge", rule, [5, 6], config)
+    got = list(run_episodes("merge", rule, 2, 5, config, batch=64))
     want = list(run_episodes("merge", rule, 2, 5, config))
     assert [(r.steps, r.episode_return) for r in got] == [(r.steps, r.episode_return) for r in want]
     with pytest.raises(ValueError, match="batch must be at least 1, got 0"):
-        run_episodes_batched("merge", rule, 2, 5, config, batch=0)
+        list(run_episodes("merge", rule, 2, 5, {"duration": 4}, batch=0))

@@ -8,8 +8,9 @@ with ``fast_path`` on, the speed layer's ``DecisionStats`` collector
 
 from __future__ import annotations
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+from prometheus_client import CollectorRegistry, Counter, Histogram
 
+from services._http.metrics import Series
 from services.student.fast.collector import DecisionStats
 
 #: Server time of a decision is tens of microseconds: buckets from 10 us.
@@ -43,7 +44,8 @@ class DecisionSeries:
 class StudentMetrics:
     def __init__(self, fast: bool = True) -> None:
         """``fast``: the decision series from the speed layer's collector."""
-        self.registry = CollectorRegistry()
+        s = Series("student")
+        self.registry = s.registry
         self.decisions: DecisionStats | DecisionSeries
         if fast:
             self.decisions = DecisionStats(
@@ -52,22 +54,18 @@ class StudentMetrics:
             self.registry.register(self.decisions)
         else:
             self.decisions = DecisionSeries(self.registry)
-        self.errors = Counter(
-            "telldrive_student_errors",
+        self.errors = s.counter(
+            "errors",
             "refused requests by cause: shape, non_finite, unknown_scenario, validation, "
             "body_too_large, no_model, unauthorized",
-            ["cause"],
-            registry=self.registry,
+            "cause",
         )
-        self.version = Gauge(
-            "telldrive_student_model_version",
-            "model version served per scenario (0: none)",
-            ["scenario"],
-            registry=self.registry,
+        self.version = s.gauge(
+            "model_version", "model version served per scenario (0: none)", "scenario"
         )
-        self.reloads = Counter(
-            "telldrive_student_reloads",
+        self.reloads = s.counter(
+            "reloads",
             "reload attempts by scenario and outcome (loaded, refused)",
-            ["scenario", "status"],
-            registry=self.registry,
+            "scenario",
+            "status",
         )

@@ -13,19 +13,14 @@ from pathlib import Path
 
 from fastapi import APIRouter, FastAPI, Request, Response
 from fastapi.responses import FileResponse
-from prometheus_client import (
-    CONTENT_TYPE_LATEST,
-    CollectorRegistry,
-    Counter,
-    Gauge,
-    generate_latest,
-)
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from pydantic import Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from services._http.app import background, service_app
 from services._http.auth import AUTH
 from services._http.health import Check, Health, add_probes
+from services._http.metrics import Series
 from services.trainer.models import STATUSES, refusal
 from services.trainer.runs import MEDIA_TYPES, Conflict, NotFound, RunManager
 from services.trainer.settings import Settings
@@ -44,33 +39,18 @@ is set.
 
 class TrainerMetrics:
     def __init__(self) -> None:
-        self.registry = CollectorRegistry()
-        labels = ["run", "scenario", "algo"]
-        self.runs = Gauge(
-            "telldrive_trainer_runs", "runs by status", ["status"], registry=self.registry
+        s = Series("trainer")
+        self.registry = s.registry
+        labels = ("run", "scenario", "algo")
+        self.runs = s.gauge("runs", "runs by status", "status")
+        self.success = s.gauge(
+            "eval_success_rate", "latest evaluation success rate per run", *labels
         )
-        self.success = Gauge(
-            "telldrive_trainer_eval_success_rate",
-            "latest evaluation success rate per run",
-            labels,
-            registry=self.registry,
-        )
-        self.ret = Gauge(
-            "telldrive_trainer_eval_mean_return",
-            "latest evaluation mean return per run",
-            labels,
-            registry=self.registry,
-        )
-        self.steps = Gauge(
-            "telldrive_trainer_train_steps",
-            "env steps done per run",
-            labels,
-            registry=self.registry,
-        )
-        self.llm_unreachable = Counter(
-            "telldrive_trainer_llm_unreachable",
+        self.ret = s.gauge("eval_mean_return", "latest evaluation mean return per run", *labels)
+        self.steps = s.gauge("train_steps", "env steps done per run", *labels)
+        self.llm_unreachable = s.counter(
+            "llm_unreachable",
             "runs with teacher llm refused because their endpoint did not answer at submission",
-            registry=self.registry,
         )
 
     def update(self, manager: RunManager) -> None:

@@ -54,6 +54,7 @@ class StateFile(BaseModel):
 def read_progress(out: Path, steps: int) -> Progress:
     """Steps done, the latest train and eval records, from the run's log.jsonl."""
     progress = Progress(steps=steps)
+    selected: float | None = None
     try:
         text = (out / "log.jsonl").read_text()
     except OSError:
@@ -79,8 +80,16 @@ def read_progress(out: Path, steps: int) -> Progress:
             if isinstance(success, int | float):
                 best = progress.best_success
                 progress.best_success = success if best is None else max(best, success)
+        elif kind == "select" and isinstance(record.get("success_rate"), int | float):
+            selected = (
+                record["success_rate"]
+                if selected is None
+                else max(selected, record["success_rate"])
+            )
         elif kind == "publish":
             progress.published_version = str(record.get("version"))
+    if selected is not None:  # the best checkpoint was chosen on the validation episodes
+        progress.best_success = selected
     progress.fraction = min(1.0, progress.steps_done / steps) if steps else 0.0
     return progress
 

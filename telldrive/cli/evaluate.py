@@ -174,14 +174,14 @@ def _evaluate_student(
     tick: Any,
     record: Any = None,
 ) -> Any:
-    from telldrive.evaluation import evaluation_episodes, policy_chooser, run_episodes, summarize
+    from telldrive.evaluation import MAX_BATCH, policy_chooser, run_episodes, summarize
 
     policy, cfg, overrides = student
     chooser = policy_chooser(policy)
-    if record is None:  # greedy: batched gives the same episodes
-        results = evaluation_episodes(scenario, chooser, episodes, seed, overrides)
-    else:
-        results = list(run_episodes(scenario, chooser, episodes, seed, overrides, record=record))
+    # greedy: batched gives the same episodes (one by one when recording)
+    results = list(
+        run_episodes(scenario, chooser, episodes, seed, overrides, record=record, batch=MAX_BATCH)
+    )
     for r in results:
         tick(r)
     return summarize(scenario, cfg.algo, seed, results)

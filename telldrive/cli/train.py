@@ -327,8 +327,8 @@ def _new_trainer(
 def _config_error(exc: Any) -> str:
     """TrainConfig's first complaint, naming the option (``--steps: ...``)."""
     err = exc.errors()[0]
-    if not err["loc"]:
-        return str(err["msg"])
+    if not err["loc"]:  # a check across fields: its message names the field
+        return str(err["msg"]).removeprefix("Value error, ")
     field = str(err["loc"][0])
     if err["type"] == "literal_error":
         expected = str(err.get("ctx", {}).get("expected", "")).replace("'", "")

@@ -187,42 +187,25 @@ class _Lanes:
             [self.column.get((f, t, i - 1), -1) if i > 0 else -1 for f, t, i in self.indexes]
         )
         self.right = np.array([self.column.get((f, t, i + 1), -1) for f, t, i in self.indexes])
+        n, straight, circle = len(self.indexes), table.st_idx, table.ci_idx
+        sine = straight[table.sine]
         # heading_at: straight lanes their heading; sine lanes add arctan(a*w*cos(w*s + phase))
-        n = len(self.indexes)
-        self.heading = np.zeros(n)
-        self.heading[table.st_idx] = table.st_heading
-        self.is_sine = np.zeros(n, dtype=bool)
-        self.amp = np.zeros(n)
-        self.puls = np.zeros(n)
-        self.phase = np.zeros(n)
-        if len(table.sine):
-            cols = table.st_idx[table.sine]
-            self.is_sine[cols] = True
-            self.amp[cols] = table.sine_amp
-            self.puls[cols] = table.sine_puls
-            self.phase[cols] = table.sine_phase
+        self.heading = _per_column(n, straight, table.st_heading)
+        self.is_sine = _per_column(n, sine, True, fill=False)
+        self.amp = _per_column(n, sine, table.sine_amp)
+        self.puls = _per_column(n, sine, table.sine_puls)
+        self.phase = _per_column(n, sine, table.sine_phase)
         self.any_sine = bool(self.is_sine.any())
         # straight and sine lanes: start, direction and lateral direction per column
-        self.start = np.zeros((n, 2))
-        self.dir = np.zeros((n, 2))
-        self.lat = np.zeros((n, 2))
-        self.start[table.st_idx] = table.st_start
-        self.dir[table.st_idx] = table.st_dir
-        self.lat[table.st_idx] = table.st_lat
-        self.c_center = np.zeros((n, 2))
-        if len(table.ci_idx):
-            self.c_center[table.ci_idx] = table.ci_center
+        self.start = _per_column((n, 2), straight, table.st_start)
+        self.dir = _per_column((n, 2), straight, table.st_dir)
+        self.lat = _per_column((n, 2), straight, table.st_lat)
         # circular lanes: phi = direction * s / radius + start_phase; heading phi + pi/2 * dir
-        self.is_circle = np.zeros(n, dtype=bool)
-        self.c_dir = np.zeros(n)
-        self.c_radius = np.ones(n)
-        self.c_phase = np.zeros(n)
-        if len(table.ci_idx):
-            cols = table.ci_idx
-            self.is_circle[cols] = True
-            self.c_dir[cols] = table.ci_dir
-            self.c_radius[cols] = table.ci_radius
-            self.c_phase[cols] = table.ci_phase0
+        self.c_center = _per_column((n, 2), circle, table.ci_center)
+        self.is_circle = _per_column(n, circle, True, fill=False)
+        self.c_dir = _per_column(n, circle, table.ci_dir)
+        self.c_radius = _per_column(n, circle, table.ci_radius, fill=1.0)
+        self.c_phase = _per_column(n, circle, table.ci_phase0)
         self.any_circle = bool(self.is_circle.any())
 
     def same_as(self, network: FastRoadNetwork) -> bool:
@@ -285,6 +268,16 @@ class _Lanes:
                 h = h.copy()
                 h[circle] = phi + np.pi / 2 * direction
         return h
+
+
+def _per_column(
+    shape: int | tuple[int, int], cols: np.ndarray, values: Any, fill: float | bool = 0.0
+) -> np.ndarray:
+    """An array over the network's lane columns: ``values`` at ``cols``, ``fill`` elsewhere
+    (bool when ``fill`` is)."""
+    out = np.full(shape, fill, dtype=bool if isinstance(fill, bool) else float)
+    out[cols] = values
+    return out
 
 
 def _not_zero(x: np.ndarray) -> np.ndarray:

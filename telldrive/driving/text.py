@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from telldrive.schemas import ConflictZone, LaneGap, Scene, VehicleState
+from telldrive.schemas import ConflictZone, EgoState, LaneGap, Scene, VehicleState
 
 
 def time_or_never(x: float | None) -> str:
@@ -64,21 +64,25 @@ def describe_vehicle(v: VehicleState) -> str:
     )
 
 
+def describe_ego(e: EgoState) -> str:
+    parts = [
+        f"Ego vehicle: lane {e.lane}",
+        f"position ({e.x:.1f}, {e.y:.1f})",
+        f"speed {e.speed:.1f} m/s",
+        f"heading {math.degrees(e.heading):.0f} deg",
+        f"cruise set-point {e.target_speed:.1f} m/s",
+    ]
+    if e.distance_to_goal is not None:
+        parts.append(f"distance to goal {e.distance_to_goal:.1f} m")
+    return ", ".join(parts) + "."
+
+
 def describe_scene(scene: Scene) -> str:
-    e = scene.ego
     lines = [
         scene_heading(scene),
         f"Road: {scene.geometry.description}",
         f"Goal: {scene.geometry.goal}.",
-        (
-            f"Ego vehicle: lane {e.lane}, position ({e.x:.1f}, {e.y:.1f}), speed {e.speed:.1f} m/s,"
-            f" heading {math.degrees(e.heading):.0f} deg, cruise set-point {e.target_speed:.1f} m/s"
-            + (
-                f", distance to goal {e.distance_to_goal:.1f} m."
-                if e.distance_to_goal is not None
-                else "."
-            )
-        ),
+        describe_ego(scene.ego),
         "Lane gaps:",
     ]
     lines.extend(describe_gap(g) for g in scene.gaps)

@@ -84,6 +84,17 @@ class TrainConfig(BaseModel):
     eval_every: int = Field(default=500, ge=1, description="env steps between evaluations")
     eval_episodes: int = Field(default=5, ge=1, description="episodes per evaluation")
     eval_seed: int = Field(default=10_000, description="eval episodes use eval_seed + k")
+    select_every: int = Field(
+        default=0,
+        ge=0,
+        description="env steps between evaluations on select_episodes validation episodes, "
+        "which choose the best checkpoint (and are never reflected on); 0: the best is the "
+        "best of the evaluations",
+    )
+    select_episodes: int = Field(
+        default=100, ge=1, description="validation episodes per selection (select_every)"
+    )
+    select_seed: int = Field(default=30_000, description="validation episodes use select_seed + k")
     # Reflection: flagged evaluation episodes to the teacher service (telldrive.rl.reflect)
     reflect_url: str | None = Field(
         default=None, description="teacher service whose POST /reflect gets flagged episodes"
@@ -133,6 +144,18 @@ class TrainConfig(BaseModel):
             raise ValueError("teacher_redis_url: the remote teacher needs the queue's Redis URL")
         if self.rollout_steps < self.num_envs:
             raise ValueError("rollout_steps must be >= num_envs")
+        if self.select_every:
+            chosen = range(self.select_seed, self.select_seed + self.select_episodes)
+            for name, first, n in (
+                ("eval_seed", self.eval_seed, self.eval_episodes),
+                ("reflect_validation_seed", self.reflect_validation_seed,
+                 self.reflect_validation_episodes),
+            ):  # fmt: skip
+                if first < chosen.stop and chosen.start < first + n:
+                    raise ValueError(
+                        f"select_seed: validation seeds {chosen.start}-{chosen.stop - 1} overlap "
+                        f"{name}'s {first}-{first + n - 1}"
+                    )
         if self.llm_prompt is not None:
             from telldrive.teachers.config import prompt_versions
 

@@ -15,17 +15,18 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import torch
+from torch.nn import Module
 
 from telldrive.rl.config import TrainConfig
 from telldrive.rl.rollout import (
     Labeler,
     RolloutShard,
     RolloutTask,
+    Stop,
     TeacherLabeller,
     collect_rollout,
     merge_shards,
@@ -156,8 +157,10 @@ class RayRollouts:
         perm: list[int],
         address: str | None = None,
         max_retries: int = MAX_RETRIES,
+        stop: Stop | None = None,
     ) -> None:
         self.ray = _ray()
+        self.stop = stop
         self.bounds = split_envs(cfg.num_envs, num_workers)
         self.max_retries = max_retries
         self._owns_ray = False
@@ -195,13 +198,9 @@ class RayRollouts:
         return self.ray.put(policy.state_dict())
 
     def collect(
-        self,
-        policy: torch.nn.Module,
-        task: RolloutTask,
-        label: Labeler | None = None,
-        should_stop: Callable[[], bool] | None = None,
+        self, policy: Module, task: RolloutTask, label: Labeler | None = None
     ) -> RolloutShard | None:
-        """The merged rollout of all workers (None if ``should_stop()`` turned true first).
+        """The merged rollout of all workers (None if ``self.stop()`` turned true first).
 
         ``label`` is the caller's labeller, unused: each worker labels its states step-wise with
         a teacher of its own (``make_teacher(cfg)``) and reports its requests and misses.
@@ -216,7 +215,7 @@ class RayRollouts:
         shards: list[RolloutShard | None] = [None] * len(self.actors)
         failures = [0] * len(self.actors)
         while pending:
-            if should_stop is not None and should_stop():
+            if self.stop is not None and self.stop():
                 return None
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.2)
             for ref in ready:

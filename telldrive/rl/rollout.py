@@ -24,6 +24,7 @@ from typing import Any, Protocol
 
 import numpy as np
 import torch
+from torch.nn import Module
 
 from telldrive.rl.buffer import Rollout
 from telldrive.schemas import Advice, Scene
@@ -34,6 +35,8 @@ ROW_BLOCK = 8
 #: Step-wise teacher labelling: a column of scenes (JSON, None for no scene) to one teacher
 #: probability vector per env (in env-action order), None where the teacher did not answer.
 Labeler = Callable[[list[str | None]], list[np.ndarray | None]]
+#: Polled while a rollout runs: true when the run is asked to stop (the rollout is dropped).
+Stop = Callable[[], bool]
 
 
 def derive_seed(*parts: int) -> int:
@@ -254,14 +257,14 @@ def collect_rollout(
     task: RolloutTask,
     n_actions: int,
     label: Labeler | None = None,
-    should_stop: Callable[[], bool] | None = None,
+    stop: Stop | None = None,
 ) -> RolloutShard | None:
     """Run ``task`` on ``envs`` (a vector env of ``len(task.reset_seeds)`` SceneInfo envs).
 
     During the teacher phase (``task.guided``) the envs return their Scenes: with
     ``task.guide_prob > 0`` each step's states are labelled at once by ``label`` and an env acts
     on the teacher's action with that probability; otherwise the scenes come back in the shard
-    for labelling after the rollout. None when ``should_stop()`` turned true mid-rollout.
+    for labelling after the rollout. None when ``stop()`` turned true mid-rollout.
     """
     n, T = len(task.reset_seeds), task.steps
     env_ids = task.first_env + np.arange(n)
@@ -280,7 +283,7 @@ def collect_rollout(
     ep_crashed = np.full((T, n), np.nan)
     running = np.zeros(n)
     for t in range(T):
-        if should_stop is not None and should_stop():
+        if stop is not None and stop():
             return None
         column: list[str | None] = scene_column(info, n) if task.guided else [None] * n
         if task.guided and not step_labels:
@@ -333,13 +336,9 @@ class RolloutBackend(Protocol):
     (``telldrive.rl.ray_backend.RayRollouts``); either gives the same numbers."""
 
     def collect(
-        self,
-        policy: torch.nn.Module,
-        task: RolloutTask,
-        label: Labeler | None = None,
-        should_stop: Callable[[], bool] | None = None,
+        self, policy: Module, task: RolloutTask, label: Labeler | None = None
     ) -> RolloutShard | None:
-        """The rollout of ``task`` (None if ``should_stop()`` turned true first)."""
+        """The rollout of ``task`` (None if the backend's ``stop()`` turned true first)."""
         ...
 
     def record_fields(self) -> dict[str, Any]:
@@ -352,18 +351,15 @@ class RolloutBackend(Protocol):
 class LocalRollouts:
     """The local backend: ``collect_rollout`` on a vector env in this process."""
 
-    def __init__(self, envs: Any, n_actions: int) -> None:
+    def __init__(self, envs: Any, n_actions: int, stop: Stop | None = None) -> None:
         self.envs = envs
         self.n_actions = n_actions
+        self.stop = stop
 
     def collect(
-        self,
-        policy: torch.nn.Module,
-        task: RolloutTask,
-        label: Labeler | None = None,
-        should_stop: Callable[[], bool] | None = None,
+        self, policy: Module, task: RolloutTask, label: Labeler | None = None
     ) -> RolloutShard | None:
-        return collect_rollout(policy, self.envs, task, self.n_actions, label, should_stop)
+        return collect_rollout(policy, self.envs, task, self.n_actions, label, self.stop)
 
     def record_fields(self) -> dict[str, Any]:
         return {}

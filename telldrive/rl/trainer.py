@@ -31,8 +31,8 @@ from torch.distributions import Categorical
 from telldrive.driving import action_names, make_env
 from telldrive.driving.risk import DEFAULT_BETA
 from telldrive.evaluation import (
+    MAX_BATCH,
     EpisodeTrace,
-    evaluation_episodes,
     policy_chooser,
     run_episodes,
     summarize,
@@ -72,6 +72,10 @@ class TrainState:
     teacher_misses: int = 0
     last_eval_step: int = 0
     last_success: float | None = None
+    #: With select_every: the step of the last selection, and the best checkpoint's validation
+    #: (success rate, mean return), None before the first.
+    last_select_step: int = 0
+    best_score: list[float] | None = None
     elapsed_s: float = 0.0
     learn_s: float = 0.0
     # The in-process teacher loop (telldrive.rl.reflect.LocalReflector); its memory is the
@@ -190,7 +194,9 @@ class Trainer:
                     "exp_avg_sq": extra[f"optim.{i}.exp_avg_sq"].clone(),
                 }
 
-    def save(self, name: str) -> Path:
+    def save(self, name: str, evaluation: dict[str, Any] | None = None) -> Path:
+        """Checkpoint ``name``; its meta.json records ``evaluation`` (a summary of this policy),
+        else the evaluation of this step if there was one."""
         directory = self.out / "checkpoints" / name
         if isinstance(self._reflector, LocalReflector):
             # Snapshot first, under a new name; meta.json then names it: a crash in between
@@ -203,8 +209,10 @@ class Trainer:
         if len(data["actions"]):
             tensors.update({f"teacher.{k}": torch.as_tensor(v) for k, v in data.items()})
         evaluated = None
-        if self._last_eval is not None and self._last_eval[0] == self.state.global_step:
-            summary = self._last_eval[1]
+        summary = evaluation
+        if summary is None and self._last_eval is not None:
+            summary = self._last_eval[1] if self._last_eval[0] == self.state.global_step else None
+        if summary is not None:
             evaluated = {
                 "step": self.state.global_step,
                 **{k: summary[k] for k in EVAL_SCORE_KEYS if k in summary},
@@ -255,6 +263,7 @@ class Trainer:
                 record.update(rollouts.record_fields())
                 self._log(record)
                 self._maybe_evaluate()
+                self._maybe_select()
                 self.save("last")
                 bar.update(record["steps"])
                 bar.set_postfix(
@@ -274,14 +283,17 @@ class Trainer:
         return self.state
 
     def _make_rollouts(self) -> RolloutBackend:
-        """The rollout backend: ``collect(policy, task, label, should_stop)`` and ``close()``."""
+        """The rollout backend: ``collect(policy, task, label)`` (None once the run is asked to
+        stop) and ``close()``."""
         if self.backend == "ray":
             from telldrive.rl.ray_backend import RayRollouts
 
-            return RayRollouts(self.cfg, self.num_workers, self._perm, self.ray_address)
+            return RayRollouts(
+                self.cfg, self.num_workers, self._perm, self.ray_address, stop=self._stopping
+            )
         if self.backend != "local":
             raise ValueError(f"unknown backend {self.backend!r}; expected local, ray")
-        return LocalRollouts(make_vector_env(self.cfg), len(self.names))
+        return LocalRollouts(make_vector_env(self.cfg), len(self.names), self._stopping)
 
     def _local_loop(self) -> LocalReflector | None:
         """la-ppo's in-process Reflective Evaluator, on the run's own memory file."""
@@ -456,6 +468,9 @@ class Trainer:
         checkpoint stands and the run resumes from it."""
         self._stop = True
 
+    def _stopping(self) -> bool:
+        return self._stop
+
     def _on_signal(self, signum: int, frame: Any) -> None:
         self.request_stop()
 
@@ -478,7 +493,7 @@ class Trainer:
             gamma=cfg.gamma,
         )
         labeller = TeacherLabeller(self._teacher, cfg.advice_deadline_s, self._perm)
-        shard = rollouts.collect(self.policy, task, labeller.column, lambda: self._stop)
+        shard = rollouts.collect(self.policy, task, labeller.column)
         if shard is None:  # stopped mid-rollout
             return None
         # a Ray worker's step-wise labels (its own teacher); this process's come below
@@ -566,13 +581,34 @@ class Trainer:
         self._log({"type": "eval", "step": st.global_step, **summary})
         if isinstance(reflector, LocalReflector):
             self._reflect_locally(reflector)
-        if summary["success_rate"] > st.best_success:
+        if not cfg.select_every and summary["success_rate"] > st.best_success:
             st.best_success = summary["success_rate"]
-            best = self.save("best")
-            if self.registry is not None:
-                self._publish(best, summary)
-            if self.videos > 0:
-                self._record_best()
+            self._new_best(summary)
+
+    def _maybe_select(self) -> None:
+        """With ``select_every``: the greedy policy on the validation episodes, which pick the
+        best checkpoint (they are not offered to reflection, and change no training number)."""
+        st, cfg = self.state, self.cfg
+        if not cfg.select_every:
+            return
+        due = st.global_step - st.last_select_step >= cfg.select_every
+        if not (due or st.iteration >= cfg.iterations):
+            return
+        st.last_select_step = st.global_step
+        summary = evaluate_policy(self.policy, cfg, cfg.select_episodes, cfg.select_seed)
+        self._log({"type": "select", "step": st.global_step, **summary})
+        score = [summary["success_rate"], summary["mean_return"]]
+        if st.best_score is None or score > st.best_score:
+            st.best_score, st.best_success = score, summary["success_rate"]
+            self._new_best(summary)
+
+    def _new_best(self, summary: dict[str, Any]) -> None:
+        """Checkpoint ``best`` (scored by ``summary``), published and recorded when asked."""
+        best = self.save("best", summary)
+        if self.registry is not None:
+            self._publish(best, summary)
+        if self.videos > 0:
+            self._record_best()
 
     def _record_best(self) -> None:
         """A video of the new best policy on the first evaluation seed (the episode the
@@ -719,9 +755,13 @@ def evaluate_policy(
     on_episode: Callable[[EpisodeTrace], Any] | None = None,
 ) -> dict[str, Any]:
     """The greedy policy over ``episodes`` (seeds ``seed + k``), batched: the same episodes as
-    one by one (``telldrive.evaluation.evaluation_episodes``)."""
+    one by one (``telldrive.evaluation.run_episodes`` with ``batch``)."""
     chooser = policy_chooser(policy)
-    results = evaluation_episodes(cfg.scenario, chooser, episodes, seed, cfg.env_config, on_episode)
+    results = list(
+        run_episodes(
+            cfg.scenario, chooser, episodes, seed, cfg.env_config, on_episode, batch=MAX_BATCH
+        )
+    )
     return summarize(cfg.scenario, cfg.algo, seed, results).as_dict()
 
 

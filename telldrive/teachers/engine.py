@@ -23,7 +23,15 @@ import httpx
 
 from telldrive.driving.scene import scene_features
 from telldrive.memory_client import AsyncMemoryClient, MemoryServiceError
-from telldrive.schemas import Advice, LessonPublic, MemoryPublic, ScenarioName, Scene, SearchHit
+from telldrive.schemas import (
+    Advice,
+    LessonPublic,
+    MemoryPublic,
+    ScenarioName,
+    Scene,
+    SearchHit,
+    SearchRequest,
+)
 from telldrive.teachers.backends import BackendError, FallbackCause, Message, OpenAIBackend
 from telldrive.teachers.cache import AdviceCache, scene_key
 from telldrive.teachers.config import EngineConfig
@@ -94,7 +102,8 @@ class TeacherEngine:
         try:
             # By z, not by scene: MemoryClient drops null fields (Conflict.conflict) of a Scene.
             z = scene_features(scene).tolist()
-            found = await self.memory.search(scene.scenario, z=z, k=self.config.k_memories)
+            request = SearchRequest(scenario=scene.scenario, z=z, k=self.config.k_memories)
+            found = await self.memory.search(request)
         except MemoryServiceError as exc:
             self.metrics.retrieval_errors.inc()
             log.warning("memory search failed: %s", exc)
@@ -132,12 +141,13 @@ class TeacherEngine:
         if self.memory is None:
             return []
         try:
-            found = await self.memory.search(
-                scene.scenario,
+            request = SearchRequest(
+                scenario=scene.scenario,
                 z=scene_features(scene).tolist(),
                 k=MEMORY_K,
                 min_similarity=MEMORY_SIMILARITY,
             )
+            found = await self.memory.search(request)
         except MemoryServiceError as exc:
             self.metrics.retrieval_errors.inc()
             log.warning("memory search failed, the rule teacher advises without memory: %s", exc)

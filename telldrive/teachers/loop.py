@@ -389,6 +389,17 @@ class LoopConfig:
     memory_capacity: int = 100
 
 
+@dataclass(frozen=True)
+class _Round:
+    """One round as its updates see it: its index, the episodes driven, the summary they add
+    to, and where their decisions are logged."""
+
+    index: int
+    traces: list[EpisodeTrace]
+    summary: dict[str, Any]
+    log: Callable[[str], None]
+
+
 class TeacherLoop:
     """Rounds of drive -> reflect -> validate -> keep or roll back, resumable from ``root``."""
 
@@ -435,17 +446,14 @@ class TeacherLoop:
         seeds = range(c.reflect_seed + r * c.episodes, c.reflect_seed + (r + 1) * c.episodes)
         traces: list[EpisodeTrace] = []
         outcomes = drive(self.teacher(), c.scenario, seeds, c.env_config, traces)
-        summary: dict[str, Any] = {
-            "round": r,
-            "driven": Counter(o.label for o in outcomes),
-            "updates": [],
-        }
+        driven = Counter(o.label for o in outcomes)
+        rnd = _Round(r, traces, {"round": r, "driven": driven, "updates": []}, log)
         if c.closed:
-            self._memory_update(r, traces, summary, log)
-            self._constraint_update(r, traces, summary, log)
+            self._memory_update(rnd)
+            self._constraint_update(rnd)
         st.rounds_done = r + 1
         st.save(self.state_path)
-        return summary
+        return rnd.summary
 
     def _baseline(self) -> list[Outcome]:
         """Validation outcomes of the teacher as it stands, driven when first needed."""
@@ -473,40 +481,32 @@ class TeacherLoop:
 
     def _record_update(
         self,
-        r: int,
+        rnd: _Round,
         kind: str,
         text: str,
         keep: bool,
         diff: float,
         ci: tuple[float, float],
-        summary: dict[str, Any],
-        log: Callable[[str], None],
         what: str,
         **extra: Any,
     ) -> None:
-        """Version an update of round ``r``, kept or rolled back on its paired difference, into
+        """Version an update of round ``rnd``, kept or rolled back on its paired difference, into
         the state and the round's summary; log the decision about ``what``."""
         status = "kept" if keep else "rolled_back"
-        record = LessonRecord(self._version(), r, kind, text, status, diff, ci, **extra)
+        record = LessonRecord(self._version(), rnd.index, kind, text, status, diff, ci, **extra)
         self.state.lessons.append(record)
-        summary["updates"].append(record)
-        log(
-            f"round {r}: {what}: paired {diff:+.3f} [{ci[0]:+.3f}, {ci[1]:+.3f}] -> "
+        rnd.summary["updates"].append(record)
+        rnd.log(
+            f"round {rnd.index}: {what}: paired {diff:+.3f} [{ci[0]:+.3f}, {ci[1]:+.3f}] -> "
             f"{'kept' if keep else 'rolled back'}"
         )
 
-    def _memory_update(
-        self,
-        r: int,
-        traces: list[EpisodeTrace],
-        summary: dict[str, Any],
-        log: Callable[[str], None],
-    ) -> None:
-        st = self.state
+    def _memory_update(self, rnd: _Round) -> None:
+        st, traces, first = self.state, rnd.traces, rnd.index * self.config.episodes
         records = [
             rec
             for k, tr in enumerate(traces)
-            for rec in reflect_episode(tr, self.expert, episode=r * self.config.episodes + k)
+            for rec in reflect_episode(tr, self.expert, episode=first + k)
         ]
         if not records:
             return
@@ -523,18 +523,10 @@ class TeacherLoop:
             created = [w.id for w in written.results if w.status == "created"]
             for rid in created:
                 self.store.delete(rid)
-        self._record_update(
-            r, "memory", text, keep, diff, ci, summary, log, what=text, memory_ids=ids
-        )
+        self._record_update(rnd, "memory", text, keep, diff, ci, what=text, memory_ids=ids)
 
-    def _constraint_update(
-        self,
-        r: int,
-        traces: list[EpisodeTrace],
-        summary: dict[str, Any],
-        log: Callable[[str], None],
-    ) -> None:
-        st = self.state
+    def _constraint_update(self, rnd: _Round) -> None:
+        st, traces, r = self.state, rnd.traces, rnd.index
         proposals = [
             (*p, r * self.config.episodes + k)
             for k, tr in enumerate(traces)
@@ -553,14 +545,12 @@ class TeacherLoop:
             if keep:
                 st.params, st.validation = lesson.apply(st.params), new
             self._record_update(
-                r,
+                rnd,
                 "constraint",
                 lesson.text(),
                 keep,
                 diff,
                 ci,
-                summary,
-                log,
                 what=f"{param} {old:g} -> {value:g}",
                 lesson=lesson.model_dump(),
             )

@@ -21,7 +21,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -70,24 +70,10 @@ FALLBACK_ORDER: tuple[ActionName, ...] = (
 
 
 class SceneMemory(Protocol):
-    """What the rule teacher reads memory through: ``telldrive.memory.MemoryStore`` has it."""
+    """What the rule teacher reads memory through: ``telldrive.memory.MemoryStore`` in-process,
+    or ``telldrive.memory_client.MemoryClient`` for a memory service."""
 
     def search(self, request: SearchRequest) -> SearchResponse: ...
-
-
-class ClientMemory:
-    """A memory service (``telldrive.memory_client.MemoryClient``) as a ``SceneMemory``."""
-
-    def __init__(self, client: Any) -> None:
-        self.client = client
-
-    def search(self, request: SearchRequest) -> SearchResponse:
-        return self.client.search(
-            scenario=request.scenario,
-            z=request.z,
-            k=request.k,
-            min_similarity=request.min_similarity,
-        )
 
 
 @dataclass
@@ -300,7 +286,7 @@ class RuleTeacher:
         lessons: Sequence[str] = (),
     ) -> None:
         """``params``: the constraints the rules read (``ParamLesson`` sets them); ``memory``:
-        past scenes to learn from (``MemoryStore`` in-process, ``ClientMemory`` remote);
+        past scenes to learn from (``MemoryStore`` in-process, ``MemoryClient`` remote);
         ``lessons``: the texts of the lessons behind ``params``, quoted when they decide."""
         self.temperature = temperature
         self.params = params

@@ -166,6 +166,10 @@ def test_checkpoint_for_another_scenario_or_shape_is_refused(tmp_path: Path) -> 
         (["--set", "sigma_end=-1"], "--sigma-end: Input should be greater than 0"),
         (["--set", "steps=5"], "--set: 'steps' has an option of its own"),
         (["--set", "novalue"], "--set: expected KEY=VALUE"),
+        (
+            ["--set", "select_every=1000", "--set", "select_seed=10000"],
+            "select_seed: validation seeds 10000-10099 overlap eval_seed's 10000-10004",
+        ),
         (["--scenario", "all"], "--scenario: train takes one scenario"),
         (["--scenario", "merge,highway"], "run one train per scenario"),
     ],
@@ -313,6 +317,30 @@ def test_publish_by_hand_records_the_checkpoints_own_evaluation(tmp_path: Path) 
         app, ["publish", best, "--scenario", "intersection", "--registry", reg]
     )
     assert again.exit_code == 0 and "records no evaluation of its own" in again.output
+
+
+def test_validation_episodes_choose_the_best_checkpoint_and_change_no_training_number(
+    tmp_path: Path,
+) -> None:
+    plain = TrainConfig(scenario="intersection", algo="la-ppo", seed=2, **{**TINY, "steps": 90})
+    chosen = TrainConfig.model_validate(
+        {**plain.model_dump(), "select_every": 60, "select_episodes": 3}
+    )
+    Trainer(plain, tmp_path / "plain", progress=False).train()
+    Trainer(chosen, tmp_path / "chosen", progress=False).train()
+    rs = records(tmp_path / "chosen")
+    # the same training, evaluations and reflection, with the selections beside them
+    assert strip_timing([r for r in rs if r["type"] != "select"]) == strip_timing(
+        records(tmp_path / "plain")
+    )
+    selects = [r for r in rs if r["type"] == "select"]
+    assert [r["step"] for r in selects] == [60, 90]  # every 60 steps, and at the end
+    assert all((r["episodes"], r["seed"]) == (3, 30_000) for r in selects)
+    chosen_one = max(selects, key=lambda r: (r["success_rate"], r["mean_return"]))
+    meta = json.loads((tmp_path / "chosen" / "checkpoints" / "best" / "meta.json").read_text())
+    assert meta["eval"]["step"] == chosen_one["step"]
+    assert (meta["eval"]["episodes"], meta["eval"]["seed"]) == (3, 30_000)
+    assert meta["eval"]["success_rate"] == chosen_one["success_rate"]
 
 
 def test_set_reaches_the_run_config(tmp_path: Path) -> None:

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from telldrive.memory_client import MemoryClient, MemoryServiceError
-from telldrive.schemas import MemoryCreate
+from telldrive.schemas import LessonCreate, LessonUpdate, MemoryCreate, SearchRequest
 from telldrive.testing import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -155,7 +155,8 @@ def test_concurrent_writer_processes_lose_no_record(tmp_path: Path, servers: lis
     assert health["consistent"] and health["indexed"]["intersection"] == len(records)
     with MemoryClient(server.url) as memory:
         for r in records[:: len(records) // 10]:  # the server sees the direct writes too
-            assert memory.search("intersection", z=r["z"], k=1).hits[0].memory.id == r["id"]
+            hit = memory.search(SearchRequest(scenario="intersection", z=r["z"], k=1)).hits[0]
+            assert hit.memory.id == r["id"]
 
 
 def test_kill_9_mid_write_loses_no_acknowledged_record(
@@ -184,7 +185,7 @@ def test_kill_9_mid_write_loses_no_acknowledged_record(
     assert health["indexed"]["intersection"] == len(stored)
     with MemoryClient(restarted.url) as memory:
         for r in records[:: max(1, len(records) // 20)]:
-            hit = memory.search("intersection", z=r["z"], k=1).hits[0]
+            hit = memory.search(SearchRequest(scenario="intersection", z=r["z"], k=1)).hits[0]
             assert hit.memory.id == r["id"] and hit.similarity > 0.999
 
 
@@ -197,7 +198,16 @@ def test_token_guards_writes_and_seed_fills_a_server(tmp_path: Path, servers: li
     assert err.value.status_code == 401
     with MemoryClient(server.url, token="t0ken") as memory:
         assert memory.add(record).results[0].status == "created"
-        assert memory.search("merge", z=np.ones(DIM).tolist()).hits  # reads need no token
+        lesson = memory.add_lesson(LessonCreate(scenario="merge", kind="prompt", text="yield"))
+        off = memory.update_lesson(lesson.id, LessonUpdate(active=False))
+        assert (off.id, off.active, off.text) == (lesson.id, False, "yield")
+        assert memory.lessons("merge", active=True) == []
+    with MemoryClient(server.url) as anonymous:  # reads need no token
+        assert anonymous.search(SearchRequest(scenario="merge", z=np.ones(DIM).tolist())).hits
+        assert [x.id for x in anonymous.lessons("merge")] == [lesson.id]
+        with pytest.raises(MemoryServiceError) as err:
+            anonymous.update_lesson(lesson.id, LessonUpdate(active=True))
+        assert err.value.status_code == 401
     seed = subprocess.run(
         [sys.executable, "-m", "telldrive.cli", "memory", "seed", "--scenario", "highway",
          "--episodes", "1", "--max-steps", "2", "--stride", "1", "--url", server.url],

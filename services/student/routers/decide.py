@@ -70,25 +70,24 @@ async def _answer(request: Request, work: Callable[[Any, bytes, float], bytes]) 
     return Response(work(state, raw, t0), media_type="application/json")
 
 
-@router.post(
-    "/decide",
-    response_model=DecideResponse,
-    responses=ERRORS,  # type: ignore[arg-type]
-    openapi_extra=body_schema(DecideRequest),
-    summary="One decision from the student policy",
-)
+def _documented(path: str, body: type[BaseModel], reply: type[BaseModel], summary: str) -> Any:
+    """A decision route, with its body and its errors in OpenAPI."""
+    return router.post(
+        path,
+        response_model=reply,
+        responses=ERRORS,  # type: ignore[arg-type]
+        openapi_extra=body_schema(body),
+        summary=summary,
+    )
+
+
+@_documented("/decide", DecideRequest, DecideResponse, "One decision from the student policy")
 async def decide(request: Request) -> Response:
     """Give the observation (training layout) or a Scene; the reply names the action taken."""
     return await _answer(request, _decide)
 
 
-@router.post(
-    "/decide/batch",
-    response_model=BatchResponse,
-    responses=ERRORS,  # type: ignore[arg-type]
-    openapi_extra=body_schema(BatchRequest),
-    summary="Many decisions at once (one scenario)",
-)
+@_documented("/decide/batch", BatchRequest, BatchResponse, "Many decisions at once (one scenario)")
 async def decide_batch(request: Request) -> Response:
     """Observations of one scenario, answered in order, by one model version."""
     return await _answer(request, _batch)

@@ -8,18 +8,15 @@ from typing import Annotated
 from fastapi import Depends
 
 from services._http.app import from_state
-from services._http.auth import AUTH, require_token
+from services._http.auth import AUTH
 from services.student.metrics import StudentMetrics
 from services.student.serving import ModelSet
-from services.student.settings import Settings
 
-get_settings = from_state("settings", Settings)
 get_models = from_state("models", ModelSet)
 get_metrics = from_state("metrics", StudentMetrics)
 
-SettingsDep = Annotated[Settings, Depends(get_settings)]
 ModelsDep = Annotated[ModelSet, Depends(get_models)]
 MetricsDep = Annotated[StudentMetrics, Depends(get_metrics)]
 
 
-__all__ = ["AUTH", "require_token"]
+__all__ = ["AUTH"]

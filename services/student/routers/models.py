@@ -7,6 +7,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Body
 from fastapi.responses import JSONResponse
+from pydantic import BaseModel
 
 from services.student.routers.deps import AUTH, MetricsDep, ModelsDep
 from services.student.serving import ReloadResult
@@ -40,12 +41,17 @@ async def list_models(models: ModelsDep) -> ModelsResponse:
     )
 
 
-@router.post(
-    "/reload",
-    response_model=ReloadResponse,
-    dependencies=AUTH,
-    responses=REFUSED,  # type: ignore[arg-type]
-)
+def _control(path: str, reply: type[BaseModel]) -> Any:
+    """A control route: it needs the token, and answers 409 when a version is refused."""
+    return router.post(
+        path,
+        response_model=reply,
+        dependencies=AUTH,
+        responses=REFUSED,  # type: ignore[arg-type]
+    )
+
+
+@_control("/reload", ReloadResponse)
 async def reload_models(
     models: ModelsDep,
     metrics: MetricsDep,
@@ -65,12 +71,7 @@ async def reload_models(
     return ReloadResponse(results=public)
 
 
-@router.post(
-    "/rollback",
-    response_model=ReloadResultPublic,
-    dependencies=AUTH,
-    responses=REFUSED,  # type: ignore[arg-type]
-)
+@_control("/rollback", ReloadResultPublic)
 async def rollback_model(
     body: RollbackRequest, models: ModelsDep, metrics: MetricsDep
 ) -> ReloadResultPublic | JSONResponse:

@@ -7,18 +7,15 @@ from typing import Annotated
 from fastapi import Depends
 
 from services._http.app import from_state
-from services._http.auth import AUTH, require_token
+from services._http.auth import AUTH
 from services.teacher.metrics import TeacherMetrics
-from services.teacher.settings import Settings
 from telldrive.teachers.engine import TeacherEngine
 
-get_settings = from_state("settings", Settings)
 get_engine = from_state("engine", TeacherEngine)
 get_metrics = from_state("metrics", TeacherMetrics)
 
-SettingsDep = Annotated[Settings, Depends(get_settings)]
 EngineDep = Annotated[TeacherEngine, Depends(get_engine)]
 MetricsDep = Annotated[TeacherMetrics, Depends(get_metrics)]
 
 
-__all__ = ["AUTH", "require_token"]
+__all__ = ["AUTH"]

@@ -59,7 +59,7 @@ def test_async_client_round_trip(make_settings: Any) -> None:
                 written = await memory.add(
                     MemoryCreate(scenario="merge", z=z, scene_text="t", action="cruise")
                 )
-                found = await memory.search("merge", z=z)
+                found = await memory.search(SearchRequest(scenario="merge", z=z))
                 assert found.hits[0].memory.id == written.results[0].id
                 await memory.add_lesson(LessonCreate(scenario="merge", kind="prompt", text="x"))
                 assert [x.text for x in await memory.lessons("merge", active=True)] == ["x"]
@@ -70,7 +70,7 @@ def test_async_client_round_trip(make_settings: Any) -> None:
                     )
                 assert err.value.status_code == 401
                 with pytest.raises(MemoryServiceError, match="expects 29"):
-                    await bad.search("merge", z=[1.0, 2.0])
+                    await bad.search(SearchRequest(scenario="merge", z=[1.0, 2.0]))
 
     asyncio.run(main())
 

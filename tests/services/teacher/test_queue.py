@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
+import pytest
+import redis
+
 from services.teacher.settings import Settings
 from telldrive import queues
 from telldrive.schemas import Advice, QueueResult
@@ -12,14 +15,21 @@ from telldrive.teachers.remote import RemoteTeacher
 from tests.services.teacher.helpers import RedisServer, all_scenes, load_scene, wait_for, workers
 
 
-def settings(redis: RedisServer, **kw: Any) -> Settings:
+def settings(server: RedisServer, **kw: Any) -> Settings:
     kw.setdefault("block_ms", 20)
     kw.setdefault("claim_idle_ms", 100)
-    return Settings(redis_url=redis.url, consumer_prefix=kw.pop("prefix", "test"), **kw)
+    return Settings(redis_url=server.url, consumer_prefix=kw.pop("prefix", "test"), **kw)
 
 
-def pending(redis: RedisServer) -> int:
-    return int(redis.client.xpending(queues.REQUESTS, queues.GROUP)["pending"])
+def pending(server: RedisServer) -> int:
+    return int(server.client.xpending(queues.REQUESTS, queues.GROUP)["pending"])
+
+
+@pytest.fixture
+def r(redis_server: RedisServer) -> redis.Redis:
+    """The server's client, with the workers' consumer group made."""
+    queues.ensure_group(redis_server.client)
+    return redis_server.client
 
 
 def test_remote_teacher_gets_one_advice_per_scene_from_two_workers(
@@ -45,10 +55,8 @@ def test_remote_teacher_returns_none_at_its_deadline_without_workers(
 
 
 def test_entry_of_a_worker_killed_between_read_and_ack_is_answered_once(
-    redis_server: RedisServer,
+    redis_server: RedisServer, r: redis.Redis
 ) -> None:
-    r = redis_server.client
-    queues.ensure_group(r)
     (rid,) = queues.publish(r, [load_scene("intersection")])
     taken = queues.consume(r, "dead-worker", count=10)  # read, then "killed": never acked
     assert len(taken) == 1 and pending(redis_server) == 1
@@ -60,9 +68,9 @@ def test_entry_of_a_worker_killed_between_read_and_ack_is_answered_once(
     assert queues.stats(r) == {"reclaimed": 1, "answered": 1}  # shared by every process
 
 
-def test_a_stored_but_unacked_result_is_not_answered_again(redis_server: RedisServer) -> None:
-    r = redis_server.client
-    queues.ensure_group(r)
+def test_a_stored_but_unacked_result_is_not_answered_again(
+    redis_server: RedisServer, r: redis.Redis
+) -> None:
     scene = load_scene("merge")
     (rid,) = queues.publish(r, [scene])
     queues.consume(r, "dead-worker")
@@ -78,10 +86,8 @@ def test_a_stored_but_unacked_result_is_not_answered_again(redis_server: RedisSe
 
 
 def test_a_restarted_consumer_answers_its_own_pending_entries_first(
-    redis_server: RedisServer,
+    redis_server: RedisServer, r: redis.Redis
 ) -> None:
-    r = redis_server.client
-    queues.ensure_group(r)
     ids = queues.publish(r, [load_scene("highway")] * 3)
     queues.consume(r, "same-0", count=10)  # the previous life of consumer "same-0"
     with workers(settings(redis_server, prefix="same", claim_idle_ms=600_000)):
@@ -90,10 +96,8 @@ def test_a_restarted_consumer_answers_its_own_pending_entries_first(
 
 
 def test_entry_delivered_too_often_goes_to_the_dead_letter_stream(
-    redis_server: RedisServer,
+    redis_server: RedisServer, r: redis.Redis
 ) -> None:
-    r = redis_server.client
-    queues.ensure_group(r)
     (rid,) = queues.publish(r, [load_scene("intersection")])
     (entry,) = queues.consume(r, "crashy-1")
     r.xclaim(queues.REQUESTS, queues.GROUP, "crashy-2", 0, [entry.entry_id])  # 2nd delivery
@@ -108,10 +112,8 @@ def test_entry_delivered_too_often_goes_to_the_dead_letter_stream(
 
 
 def test_an_unreadable_entry_is_dead_lettered_and_the_rest_answered(
-    redis_server: RedisServer,
+    redis_server: RedisServer, r: redis.Redis
 ) -> None:
-    r = redis_server.client
-    queues.ensure_group(r)
     r.xadd(queues.REQUESTS, {queues.FIELD: "{not json"})
     ids = queues.publish(r, [load_scene("merge")] * 2)
     with workers(settings(redis_server)) as w:

@@ -1,0 +1,115 @@
+"""Checkpoints of training runs on test episodes, paired: success per checkpoint, and the paired
+difference between two of them on the same episodes, pooled over the runs.
+
+    python bench/checkpoints.py --runs runs/sel-s0,runs/sel-s1,runs/sel-s2 \
+        --compare best,last --seeds 999,50000 --episodes 100 --out bench/results/X.md
+
+Each (run, checkpoint, seed set) is evaluated once, greedily, batched (the same episodes as one
+by one), and its per-episode outcomes kept in ``<run>/test-<checkpoint>-<seed>-<n>.json``; a
+second invocation reuses them. The test seeds (``--seeds``: episode k of a set uses seed + k)
+must not overlap the run's evaluation, reflection-validation or selection seeds: the script
+refuses them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from _report import header  # bench/ (the script's own folder)
+
+from telldrive.evaluation import MAX_BATCH, policy_chooser, run_episodes
+from telldrive.rl import load_checkpoint
+from telldrive.teachers.loop import Outcome, paired, wilson
+
+
+def used_seeds(cfg: Any) -> list[tuple[str, range]]:
+    """The seeds a run evaluated, validated or selected on (never test seeds)."""
+    used = [
+        ("eval_seed", range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes)),
+        (
+            "reflect_validation_seed",
+            range(
+                cfg.reflect_validation_seed,
+                cfg.reflect_validation_seed + cfg.reflect_validation_episodes,
+            ),
+        ),
+    ]
+    if cfg.select_every:
+        used.append(("select_seed", range(cfg.select_seed, cfg.select_seed + cfg.select_episodes)))
+    return used
+
+
+def outcomes(run: Path, name: str, seed: int, episodes: int) -> list[Outcome]:
+    cache = run / f"test-{name}-{seed}-{episodes}.json"
+    if cache.exists():
+        return [Outcome(**o) for o in json.loads(cache.read_text())]
+    policy, cfg, _, _, _ = load_checkpoint(run / "checkpoints" / name)
+    tests = range(seed, seed + episodes)
+    for field, seen in used_seeds(cfg):
+        if tests.start < seen.stop and seen.start < tests.stop:
+            raise SystemExit(
+                f"--seeds {seed}: overlaps {run}'s {field} {seen.start}-{seen.stop - 1}"
+            )
+    chooser = policy_chooser(policy.eval())
+    run_ = run_episodes(cfg.scenario, chooser, episodes, seed, cfg.env_config, batch=MAX_BATCH)
+    found = [Outcome(seed + k, r.success, r.crashed, r.steps) for k, r in enumerate(run_)]
+    cache.write_text(json.dumps([o.__dict__ for o in found]))
+    return found
+
+
+def rate(found: list[Outcome]) -> str:
+    k, n = sum(o.success for o in found), len(found)
+    low, high = wilson(k, n)
+    crashes = sum(o.crashed for o in found) / n
+    timeouts = sum(not o.success and not o.crashed for o in found) / n
+    return f"{k / n:.1%} [{low:.1%}, {high:.1%}], {crashes:.0%} / {timeouts:.0%}"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", required=True, help="run directories, comma-separated")
+    ap.add_argument("--compare", default="best,last", help="two checkpoint names: A,B (A - B)")
+    ap.add_argument("--seeds", default="999,50000", help="first seed of each test set")
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--title", default="Checkpoints on test episodes")
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args()
+    runs = [Path(r) for r in args.runs.split(",")]
+    a, b = args.compare.split(",")
+    seeds = [int(s) for s in args.seeds.split(",")]
+    lines = [f"# {args.title}", "", *header(), ""]
+    lines += [
+        f"Greedy policies, {args.episodes} episodes per run and test set (episode k: seed + k),",
+        "batched. Success [95% Wilson interval], then crash / timeout rates. The difference",
+        f"{a} - {b} is paired on the same episodes, with its 95% interval.",
+        "",
+        f"| run | test seeds | {a} | {b} | {a} - {b} |",
+        "|---|---|---|---|---|",
+    ]
+    for seed in seeds:
+        pool_a: list[Outcome] = []
+        pool_b: list[Outcome] = []
+        for run in runs:
+            oa, ob = outcomes(run, a, seed, args.episodes), outcomes(run, b, seed, args.episodes)
+            pool_a += oa
+            pool_b += ob
+            d, (low, high) = paired(oa, ob)
+            diff = f"{d:+.1%} [{low:+.1%}, {high:+.1%}]"
+            lines.append(f"| {run.name} | {seed}+k | {rate(oa)} | {rate(ob)} | {diff} |")
+        d, (low, high) = paired(pool_a, pool_b)
+        lines.append(
+            f"| **{len(runs)} runs** | {seed}+k | **{rate(pool_a)}** | **{rate(pool_b)}** "
+            f"| **{d:+.1%} [{low:+.1%}, {high:+.1%}]** |"
+        )
+    text = "\n".join(lines) + "\n"
+    Path(args.out).write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
