@@ -717,6 +717,8 @@ class RunRequest(BaseModel):
     eval_every: int | None = _option("eval_every", optional=True)
     eval_episodes: int | None = _option("eval_episodes", optional=True)
     guide_prob: float | None = _option("guide_prob", optional=True)
+    select_every: int | None = _option("select_every", optional=True)
+    select_episodes: int | None = _option("select_episodes", optional=True)
 
     @field_validator("env_config")
     @classmethod

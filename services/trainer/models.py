@@ -13,7 +13,16 @@ from telldrive.validation import one_line
 STATUSES: tuple[RunStatus, ...] = ("queued", "running", "finished", "failed", "stopped")
 DONE: frozenset[str] = frozenset({"finished", "failed", "stopped"})
 #: the fields a request may leave out, then TrainConfig's defaults
-OPTIONAL = ("rollout_steps", "batch_size", "epochs", "eval_every", "eval_episodes", "guide_prob")
+OPTIONAL = (
+    "rollout_steps",
+    "batch_size",
+    "epochs",
+    "eval_every",
+    "eval_episodes",
+    "guide_prob",
+    "select_every",
+    "select_episodes",
+)
 
 
 def train_config(request: RunRequest, settings: Settings) -> TrainConfig:

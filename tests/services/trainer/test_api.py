@@ -132,6 +132,8 @@ def test_options_reach_the_worker(tmp_path: Path) -> None:
             "epochs": 1,
             "eval_every": 20,
             "eval_episodes": 1,
+            "select_every": 20,
+            "select_episodes": 2,
             "num_envs": 1,
         }
         run = c.post("/runs", json=body).json()
@@ -145,7 +147,8 @@ def test_options_reach_the_worker(tmp_path: Path) -> None:
 
     assert TrainConfig.model_validate(config).rollout_steps == 20
     want = {"rollout_steps": 20, "batch_size": 8, "epochs": 1, "eval_every": 20,
-            "eval_episodes": 1, "num_envs": 1, "env_config": {"duration": 5}}  # fmt: skip
+            "eval_episodes": 1, "select_every": 20, "select_episodes": 2, "num_envs": 1,
+            "env_config": {"duration": 5}}  # fmt: skip
     assert {k: config[k] for k in want} == want
 
 
