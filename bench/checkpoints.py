@@ -1,8 +1,12 @@
 """Checkpoints of training runs on test episodes, paired: success per checkpoint, and the paired
-difference between two of them on the same episodes, pooled over the runs.
+difference between two of them on the same episodes, pooled over the pairs.
 
-    python bench/checkpoints.py --runs runs/sel-s0,runs/sel-s1,runs/sel-s2 \
-        --compare best,last --seeds 999,50000 --episodes 100 --out bench/results/X.md
+    python bench/checkpoints.py --a runs/sel-s0:best,runs/sel-s1:best \
+        --b runs/sel-s0:last,runs/sel-s1:last --seeds 999,50000 --episodes 100 --out X.md
+
+``--a`` and ``--b`` name checkpoints as RUN:NAME (``RUN/checkpoints/NAME``), paired in order:
+two checkpoints of one run (best against last), or of two runs (one setting against another,
+seed for seed).
 
 Each (run, checkpoint, seed set) is evaluated once, greedily, batched (the same episodes as one
 by one), and its per-episode outcomes kept in ``<run>/test-<checkpoint>-<seed>-<n>.json``; a
@@ -69,40 +73,56 @@ def rate(found: list[Outcome]) -> str:
     return f"{k / n:.1%} [{low:.1%}, {high:.1%}], {crashes:.0%} / {timeouts:.0%}"
 
 
+def checkpoint(spec: str) -> tuple[Path, str]:
+    run, sep, name = spec.rpartition(":")
+    if not sep or not run or not name:
+        raise SystemExit(f"expected RUN:CHECKPOINT, got {spec!r}")
+    return Path(run), name
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", required=True, help="run directories, comma-separated")
-    ap.add_argument("--compare", default="best,last", help="two checkpoint names: A,B (A - B)")
+    ap.add_argument("--a", required=True, help="checkpoints RUN:NAME, comma-separated")
+    ap.add_argument("--b", required=True, help="as many, paired in order with --a (a - b)")
+    ap.add_argument("--label-a", default="a")
+    ap.add_argument("--label-b", default="b")
     ap.add_argument("--seeds", default="999,50000", help="first seed of each test set")
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--title", default="Checkpoints on test episodes")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
-    runs = [Path(r) for r in args.runs.split(",")]
-    a, b = args.compare.split(",")
+    side_a = [checkpoint(x) for x in args.a.split(",")]
+    side_b = [checkpoint(x) for x in args.b.split(",")]
+    if len(side_a) != len(side_b):
+        ap.error(f"--a names {len(side_a)} checkpoints and --b {len(side_b)}: pair them")
+    a, b = args.label_a, args.label_b
     seeds = [int(s) for s in args.seeds.split(",")]
     lines = [f"# {args.title}", "", *header(), ""]
     lines += [
-        f"Greedy policies, {args.episodes} episodes per run and test set (episode k: seed + k),",
-        "batched. Success [95% Wilson interval], then crash / timeout rates. The difference",
+        f"Greedy policies, {args.episodes} episodes per checkpoint and test set (episode k: seed",
+        "+ k), batched. Success [95% Wilson interval], then crash / timeout rates. The difference",
         f"{a} - {b} is paired on the same episodes, with its 95% interval.",
         "",
-        f"| run | test seeds | {a} | {b} | {a} - {b} |",
-        "|---|---|---|---|---|",
+        f"| {a} | {b} | test seeds | {a} | {b} | {a} - {b} |",
+        "|---|---|---|---|---|---|",
     ]
     for seed in seeds:
         pool_a: list[Outcome] = []
         pool_b: list[Outcome] = []
-        for run in runs:
-            oa, ob = outcomes(run, a, seed, args.episodes), outcomes(run, b, seed, args.episodes)
+        for (run_a, name_a), (run_b, name_b) in zip(side_a, side_b, strict=True):
+            oa = outcomes(run_a, name_a, seed, args.episodes)
+            ob = outcomes(run_b, name_b, seed, args.episodes)
             pool_a += oa
             pool_b += ob
             d, (low, high) = paired(oa, ob)
             diff = f"{d:+.1%} [{low:+.1%}, {high:+.1%}]"
-            lines.append(f"| {run.name} | {seed}+k | {rate(oa)} | {rate(ob)} | {diff} |")
+            lines.append(
+                f"| {run_a.name}:{name_a} | {run_b.name}:{name_b} | {seed}+k | {rate(oa)} "
+                f"| {rate(ob)} | {diff} |"
+            )
         d, (low, high) = paired(pool_a, pool_b)
         lines.append(
-            f"| **{len(runs)} runs** | {seed}+k | **{rate(pool_a)}** | **{rate(pool_b)}** "
+            f"| **{len(side_a)} pooled** | | {seed}+k | **{rate(pool_a)}** | **{rate(pool_b)}** "
             f"| **{d:+.1%} [{low:+.1%}, {high:+.1%}]** |"
         )
     text = "\n".join(lines) + "\n"
