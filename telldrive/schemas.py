@@ -657,10 +657,14 @@ RunStatus = Literal["queued", "running", "finished", "failed", "stopped"]
 _BOUNDS = ("gt", "ge", "lt", "le", "min_length", "max_length")
 
 
+#: The RunRequest fields a request may leave null, for TrainConfig's default (``_option``).
+RUN_OPTIONAL: list[str] = []
+
+
 def _option(name: str, *, optional: bool = False, **own: Any) -> Any:
     """A ``RunRequest`` field declared by ``TrainConfig``'s: its default, description and
-    bounds. ``optional``: null, the default, means TrainConfig's default. ``own``: the HTTP
-    API's own tighter limits, or its own description."""
+    bounds. ``optional``: null, the default, means TrainConfig's default (``RUN_OPTIONAL``).
+    ``own``: the HTTP API's own tighter limits, or its own description."""
     info = TrainConfig.model_fields[name]
     kw: dict[str, Any] = {
         key: getattr(m, key) for m in info.metadata for key in _BOUNDS if hasattr(m, key)
@@ -668,6 +672,7 @@ def _option(name: str, *, optional: bool = False, **own: Any) -> Any:
     kw["description"] = info.description
     kw.update(own)
     if optional:
+        RUN_OPTIONAL.append(name)
         kw["description"] = f"{kw['description']}; null: TrainConfig's default, {info.default!r}"
         return Field(default=None, **kw)
     if info.default_factory is not None:

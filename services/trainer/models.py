@@ -7,22 +7,11 @@ from pydantic import ValidationError
 
 from services.trainer.settings import Settings
 from telldrive.rl.config import TrainConfig
-from telldrive.schemas import RunRequest, RunStatus
+from telldrive.schemas import RUN_OPTIONAL, RunRequest, RunStatus
 from telldrive.validation import one_line
 
 STATUSES: tuple[RunStatus, ...] = ("queued", "running", "finished", "failed", "stopped")
 DONE: frozenset[str] = frozenset({"finished", "failed", "stopped"})
-#: the fields a request may leave out, then TrainConfig's defaults
-OPTIONAL = (
-    "rollout_steps",
-    "batch_size",
-    "epochs",
-    "eval_every",
-    "eval_episodes",
-    "guide_prob",
-    "select_every",
-    "select_episodes",
-)
 
 
 def train_config(request: RunRequest, settings: Settings) -> TrainConfig:
@@ -30,7 +19,7 @@ def train_config(request: RunRequest, settings: Settings) -> TrainConfig:
     own settings (the remote teacher's Redis, its /reflect URL, the LLM endpoint resolved from
     the service's environment, never its key). What the worker trains, from its config.json.
     Raises ``ValidationError`` (or ``LLMConfigError`` for the service's LLM settings)."""
-    fields = {n: getattr(request, n) for n in OPTIONAL if getattr(request, n) is not None}
+    fields = {n: getattr(request, n) for n in RUN_OPTIONAL if getattr(request, n) is not None}
     remote = request.algo == "la-ppo" and request.teacher == "remote"
     if request.algo == "la-ppo" and request.teacher == "llm":
         from telldrive.teachers.llm import run_settings
