@@ -21,7 +21,6 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
 
 from _report import header  # bench/ (the script's own folder)
 
@@ -30,30 +29,13 @@ from telldrive.rl import load_checkpoint
 from telldrive.teachers.loop import Outcome, paired, wilson
 
 
-def used_seeds(cfg: Any) -> list[tuple[str, range]]:
-    """The seeds a run evaluated, validated or selected on (never test seeds)."""
-    used = [
-        ("eval_seed", range(cfg.eval_seed, cfg.eval_seed + cfg.eval_episodes)),
-        (
-            "reflect_validation_seed",
-            range(
-                cfg.reflect_validation_seed,
-                cfg.reflect_validation_seed + cfg.reflect_validation_episodes,
-            ),
-        ),
-    ]
-    if cfg.select_every:
-        used.append(("select_seed", range(cfg.select_seed, cfg.select_seed + cfg.select_episodes)))
-    return used
-
-
 def outcomes(run: Path, name: str, seed: int, episodes: int) -> list[Outcome]:
     cache = run / f"test-{name}-{seed}-{episodes}.json"
     if cache.exists():
         return [Outcome(**o) for o in json.loads(cache.read_text())]
     policy, cfg, _, _, _ = load_checkpoint(run / "checkpoints" / name)
     tests = range(seed, seed + episodes)
-    for field, seen in used_seeds(cfg):
+    for field, seen in cfg.used_seeds().items():
         if tests.start < seen.stop and seen.start < tests.stop:
             raise SystemExit(
                 f"--seeds {seed}: overlaps {run}'s {field} {seen.start}-{seen.stop - 1}"

@@ -657,8 +657,8 @@ RunStatus = Literal["queued", "running", "finished", "failed", "stopped"]
 _BOUNDS = ("gt", "ge", "lt", "le", "min_length", "max_length")
 
 
-#: The RunRequest fields a request may leave null, for TrainConfig's default (``_option``).
-RUN_OPTIONAL: list[str] = []
+#: The RunRequest fields declared ``optional`` (``_option``), gathered as the class is built.
+_OPTIONAL: list[str] = []
 
 
 def _option(name: str, *, optional: bool = False, **own: Any) -> Any:
@@ -672,7 +672,7 @@ def _option(name: str, *, optional: bool = False, **own: Any) -> Any:
     kw["description"] = info.description
     kw.update(own)
     if optional:
-        RUN_OPTIONAL.append(name)
+        _OPTIONAL.append(name)
         kw["description"] = f"{kw['description']}; null: TrainConfig's default, {info.default!r}"
         return Field(default=None, **kw)
     if info.default_factory is not None:
@@ -742,6 +742,10 @@ class RunRequest(BaseModel):
         if given and self.teacher != "llm":
             raise ValueError(f"{given[0]}: only with teacher 'llm' (teacher is {self.teacher!r})")
         return self
+
+
+#: The RunRequest fields a request may leave null, for TrainConfig's default.
+RUN_OPTIONAL: tuple[str, ...] = tuple(_OPTIONAL)
 
 
 class Progress(BaseModel):

@@ -144,18 +144,14 @@ class TrainConfig(BaseModel):
             raise ValueError("teacher_redis_url: the remote teacher needs the queue's Redis URL")
         if self.rollout_steps < self.num_envs:
             raise ValueError("rollout_steps must be >= num_envs")
-        if self.select_every:
-            chosen = range(self.select_seed, self.select_seed + self.select_episodes)
-            for name, first, n in (
-                ("eval_seed", self.eval_seed, self.eval_episodes),
-                ("reflect_validation_seed", self.reflect_validation_seed,
-                 self.reflect_validation_episodes),
-            ):  # fmt: skip
-                if first < chosen.stop and chosen.start < first + n:
-                    raise ValueError(
-                        f"select_seed: validation seeds {chosen.start}-{chosen.stop - 1} overlap "
-                        f"{name}'s {first}-{first + n - 1}"
-                    )
+        used = self.used_seeds()
+        chosen = used.pop("select_seed", None)
+        for name, seen in used.items():
+            if chosen is not None and seen.start < chosen.stop and chosen.start < seen.stop:
+                raise ValueError(
+                    f"select_seed: validation seeds {chosen.start}-{chosen.stop - 1} overlap "
+                    f"{name}'s {seen.start}-{seen.stop - 1}"
+                )
         if self.llm_prompt is not None:
             from telldrive.teachers.config import prompt_versions
 
@@ -165,6 +161,20 @@ class TrainConfig(BaseModel):
                     + ", ".join(prompt_versions())
                 )
         return self
+
+    def used_seeds(self) -> dict[str, range]:
+        """The episode seeds the run evaluates, validates its lessons and (with select_every)
+        selects its best checkpoint on, by the field that sets them: test seeds must avoid them."""
+        used = {
+            "eval_seed": range(self.eval_seed, self.eval_seed + self.eval_episodes),
+            "reflect_validation_seed": range(
+                self.reflect_validation_seed,
+                self.reflect_validation_seed + self.reflect_validation_episodes,
+            ),
+        }
+        if self.select_every:
+            used["select_seed"] = range(self.select_seed, self.select_seed + self.select_episodes)
+        return used
 
     @property
     def steps_per_env(self) -> int:
