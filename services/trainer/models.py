@@ -50,7 +50,13 @@ def refusal(request: RunRequest, settings: Settings) -> str | None:
     except ConfigError as exc:
         return f"env_config: {exc}"
     try:
-        train_config(request, settings)
+        cfg = train_config(request, settings)
     except ValidationError as exc:
         return one_line(exc)
+    from telldrive.rl.envs import check_train_envs
+
+    try:
+        check_train_envs(cfg)
+    except ValueError as exc:
+        return f"env_config: {exc}"
     return None

@@ -123,6 +123,7 @@ def train_cmd(
     from telldrive.driving import ConfigError, check_config
     from telldrive.rl import CheckpointError, TrainConfig
     from telldrive.rl.checkpoint import read_meta, run_dir
+    from telldrive.rl.envs import check_train_envs
     from telldrive.rl.trainer import Trainer
 
     if videos < 0:
@@ -211,6 +212,10 @@ def train_cmd(
             fail(f"--env-config: {exc}")
         except ValidationError as exc:
             fail(_config_error(exc))
+        try:
+            check_train_envs(cfg)
+        except ValueError as exc:
+            fail(f"--env-config: {exc}")
         trainer = _new_trainer(cfg, out, progress, options, backend, num_workers, ray_address)
     try:
         state = trainer.train()

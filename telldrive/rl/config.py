@@ -44,7 +44,11 @@ class TrainConfig(BaseModel):
     steps: int = Field(default=100_000, ge=1, description="total env steps (paper: >= 1e5)")
     seed: int = Field(default=0, description="seeds torch, numpy, envs")
     num_envs: int = Field(
-        default=2, ge=1, le=64, description="parallel envs (telldrive.rl.vecenv.VectorEnv)"
+        default=16,
+        ge=1,
+        le=64,
+        description="parallel envs (telldrive.rl.vecenv.VectorEnv; simulated in batches unless "
+        "env_config sets simulation)",
     )
     env_config: dict[str, Any] = Field(default_factory=dict, description="env overrides")
     # PPO (paper, Implementation Details)

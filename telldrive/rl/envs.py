@@ -53,14 +53,50 @@ def _env_fn(scenario: str, env_config: dict[str, Any]) -> Callable[[], gym.Env]:
     return make
 
 
+#: The simulation of the training envs where the env config does not name one: the batched
+#: simulator (the same trajectories as "fast" and "stock"; bench/results/envs-16-vs-2.md).
+TRAIN_SIMULATION = "batched"
+
+
+def train_env_config(cfg: TrainConfig) -> dict[str, Any]:
+    """The env config of the training envs: ``cfg.env_config``, ``simulation`` defaulting to
+    ``TRAIN_SIMULATION``."""
+    return {"simulation": TRAIN_SIMULATION, **cfg.env_config}
+
+
+def check_train_envs(cfg: TrainConfig) -> None:
+    """Raise ``BatchedUnsupported`` (a ValueError) now, naming the key, where the training envs'
+    default batched simulation cannot reproduce ``cfg.env_config``, rather than in a started run.
+    """
+    from telldrive.driving.batched import BatchedUnsupported
+
+    env_config = train_env_config(cfg)
+    if env_config["simulation"] != "batched":
+        return
+    try:
+        make_env(cfg.scenario, env_config).close()
+    except BatchedUnsupported as exc:
+        hint = (
+            ""
+            if "simulation" in cfg.env_config
+            else (
+                '; the training envs are batched by default: set "simulation": "fast" in the env '
+                "config to simulate them one by one"
+            )
+        )
+        raise BatchedUnsupported(f"{exc}{hint}") from None
+
+
 def make_vector_env(cfg: TrainConfig, local: int | None = None) -> VectorEnv:
     """``cfg.num_envs`` envs, the first ``local`` in this process (see telldrive.rl.vecenv).
 
-    One env per worker process (``local`` default 1); with ``simulation: "batched"`` the envs
-    are simulated in batches instead: by default half in this process and half in one worker
-    (two cores), each half one batch."""
-    fns = [_env_fn(cfg.scenario, cfg.env_config) for _ in range(cfg.num_envs)]
-    if cfg.env_config.get("simulation") == "batched":
+    With ``simulation: "batched"`` (the default, ``train_env_config``) the envs are simulated
+    in batches: by default half in this process and half in one worker (two cores), each half
+    one batch. With ``"fast"`` or ``"stock"``, one env per worker process (``local`` default 1).
+    """
+    env_config = train_env_config(cfg)
+    fns = [_env_fn(cfg.scenario, env_config) for _ in range(cfg.num_envs)]
+    if env_config["simulation"] == "batched":
         here = -(-cfg.num_envs // 2) if local is None else local
         rest = max(cfg.num_envs - here, 1)
         return VectorEnv(fns, local=here, context="fork", group=rest, batched=True)

@@ -180,6 +180,21 @@ def test_train_bad_input(args: list[str], message: str) -> None:
     assert message in result.output and "Traceback" not in result.output
 
 
+def test_train_refuses_an_env_config_the_default_batched_envs_cannot_simulate(
+    tmp_path: Path,
+) -> None:
+    """Named at once, with the way out, and no run directory is left behind."""
+    config = tmp_path / "env.json"
+    config.write_text('{"show_trajectories": true}')
+    out = tmp_path / "run"
+    args = ["train", "--scenario", "merge", "--env-config", str(config), "--out", str(out)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert "--env-config: simulation 'batched' does not record vehicle histories" in result.output
+    assert '"simulation": "fast"' in result.output
+    assert not out.exists()
+
+
 def test_train_refuses_an_out_that_holds_a_run(tmp_path: Path) -> None:
     """Regression: a rerun with the same --out replaced the run's best checkpoint and appended a
     second run to its log."""

@@ -118,16 +118,40 @@ def test_a_worker_group_below_one_env_is_refused() -> None:
         VectorEnv([make], local=0, group=0)
 
 
-def test_the_trainer_batches_envs_with_the_batched_simulation() -> None:
+@pytest.mark.parametrize(
+    ("env_config", "layout"),
+    [
+        ({}, (8, [8], True)),  # the default: 16 envs, batched, half here and half in one worker
+        ({"simulation": "batched"}, (8, [8], True)),
+        ({"simulation": "fast"}, (1, [1] * 15, False)),  # one env per worker process
+    ],
+)
+def test_the_trainer_batches_its_envs_unless_the_env_config_names_a_simulation(
+    env_config: dict[str, str], layout: tuple[int, list[int], bool]
+) -> None:
     from telldrive.rl.config import TrainConfig
     from telldrive.rl.envs import make_vector_env
 
-    cfg = TrainConfig(scenario="merge", num_envs=5, env_config={"simulation": "batched"})
+    cfg = TrainConfig(scenario="merge", env_config=env_config)
+    assert cfg.num_envs == 16
     venv = make_vector_env(cfg)
     try:
-        assert (venv.local, venv._sizes, venv.batched) == (3, [2], True)
+        assert (venv.local, venv._sizes, venv.batched) == layout
+        simulation = env_config.get("simulation", "batched")
+        assert venv.call("get_wrapper_attr", "config")[0]["simulation"] == simulation
         venv.reset(seed=0)
-        obs, *_ = venv.step(np.zeros(5, dtype=int))
-        assert obs.shape[0] == 5
+        obs, *_ = venv.step(np.zeros(16, dtype=int))
+        assert obs.shape[0] == 16
     finally:
         venv.close()
+
+
+def test_the_trainer_refuses_a_config_that_batches_cannot_simulate_naming_the_key() -> None:
+    """The default simulation is batched: an env config it does not reproduce is refused at the
+    first reset with the key named, never simulated as something else."""
+    from telldrive.rl.config import TrainConfig
+    from telldrive.rl.envs import make_vector_env
+
+    cfg = TrainConfig(scenario="merge", num_envs=2, env_config={"show_trajectories": True})
+    with pytest.raises(ValueError, match="show_trajectories must be false"):
+        make_vector_env(cfg).close()

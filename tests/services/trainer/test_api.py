@@ -71,6 +71,11 @@ def status_of(client: TestClient, run_id: str, wanted: str) -> dict[str, Any]:
         # Regression (found by schemathesis): max_steps was documented but never enforced.
         ({"scenario": "intersection", "steps": 10**9}, "steps: at most 10000000"),
         ({"scenario": "intersection", "env_config": {"duration": -3}}, "'duration' must be in"),
+        # the default batched simulation refuses what it does not reproduce, naming the key
+        (
+            {"scenario": "merge", "env_config": {"show_trajectories": True}},
+            "show_trajectories must be false",
+        ),
     ],
 )
 def test_bad_requests_get_422_with_a_message(
