@@ -55,6 +55,11 @@ class TrainConfig(BaseModel):
     learning_rate: float = Field(default=5e-4, gt=0, description="Adam step size")
     gamma: float = Field(default=0.99, gt=0, le=1, description="discount")
     gae_lambda: float = Field(default=0.95, ge=0, le=1, description="GAE lambda")
+    bootstrap_timeouts: bool = Field(
+        default=True,
+        description="bootstrap a time-limit truncation with V(final_obs); false: a timeout "
+        "ends the return as a termination does (waiting out the episode earns nothing more)",
+    )
     clip_range: float = Field(default=0.2, gt=0, description="initial clip, decays linearly")
     rollout_steps: int = Field(default=1600, ge=2, description="steps per rollout, all envs")
     batch_size: int = Field(default=128, ge=1, description="minibatch size")
@@ -179,6 +184,12 @@ class TrainConfig(BaseModel):
         if self.select_every:
             used["select_seed"] = range(self.select_seed, self.select_seed + self.select_episodes)
         return used
+
+    @property
+    def timeout_gamma(self) -> float:
+        """The discount of V(final_obs) added at a time-limit truncation: gamma, or 0 where
+        ``bootstrap_timeouts`` is off."""
+        return self.gamma if self.bootstrap_timeouts else 0.0
 
     @property
     def steps_per_env(self) -> int:

@@ -62,7 +62,7 @@ class RolloutTask:
     sampler_seeds: list[int]  # one per env
     guided: bool  # the teacher phase: envs return their Scenes
     guide_prob: float  # act on the teacher's advice with this probability (labels step-wise)
-    gamma: float  # bootstraps time-limit truncations
+    gamma: float  # bootstraps time-limit truncations (0: they are not bootstrapped)
     first_env: int = 0  # the run-wide index of this task's first env (its row in ``forward``)
 
     def part(self, start: int, stop: int) -> RolloutTask:
@@ -306,7 +306,7 @@ def collect_rollout(
         reward = reward.astype(np.float32)
         running += reward
         done = terminated | truncated
-        if np.any(truncated):  # bootstrap time-limit truncations with V(final_obs)
+        if task.gamma and np.any(truncated):  # bootstrap time-limit truncations: V(final_obs)
             idx = np.flatnonzero(truncated)
             _, v_final = forward(
                 policy, np.stack([info["final_obs"][e] for e in idx]), env_ids[idx]

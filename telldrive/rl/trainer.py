@@ -490,7 +490,7 @@ class Trainer:
             sampler_seeds=sampler_seeds(cfg.seed, it, env_ids),
             guided=guided,
             guide_prob=guide_p,
-            gamma=cfg.gamma,
+            gamma=cfg.timeout_gamma,
         )
         labeller = TeacherLabeller(self._teacher, cfg.advice_deadline_s, self._perm)
         shard = rollouts.collect(self.policy, task, labeller.column)

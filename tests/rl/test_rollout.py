@@ -192,3 +192,16 @@ def test_truncations_are_bootstrapped_with_the_value_of_the_final_observation() 
     assert shard.ep_return[1, 0] == 2.0 and shard.ep_return[1, 1] == 2.0
     assert shard.ep_return[3, 1] == 2.0
     np.testing.assert_allclose(shard.last_values, [4.0, 4.0], rtol=1e-6)  # V([0.4])
+
+
+def test_without_timeout_bootstrapping_a_truncation_ends_the_return() -> None:
+    """``bootstrap_timeouts=False``: a time-limit end adds nothing, like a termination."""
+    from telldrive.rl.config import TrainConfig
+
+    cfg = TrainConfig(scenario="intersection", bootstrap_timeouts=False)
+    assert cfg.timeout_gamma == 0.0 and TrainConfig(scenario="intersection").timeout_gamma == 0.99
+    task = RolloutTask(4, [0, 1], [7, 8], guided=False, guide_prob=0.0, gamma=cfg.timeout_gamma)
+    shard = collect_rollout(_ValuePolicy(), _ScriptedEnvs(), task, 5)
+    assert shard is not None
+    np.testing.assert_array_equal(shard.rollout.rewards, np.ones((4, 2), np.float32))
+    assert shard.rollout.dones[1].tolist() == [True, True] and shard.rollout.dones[3, 1]
