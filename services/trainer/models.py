@@ -53,10 +53,10 @@ def refusal(request: RunRequest, settings: Settings) -> str | None:
         cfg = train_config(request, settings)
     except ValidationError as exc:
         return one_line(exc)
-    from telldrive.rl.envs import check_train_envs
+    from telldrive.rl.envs import probe_env
 
     try:
-        check_train_envs(cfg)
+        probe_env(cfg).close()
     except ValueError as exc:
         return f"env_config: {exc}"
     return None

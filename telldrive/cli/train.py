@@ -123,7 +123,7 @@ def train_cmd(
     from telldrive.driving import ConfigError, check_config
     from telldrive.rl import CheckpointError, TrainConfig
     from telldrive.rl.checkpoint import read_meta, run_dir
-    from telldrive.rl.envs import check_train_envs
+    from telldrive.rl.envs import probe_env
     from telldrive.rl.trainer import Trainer
 
     if videos < 0:
@@ -213,7 +213,7 @@ def train_cmd(
         except ValidationError as exc:
             fail(_config_error(exc))
         try:
-            check_train_envs(cfg)
+            probe_env(cfg).close()
         except ValueError as exc:
             fail(f"--env-config: {exc}")
         trainer = _new_trainer(cfg, out, progress, options, backend, num_workers, ray_address)

@@ -64,27 +64,19 @@ def train_env_config(cfg: TrainConfig) -> dict[str, Any]:
     return {"simulation": TRAIN_SIMULATION, **cfg.env_config}
 
 
-def check_train_envs(cfg: TrainConfig) -> None:
-    """Raise ``BatchedUnsupported`` (a ValueError) now, naming the key, where the training envs'
-    default batched simulation cannot reproduce ``cfg.env_config``, rather than in a started run.
-    """
+def probe_env(cfg: TrainConfig) -> gym.Env:
+    """One env as the run trains on (``train_env_config``). Raises ``BatchedUnsupported`` (a
+    ValueError) naming the key where the batched simulation cannot reproduce ``cfg.env_config``,
+    so that a run is refused before it starts."""
     from telldrive.driving.batched import BatchedUnsupported
 
-    env_config = train_env_config(cfg)
-    if env_config["simulation"] != "batched":
-        return
     try:
-        make_env(cfg.scenario, env_config).close()
+        return make_env(cfg.scenario, train_env_config(cfg))
     except BatchedUnsupported as exc:
-        hint = (
-            ""
-            if "simulation" in cfg.env_config
-            else (
-                '; the training envs are batched by default: set "simulation": "fast" in the env '
-                "config to simulate them one by one"
-            )
-        )
-        raise BatchedUnsupported(f"{exc}{hint}") from None
+        if "simulation" in cfg.env_config:
+            raise
+        hint = 'the training envs are batched by default: set "simulation": "fast" to simulate'
+        raise BatchedUnsupported(f"{exc}; {hint} them one by one") from None
 
 
 def make_vector_env(cfg: TrainConfig, local: int | None = None) -> VectorEnv:

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch.distributions import Categorical
 
-from telldrive.driving import action_names, make_env
+from telldrive.driving import action_names
 from telldrive.driving.risk import DEFAULT_BETA
 from telldrive.evaluation import (
     MAX_BATCH,
@@ -41,7 +41,7 @@ from telldrive.rl import losses
 from telldrive.rl.buffer import Rollout, TeacherBuffer, compute_gae, minibatches
 from telldrive.rl.checkpoint import ObservationSpec, load_checkpoint, run_dir, save_checkpoint
 from telldrive.rl.config import TrainConfig
-from telldrive.rl.envs import make_vector_env
+from telldrive.rl.envs import make_vector_env, probe_env
 from telldrive.rl.networks import StudentPolicy
 from telldrive.rl.reflect import LocalReflector, Reflector
 from telldrive.rl.rollout import (
@@ -126,7 +126,7 @@ class Trainer:
     def __post_init__(self) -> None:
         self.out = Path(self.out)
         torch.set_num_threads(1)  # tiny network: threads only add overhead
-        probe = make_env(self.cfg.scenario, self.cfg.env_config)
+        probe = probe_env(self.cfg)
         obs_space = probe.observation_space
         assert obs_space.shape is not None
         self.obs_shape: tuple[int, ...] = tuple(obs_space.shape)

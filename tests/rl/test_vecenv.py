@@ -147,8 +147,8 @@ def test_the_trainer_batches_its_envs_unless_the_env_config_names_a_simulation(
 
 
 def test_the_trainer_refuses_a_config_that_batches_cannot_simulate_naming_the_key() -> None:
-    """The default simulation is batched: an env config it does not reproduce is refused at the
-    first reset with the key named, never simulated as something else."""
+    """The default simulation is batched: an env config it does not reproduce is refused when
+    the envs are built, with the key named, never simulated as something else."""
     from telldrive.rl.config import TrainConfig
     from telldrive.rl.envs import make_vector_env
 
