@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test test-fast setup demo-setup system-deps debian-deps lint typecheck unit fuzz clean \
 	bench-teachers bench-teacher-loop bench-loop-cost bench-env bench-memory bench-teacher \
-	bench-train bench-learning bench-learning-kinematics bench-distill llm-local
+	bench-train bench-learning bench-learning-kinematics bench-distill bench-ceiling llm-local
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -119,6 +119,14 @@ bench-learning: setup
 bench-learning-kinematics: setup
 	$(PY) bench/learning.py --scenarios intersection,merge --steps 30000 --seeds 0,1,2 \
 		--env-config '{"ego_state": false}' --root runs/learning --name learning
+
+# How much of the intersection can be driven at all (perfect foresight), and a model-predictive
+# driver that sees only the present: bench/results/intersection-ceiling.md (resumable: --log)
+bench-ceiling: setup
+	$(PY) bench/ceiling.py --scenario intersection --seeds 999 --episodes 100 \
+		--log bench/results/ceiling/intersection-999.jsonl
+	$(PY) bench/ceiling.py --scenario intersection --seeds 999 --episodes 100 --horizon 5 \
+		--nodes 500 --log bench/results/ceiling/mpc-intersection-999.jsonl
 
 bench-distill: setup
 	$(PY) bench/distillation.py --scenario intersection --train-episodes 200,400,800 \

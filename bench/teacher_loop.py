@@ -73,6 +73,7 @@ def run_config(name: str, args: argparse.Namespace, log: Any) -> dict[str, Any]:
         env_config=env_config,
         episodes=args.episodes,
         validation_episodes=args.validation,
+        hindsight=args.hindsight,
     )
     loop = TeacherLoop(config, root / "loop")
     try:
@@ -146,6 +147,13 @@ def report(results: list[dict[str, Any]], args: argparse.Namespace, wall: float)
         "",
         *header(),
         "Simulation: fast",
+        "Reflection: "
+        + (
+            "hindsight (each failed session replayed to its point of no return; the verified "
+            "correction is written to memory instead of the expert's action)"
+            if args.hindsight
+            else "the expert's action as the correction"
+        ),
         f"Wall time of this invocation: {wall:.0f} s (finished rounds are reused)",
         "",
         f"Per round: {args.episodes} reflection sessions (new seeds each round), updates tried "
@@ -234,6 +242,12 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--validation", type=int, default=100)
     ap.add_argument("--eval", type=int, default=200)
+    ap.add_argument(
+        "--hindsight",
+        action="store_true",
+        help="reflection replays each failed session to its point of no return and writes the "
+        "verified correction (telldrive.teachers.hindsight); give it its own --runs and --out",
+    )
     ap.add_argument("--runs", default="runs/teacher-loop")
     ap.add_argument("--out", default="bench/results/teacher-loop.md")
     args = ap.parse_args()

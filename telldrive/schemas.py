@@ -194,7 +194,7 @@ class Advice(_Model):
 
 # --- Memory Repository (services/memory) -------------------------------------------------------
 
-MemorySource = Literal["seed", "episode", "reflection", "human"]
+MemorySource = Literal["seed", "episode", "reflection", "hindsight", "human"]
 LessonKind = Literal["constraint", "prompt", "policy"]
 MemoryWriteStatus = Literal["created", "updated", "evicted"]
 #: A float that JSON NaN / Infinity (or an overflowing 1e999) never passes.

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, get_args
+from typing import Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -53,6 +53,11 @@ class TrainConfig(BaseModel):
     env_config: dict[str, Any] = Field(default_factory=dict, description="env overrides")
     # PPO (paper, Implementation Details)
     learning_rate: float = Field(default=5e-4, gt=0, description="Adam step size")
+    lr_schedule: Literal["constant", "linear"] = Field(
+        default="constant",
+        description="constant: learning_rate throughout; linear: decayed to 0 over the run, "
+        "as the clip range is (Stable-Baselines3 zoo's linear schedule)",
+    )
     gamma: float = Field(default=0.99, gt=0, le=1, description="discount")
     gae_lambda: float = Field(default=0.95, ge=0, le=1, description="GAE lambda")
     bootstrap_timeouts: bool = Field(
@@ -217,3 +222,9 @@ class TrainConfig(BaseModel):
 
     def clip(self, step: int) -> float:
         return self.clip_range * max(1.0 - step / self.steps, 0.0)
+
+    def lr(self, step: int) -> float:
+        """Adam's step size for the update after ``step`` env steps (``lr_schedule``)."""
+        if self.lr_schedule == "constant":
+            return self.learning_rate
+        return self.learning_rate * max(1.0 - step / self.steps, 0.0)

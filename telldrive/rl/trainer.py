@@ -539,6 +539,7 @@ class Trainer:
             "sigma": cfg.sigma(st.global_step) * st.sigma_scale,
             "lagrange_multiplier": st.multiplier,
             "clip_range": cfg.clip(st.global_step - steps),
+            "learning_rate": cfg.lr(st.global_step - steps),
             **metrics,
         }
 
@@ -687,6 +688,8 @@ def ppo_update(
     Lagrange multiplier and the distillation loss of pi_hat_T, with dual ascent on the
     multiplier after every minibatch (``st.multiplier``). Returns the mean of each term."""
     clip = cfg.clip(st.global_step)
+    for group in optimizer.param_groups:
+        group["lr"] = cfg.lr(st.global_step)
     sigma = cfg.sigma(st.global_step) * st.sigma_scale
     use_teacher = cfg.algo == "la-ppo" and teacher_data.size > 0
     sums: dict[str, float] = {}
@@ -796,6 +799,7 @@ SB3_TAGS = {
     ("train", "clipfrac"): "train/clip_fraction",
     ("train", "explained_variance"): "train/explained_variance",
     ("train", "clip_range"): "train/clip_range",
+    ("train", "learning_rate"): "train/learning_rate",
     ("train", "sps"): "time/fps",
     ("eval", "mean_return"): "eval/mean_reward",
     ("eval", "success_rate"): "eval/success_rate",

@@ -58,6 +58,8 @@ BETA, DELTA = 10.0, 1.0
 MAX_TRIALS = 3
 #: Steps up to the riskiest one that reflection reviews.
 WINDOW = 5
+#: Simulated decisions that hindsight may spend on one failed episode (about 4 ms each).
+HINDSIGHT_NODES = 1500
 
 
 @dataclass(frozen=True)
@@ -254,6 +256,40 @@ def reflect_corrections(
     return records, []
 
 
+def hindsight_record(
+    trace: EpisodeTrace, env_config: dict[str, Any], episode: int, nodes: int = HINDSIGHT_NODES
+) -> MemoryCreate | None:
+    """The verified correction of a failed episode (a crash or a timeout) as a memory record:
+    the scene of its point of no return with the action that, replayed, still reaches the exit
+    (``telldrive.teachers.hindsight``); None for a success or when none was found."""
+    from telldrive.teachers.hindsight import point_of_no_return
+
+    if trace.success or not trace.scenes:
+        return None
+    config = {"simulation": "fast", **env_config}  # as ``drive`` simulates
+    fix = point_of_no_return(trace.scenario, config, trace.seed, trace.actions, nodes)
+    if fix is None:
+        return None
+    scene = trace.scenes[fix.step]
+    ended = "crashed" if trace.crashed else "ran out of time"
+    return MemoryCreate(
+        scenario=trace.scenario,  # type: ignore[arg-type]
+        z=scene_features(scene).tolist(),
+        scene_text=describe_scene(scene),
+        action=fix.action,
+        reasoning=(
+            f"Hindsight: the episode {ended} after {fix.taken} at step {fix.step}; replayed, "
+            f"{fix.action} there still reaches the exit in {len(fix.plan)} steps."
+        ),
+        reward=0.0,
+        crashed=False,
+        omega=omegas(trace)[fix.step],
+        source="hindsight",
+        seed=trace.seed,
+        episode=episode,
+    )
+
+
 def propose_constraint(trace: EpisodeTrace, params: RuleParams) -> tuple[str, int, str] | None:
     """Delta Constraint for a failed episode: (parameter, direction +1/-1, why), or None.
 
@@ -387,6 +423,9 @@ class LoopConfig:
     validation_seed: int = 200_000
     closed: bool = True  # False: the ablation (no memory writes, no lessons)
     memory_capacity: int = 100
+    #: Replay each failed session (crash or timeout) to its point of no return and write the
+    #: verified correction to memory (``hindsight_record``), instead of the expert's action
+    hindsight: bool = False
 
 
 @dataclass(frozen=True)
@@ -507,7 +546,18 @@ class TeacherLoop:
             rec
             for k, tr in enumerate(traces)
             for rec in reflect_episode(tr, self.expert, episode=first + k)
+            if not (self.config.hindsight and rec.source == "reflection")
         ]
+        text = f"{len(records)} memory records from {sum(t.crashed for t in traces)} crashes"
+        if self.config.hindsight:
+            found = [
+                rec
+                for k, tr in enumerate(traces)
+                if (rec := hindsight_record(tr, self.config.env_config, first + k)) is not None
+            ]
+            failed = sum(not t.success for t in traces)
+            records += found
+            text += f", {len(found)} of them hindsight corrections ({failed} failures replayed)"
         if not records:
             return
         baseline = self._baseline()  # before the records change the teacher
@@ -516,7 +566,6 @@ class TeacherLoop:
         new = self.validate(self.teacher())
         diff, ci = paired(new, baseline)
         keep = diff >= 0
-        text = f"{len(records)} memory records from {sum(t.crashed for t in traces)} crashes"
         if keep:
             st.validation = new
         else:

@@ -59,6 +59,13 @@ BAD_PENALTY = 25.0
 #: Score given to the action that reflection corrected a similar scene to: more than any
 #: preference (0 to 1), less than 0.1 s of missing separation: it never overrides safety.
 CORRECTED_BONUS = 1.5
+#: Score given to the action that a replay of a similar scene's failed episode verified
+#: (``telldrive.teachers.hindsight``): as much as 3 s of missing separation. The replay is what
+#: happened in that scene; the rules' separation is a constant-speed prediction, which rated
+#: every action unsafe at the points of no return measured (2-4 s missing). Hindsight records
+#: enter the teacher only through the loop's validation, which rolls back a batch that lowers
+#: success on the validation seeds.
+HINDSIGHT_BONUS = 60.0
 #: The action taken when the rules assess none of the available ones: the least committing first.
 FALLBACK_ORDER: tuple[ActionName, ...] = (
     "cruise",
@@ -572,7 +579,12 @@ class RuleTeacher:
                 continue  # one memory per action: the most similar
             where = f"memory #{m.id} (similarity {hit.similarity:.3f}"
             where += f", episode {m.episode})" if m.episode is not None else ")"
-            if m.source == "reflection":
+            if m.source == "hindsight":
+                scored.scores[m.action] += HINDSIGHT_BONUS
+                scored.memory[m.action] = (
+                    f"{where}: replayed in hindsight, {m.action} there still reached the exit"
+                )
+            elif m.source == "reflection":
                 scored.scores[m.action] += CORRECTED_BONUS
                 scored.memory[m.action] = f"{where}: reflection corrected it to {m.action}"
             elif m.crashed:

@@ -48,3 +48,22 @@ def test_updates_on_a_fixed_batch_lower_its_losses(algo: str, tmp_path: Path) ->
     # the advantaged action (0) gained probability where it was taken
     taken = torch.as_tensor(ro.actions[:, 0] == 0)
     assert float(probs[taken, 0].mean()) > float(np.exp(ro.logp[ro.actions == 0]).mean())
+
+
+def test_a_linear_learning_rate_schedule_reaches_zero_and_stops_the_update(tmp_path: Path) -> None:
+    cfg = TrainConfig(
+        scenario="merge", algo="v-ppo", steps=64, num_envs=1, rollout_steps=64, batch_size=64,
+        epochs=1, seed=0, lr_schedule="linear",
+    )  # fmt: skip
+    assert cfg.lr(0) == cfg.learning_rate and cfg.lr(32) == cfg.learning_rate / 2
+    trainer = Trainer(cfg, tmp_path / "run", progress=False)
+    ro, adv, returns = _fixed_batch(trainer, 64)
+    rng = np.random.default_rng(1)
+    trainer._update(ro, adv, returns, rng)  # at step 0: the full step size
+    assert trainer.optimizer.param_groups[0]["lr"] == cfg.learning_rate
+    trainer.state.global_step = 64  # the run's end: the schedule is at 0
+    before = [p.detach().clone() for p in trainer.policy.parameters()]
+    trainer._update(ro, adv, returns, rng)
+    assert trainer.optimizer.param_groups[0]["lr"] == 0.0
+    after = list(trainer.policy.parameters())
+    assert all(torch.equal(a, b) for a, b in zip(before, after, strict=True))

@@ -1,0 +1,146 @@
+"""Hindsight: the decision after which a failed episode could no longer succeed, found by replay.
+
+The simulation is deterministic for a seed, a config and a sequence of actions, so an episode
+that crashed or timed out can be replayed after the fact, and a copy of it at any step
+foretells exactly what each action leads to (the traffic to come included: this is reflection,
+after the episode, never advice during one).
+
+``search`` looks for a sequence of actions that arrives without a crash before the time limit:
+depth first, ``speed_up`` first, then ``cruise``, then ``slow_down`` (lane changes left out),
+with a growing number of decisions other than ``speed_up`` (limited-discrepancy search), within
+a budget of simulated decisions.
+
+``point_of_no_return`` replays a failed episode and finds its decisive step: the last step
+from which the search still finds an arrival, scanning back from the end (once the exit is out
+of reach it stays so, since a plan from a later state extends the actions taken before it; and
+the last steps' searches are the smallest). The action that the plan takes there is the
+verified correction: reflection's Delta Policy. With a bounded search the step found is the
+latest one the search proves, so the true point of no return is at it or later.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from telldrive.schemas import ActionName
+
+ORDER: tuple[ActionName, ...] = ("speed_up", "cruise", "slow_down")
+
+
+@dataclass
+class Budget:
+    """Simulated decisions left to a search (shared by the searches of one reflection)."""
+
+    nodes: int
+    used: int = 0
+
+    @property
+    def left(self) -> bool:
+        return self.used < self.nodes
+
+
+def _order(env: Any) -> list[int]:
+    from telldrive.driving.actions import action_names
+
+    names = action_names(env)
+    return [names.index(n) for n in ORDER if n in names]
+
+
+def _solve(env: Any, order: list[int], slack: int, budget: Budget) -> list[int] | None:
+    for rank, action in enumerate(order):
+        if rank > 0 and slack == 0:
+            break
+        if not budget.left:
+            return None
+        child = copy.deepcopy(env)
+        _, _, terminated, truncated, info = child.step(action)
+        budget.used += 1
+        if info.get("crashed"):
+            continue
+        if terminated or truncated:
+            if info.get("success"):
+                return [action]
+            continue
+        rest = _solve(child, order, slack - (rank > 0), budget)
+        if rest is not None:
+            return [action, *rest]
+    return None
+
+
+def search(env: Any, budget: Budget, max_slack: int = 8) -> list[int] | None:
+    """Action indices that take ``env`` (an unwrapped env, left unchanged) to an arrival without
+    a crash; None if none was found with at most ``max_slack`` decisions other than
+    ``speed_up`` within the budget."""
+    order = _order(env)
+    for slack in range(max_slack + 1):
+        plan = _solve(env, order, slack, budget)
+        if plan is not None or not budget.left:
+            return plan
+    return None
+
+
+@dataclass(frozen=True)
+class Correction:
+    step: int
+    action: ActionName  # what a successful plan does at ``step``
+    taken: ActionName  # what the episode did there
+    plan: tuple[ActionName, ...]  # the plan from ``step`` on
+    nodes: int  # simulated decisions the reflection used
+
+
+def point_of_no_return(
+    scenario: str,
+    env_config: dict[str, Any],
+    seed: int,
+    actions: Sequence[ActionName],
+    nodes: int = 1500,
+    max_slack: int = 2,
+    per_search: int = 300,
+) -> Correction | None:
+    """The decisive step of a failed episode (``seed``, ``actions`` as driven with
+    ``env_config``) and the action that would have kept the exit reachable there; None when the
+    replay does not fail as the episode did (another config), when no arrival was found from any
+    step, or when the budget (``nodes`` in all, ``per_search`` per step) ran out first."""
+    from telldrive.driving import make_env
+    from telldrive.driving.actions import action_index, action_names
+
+    env = make_env(scenario, env_config)
+    try:
+        env.reset(seed=seed)
+        base = env.unwrapped
+        names = action_names(env)
+        states = []
+        info: dict[str, Any] = {}
+        for name in actions:
+            states.append(copy.deepcopy(base))
+            _, _, terminated, truncated, info = base.step(action_index(env, name))
+            if terminated or truncated:
+                break
+        if len(states) != len(actions) or info.get("success", True):
+            return None  # not the failed episode it was said to be
+    finally:
+        env.close()
+    budget = Budget(nodes)
+    for i in reversed(range(len(states))):
+        if not budget.left:
+            return None
+        step_budget = Budget(min(per_search, budget.nodes - budget.used))
+        plan = search(states[i], step_budget, max_slack)
+        budget.used += step_budget.used
+        if plan is None:
+            continue
+        if names[plan[0]] == actions[i]:
+            return None  # then step i + 1 was reachable: its search ran out of budget
+        break
+    else:
+        return None  # no arrival found from any step
+    return Correction(
+        step=i,
+        action=names[plan[0]],
+        taken=actions[i],
+        plan=tuple(names[a] for a in plan),
+        nodes=budget.used,
+    )
