@@ -36,30 +36,8 @@ from _report import header  # bench/ (the script's own folder)
 from telldrive.driving import make_env
 from telldrive.driving.actions import action_names
 from telldrive.evaluation import make_chooser, run_episodes
-from telldrive.teachers.hindsight import ORDER, Budget, search
+from telldrive.teachers.hindsight import Budget, search
 from telldrive.teachers.loop import wilson
-
-
-def survive(
-    env: Any, order: list[int], slack: int, budget: Budget, horizon: int, depth: int = 0
-) -> list[int] | None:
-    """A plan that survives the next ``horizon`` decisions (or arrives) without a crash."""
-    for rank, action in enumerate(order):
-        if rank > 0 and slack == 0:
-            break
-        if not budget.left:
-            return None
-        child = copy.deepcopy(env)
-        _, _, terminated, truncated, info = child.step(action)
-        budget.used += 1
-        if info.get("crashed"):
-            continue
-        if terminated or truncated or depth + 1 >= horizon:
-            return [action]
-        rest = survive(child, order, slack - (rank > 0), budget, horizon, depth + 1)
-        if rest is not None:
-            return [action, *rest]
-    return None
 
 
 def lookahead(
@@ -71,7 +49,6 @@ def lookahead(
     env = make_env(scenario, config)
     env.reset(seed=seed)
     names = action_names(env)
-    order = [names.index(n) for n in ORDER if n in names]
     fallback = names.index("slow_down")
     used = 0
     info: dict[str, Any] = {}
@@ -80,11 +57,7 @@ def lookahead(
         model = copy.deepcopy(env.unwrapped)
         model.config["spawn_probability"] = 0.0
         budget = Budget(nodes)
-        plan = None
-        for slack in range(max_slack + 1):
-            plan = survive(model, order, slack, budget, horizon)
-            if plan is not None or not budget.left:
-                break
+        plan = search(model, budget, max_slack, horizon=horizon)
         used += budget.used
         _, _, terminated, truncated, info = env.step(plan[0] if plan else fallback)
         done = terminated or truncated
@@ -113,6 +86,17 @@ def ceiling(
         "nodes": budget.used,
         "plan": None if plan is None else [names[a] for a in plan],
     }
+
+
+def write(lines: list[str], out: Path | None) -> int:
+    """Print the report, and write it to ``out`` unless that would overwrite a file."""
+    text = "\n".join(lines) + "\n"
+    if out:
+        if out.exists():
+            raise SystemExit(f"--out {out}: exists; choose another path")
+        out.write_text(text)
+    print(text)
+    return 0
 
 
 def cached(log: Path | None) -> list[dict[str, Any]]:
@@ -222,13 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         lines.append("")
     unsolved = [r["seed"] for r in found if not r["solved"]]
     lines.append(f"Unsolved seeds: {', '.join(map(str, unsolved)) or 'none'}.")
-    text = "\n".join(lines) + "\n"
-    if args.out:
-        if args.out.exists():
-            raise SystemExit(f"--out {args.out}: exists; choose another path")
-        args.out.write_text(text)
-    print(text)
-    return 0
+    return write(lines, args.out)
 
 
 def drive(args: argparse.Namespace, config: dict[str, Any], t0: float, argv: Any) -> int:
@@ -259,13 +237,7 @@ def drive(args: argparse.Namespace, config: dict[str, Any], t0: float, argv: Any
         + (", ".join(str(r["seed"]) for r in found if not r["success"]) or "none")
         + ".",
     ]
-    text = "\n".join(lines) + "\n"
-    if args.out:
-        if args.out.exists():
-            raise SystemExit(f"--out {args.out}: exists; choose another path")
-        args.out.write_text(text)
-    print(text)
-    return 0
+    return write(lines, args.out)
 
 
 if __name__ == "__main__":

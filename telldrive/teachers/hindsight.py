@@ -49,7 +49,9 @@ def _order(env: Any) -> list[int]:
     return [names.index(n) for n in ORDER if n in names]
 
 
-def _solve(env: Any, order: list[int], slack: int, budget: Budget) -> list[int] | None:
+def _solve(
+    env: Any, order: list[int], slack: int, budget: Budget, horizon: int | None, depth: int = 0
+) -> list[int] | None:
     for rank, action in enumerate(order):
         if rank > 0 and slack == 0:
             break
@@ -61,22 +63,27 @@ def _solve(env: Any, order: list[int], slack: int, budget: Budget) -> list[int] 
         if info.get("crashed"):
             continue
         if terminated or truncated:
-            if info.get("success"):
+            if info.get("success") or horizon is not None:
                 return [action]
             continue
-        rest = _solve(child, order, slack - (rank > 0), budget)
+        if horizon is not None and depth + 1 >= horizon:
+            return [action]  # survived the horizon
+        rest = _solve(child, order, slack - (rank > 0), budget, horizon, depth + 1)
         if rest is not None:
             return [action, *rest]
     return None
 
 
-def search(env: Any, budget: Budget, max_slack: int = 8) -> list[int] | None:
+def search(
+    env: Any, budget: Budget, max_slack: int = 8, horizon: int | None = None
+) -> list[int] | None:
     """Action indices that take ``env`` (an unwrapped env, left unchanged) to an arrival without
     a crash; None if none was found with at most ``max_slack`` decisions other than
-    ``speed_up`` within the budget."""
+    ``speed_up`` within the budget. With ``horizon``: a plan that gets through the next
+    ``horizon`` decisions (or to the episode's end) without a crash."""
     order = _order(env)
     for slack in range(max_slack + 1):
-        plan = _solve(env, order, slack, budget)
+        plan = _solve(env, order, slack, budget, horizon)
         if plan is not None or not budget.left:
             return plan
     return None

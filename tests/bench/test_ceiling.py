@@ -8,8 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from telldrive.driving import make_env
-from telldrive.driving.actions import action_index
+from tests.teachers.test_hindsight import _outcome
 
 BENCH = Path(__file__).resolve().parents[2] / "bench"
 
@@ -26,26 +25,13 @@ def _ceiling() -> Any:
         sys.path.remove(str(BENCH))
 
 
-def _drive(seed: int, plan: list[str]) -> dict[str, Any]:
-    env = make_env("intersection")
-    env.reset(seed=seed)
-    info: dict[str, Any] = {}
-    for name in plan:
-        _, _, terminated, truncated, info = env.step(action_index(env, name))
-        if terminated or truncated:
-            break
-    env.close()
-    return info
-
-
 def test_the_plan_found_by_the_search_arrives_when_replayed_on_a_fresh_env() -> None:
     ceiling = _ceiling()
     # seed 1000: speeding up throughout crashes, so the plan must wait somewhere
-    assert not _drive(1000, ["speed_up"] * 20).get("success")
+    assert not _outcome(1000, ["speed_up"] * 20)["success"]
     found = ceiling.ceiling("intersection", 1000, 400, 3, {})
     assert found["solved"] and "slow_down" in found["plan"]
-    info = _drive(1000, found["plan"])
-    assert info["success"] and not info["crashed"]
+    assert _outcome(1000, found["plan"]) == {"success": True, "crashed": False}
 
 
 def test_an_exhausted_search_reports_no_plan_and_stays_in_budget() -> None:
