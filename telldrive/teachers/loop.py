@@ -7,7 +7,9 @@ One round:
    segment, the memory receives the segment's scenes with the actions taken and their outcome,
    and reflection's corrected actions; a failure (a crash, or a timeout: the task not done) also
    yields a Delta Constraint proposal, a ``ParamLesson`` for the parameter that limited the
-   decision (``propose_constraint``);
+   decision (``propose_constraint``). With ``LoopConfig.hindsight`` every failed session is
+   also replayed to its point of no return (``telldrive.teachers.hindsight``), and the verified
+   correction (memory source ``hindsight``) replaces the expert's;
 3. the round's updates are tried one at a time on a fixed validation set of seeds, paired with
    the teacher as it stands: the memory batch first, then the proposals, most frequent first,
    until one is kept (at most ``MAX_TRIALS``). An update
