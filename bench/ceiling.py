@@ -198,8 +198,11 @@ def main(argv: list[str] | None = None) -> int:
             fails = [s for s, ok in success.items() if not ok]
             avoid = [s for s in fails if s in solved]
             crash_av = sum(crashed[s] for s in avoid)
+            k = sum(success.values())
+            klo, khi = wilson(k, n)
             lines.append(
-                f"| {name} | {sum(success.values())}/{n} | {len(fails)} | {len(avoid)} | "
+                f"| {name} | {k}/{n}, {k / n:.0%} [{klo:.0%}, {khi:.0%}] | {len(fails)} | "
+                f"{len(avoid)} | "
                 f"{crash_av} of {sum(crashed[s] for s in fails)} | "
                 f"{len(avoid) - crash_av} of {len(fails) - sum(crashed[s] for s in fails)} |"
             )

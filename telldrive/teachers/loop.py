@@ -550,7 +550,8 @@ class TeacherLoop:
             for rec in reflect_episode(tr, self.expert, episode=first + k)
             if not (self.config.hindsight and rec.source == "reflection")
         ]
-        text = f"{len(records)} memory records from {sum(t.crashed for t in traces)} crashes"
+        crashes = f"from {sum(t.crashed for t in traces)} crashes"
+        text = f"{len(records)} memory records {crashes}"
         if self.config.hindsight:
             found = [
                 rec
@@ -558,8 +559,11 @@ class TeacherLoop:
                 if (rec := hindsight_record(tr, self.config.env_config, first + k)) is not None
             ]
             failed = sum(not t.success for t in traces)
+            text = (
+                f"{len(records) + len(found)} memory records: {len(records)} {crashes}, "
+                f"{len(found)} hindsight corrections ({failed} failures replayed)"
+            )
             records += found
-            text += f", {len(found)} of them hindsight corrections ({failed} failures replayed)"
         if not records:
             return
         baseline = self._baseline()  # before the records change the teacher
