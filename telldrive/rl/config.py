@@ -145,6 +145,25 @@ class TrainConfig(BaseModel):
         description="new scenes of each guided rollout written to the run's memory, with the "
         "action taken and its outcome (every episode end first)",
     )
+    hindsight_every: int = Field(
+        default=0,
+        ge=0,
+        description="la-ppo: env steps between hindsight rounds. In each, the greedy student "
+        "drives hindsight_episodes new episodes; each crash is replayed, and the action at its "
+        "decisive step after which an arrival was still found (telldrive.teachers.hindsight) "
+        "joins the corrected set D_H, which the student is trained to follow. 0: off",
+    )
+    hindsight_episodes: int = Field(default=16, ge=1, description="episodes per hindsight round")
+    hindsight_seed: int = Field(
+        default=60_000,
+        description="hindsight round r drives seeds hindsight_seed + r * hindsight_episodes + k",
+    )
+    hindsight_nodes: int = Field(
+        default=200, ge=1, description="simulated decisions per crashed episode's replay search"
+    )
+    hindsight_coef: float = Field(
+        default=1.0, ge=0, description="weight of -log pi(a_H|s) on the corrected states D_H"
+    )
     reflect_sigma_factor: float = Field(
         default=0.8,
         gt=0,
@@ -156,6 +175,11 @@ class TrainConfig(BaseModel):
     def _check(self) -> TrainConfig:
         if self.algo == "la-ppo" and self.teacher == "remote" and not self.teacher_redis_url:
             raise ValueError("teacher_redis_url: the remote teacher needs the queue's Redis URL")
+        if self.hindsight_every and self.algo != "la-ppo":
+            raise ValueError(
+                "hindsight_every: hindsight corrections are la-ppo's (its Reflective "
+                f"Evaluator), not {self.algo}'s"
+            )
         if self.rollout_steps < self.num_envs:
             raise ValueError("rollout_steps must be >= num_envs")
         used = self.used_seeds()
@@ -186,6 +210,11 @@ class TrainConfig(BaseModel):
                 self.reflect_validation_seed + self.reflect_validation_episodes,
             ),
         }
+        if self.hindsight_every:
+            rounds = self.steps // self.hindsight_every + 1
+            used["hindsight_seed"] = range(
+                self.hindsight_seed, self.hindsight_seed + rounds * self.hindsight_episodes
+            )
         if self.select_every:
             used["select_seed"] = range(self.select_seed, self.select_seed + self.select_episodes)
         return used

@@ -264,3 +264,41 @@ class LocalReflector:
             src.close()
         os.replace(tmp, directory / name)
         return name
+
+
+@dataclass
+class HindsightRound:
+    """What one hindsight round (``TrainConfig.hindsight_every``) found."""
+
+    episodes: int = 0
+    crashes: int = 0
+    #: (observation at the decisive step, the action after which an arrival was still found)
+    corrections: list[tuple[Any, str]] = field(default_factory=list)
+    nodes: int = 0  # simulated decisions of the replays that found a correction
+
+
+def hindsight_corrections(
+    scenario: str, env_config: dict[str, Any], traces: list[EpisodeTrace], nodes: int
+) -> HindsightRound:
+    """Reflection's Delta Policy, verified by replay, for the crashed episodes of ``traces``.
+
+    Each crash is replayed from its seed and actions; ``point_of_no_return`` finds the last step
+    from which an arrival without a crash was still found, and the action that keeps it in
+    reach there. Its pair (the observation the policy saw at that step, that action) is the
+    correction. Timeouts are left out: their decisive step lies far from the end, and finding it
+    costs 10-40 times a crash's replay (``bench/results/learning-plateau.md``, section 7)."""
+    from telldrive.teachers.hindsight import point_of_no_return
+
+    out = HindsightRound(episodes=len(traces))
+    for trace in traces:
+        if not trace.crashed:
+            continue
+        out.crashes += 1
+        fix = point_of_no_return(
+            scenario, env_config, trace.seed, trace.actions, nodes=nodes, per_search=min(nodes, 100)
+        )
+        if fix is None:
+            continue
+        out.nodes += fix.nodes
+        out.corrections.append((trace.observations[fix.step], fix.action))
+    return out

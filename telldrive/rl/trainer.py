@@ -86,6 +86,9 @@ class TrainState:
     reflect_counts: dict[str, int] = field(default_factory=dict)
     #: the checkpoint's copy of the run's memory (a file next to meta.json)
     memory_snapshot: str | None = None
+    #: With hindsight_every: the step of the last hindsight round, and the rounds so far.
+    last_hindsight_step: int = 0
+    hindsight_rounds: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         return copy.deepcopy(self.__dict__)
@@ -144,6 +147,8 @@ class Trainer:
             self.policy.parameters(), lr=self.cfg.learning_rate, eps=1e-5
         )
         self.teacher_data = TeacherBuffer(self.cfg.teacher_buffer, self.obs_dim, len(self.names))
+        #: D_H: the states of the student's own crashes where replay found a correction
+        self.hindsight_data = TeacherBuffer(self.cfg.teacher_buffer, self.obs_dim, len(self.names))
         self.state.multiplier = self.cfg.lagrange_init
         if self.cfg.algo == "la-ppo" and self.teacher is None:
             self.teacher = make_teacher(self.cfg)
@@ -165,14 +170,14 @@ class Trainer:
         trainer.state = TrainState(**state)
         trainer._load_optimizer(extra)
         trainer._resumed_from = out / "checkpoints" / "last"
-        if "teacher.obs" in extra:
-            trainer.teacher_data.load(
-                {
-                    "obs": extra["teacher.obs"].numpy(),
-                    "probs": extra["teacher.probs"].numpy(),
-                    "actions": extra["teacher.actions"].numpy(),
-                }
-            )
+        for prefix, buffer in (
+            ("teacher", trainer.teacher_data),
+            ("hindsight", trainer.hindsight_data),
+        ):
+            if f"{prefix}.obs" in extra:
+                buffer.load(
+                    {k: extra[f"{prefix}.{k}"].numpy() for k in ("obs", "probs", "actions")}
+                )
         return trainer
 
     def _optimizer_tensors(self) -> dict[str, torch.Tensor]:
@@ -205,9 +210,10 @@ class Trainer:
                 directory, f"memory-{self.state.iteration}.sqlite3"
             )
         tensors = self._optimizer_tensors()
-        data = self.teacher_data.state()
-        if len(data["actions"]):
-            tensors.update({f"teacher.{k}": torch.as_tensor(v) for k, v in data.items()})
+        for prefix, buffer in (("teacher", self.teacher_data), ("hindsight", self.hindsight_data)):
+            data = buffer.state()
+            if len(data["actions"]):
+                tensors.update({f"{prefix}.{k}": torch.as_tensor(v) for k, v in data.items()})
         evaluated = None
         summary = evaluation
         if summary is None and self._last_eval is not None:
@@ -263,6 +269,7 @@ class Trainer:
                 record.update(rollouts.record_fields())
                 self._log(record)
                 self._maybe_evaluate()
+                self._maybe_hindsight()
                 self._maybe_select()
                 self.save("last")
                 bar.update(record["steps"])
@@ -556,7 +563,7 @@ class Trainer:
     ) -> dict[str, float]:
         return ppo_update(
             self.policy, self.optimizer, self.cfg, self.state, self.teacher_data, ro, adv,
-            returns, rng,
+            returns, rng, self.hindsight_data,
         )  # fmt: skip
 
     # -- evaluation ----------------------------------------------------------------------
@@ -585,6 +592,52 @@ class Trainer:
         if not cfg.select_every and summary["success_rate"] > st.best_success:
             st.best_success = summary["success_rate"]
             self._new_best(summary)
+
+    def _maybe_hindsight(self) -> None:
+        """With ``hindsight_every``: the greedy student drives ``hindsight_episodes`` new
+        episodes (seeds never used before in the run, never the test's), and the corrections
+        that replaying its crashes finds join D_H (``telldrive.rl.reflect.hindsight_corrections``).
+        The rounds change nothing else: their episodes are not evaluations, nor reflected on."""
+        from telldrive.rl.reflect import hindsight_corrections
+
+        st, cfg = self.state, self.cfg
+        if not cfg.hindsight_every or st.global_step - st.last_hindsight_step < cfg.hindsight_every:
+            return
+        st.last_hindsight_step = st.global_step
+        seed = cfg.hindsight_seed + st.hindsight_rounds * cfg.hindsight_episodes
+        st.hindsight_rounds += 1
+        t0 = time.perf_counter()
+        traces: list[EpisodeTrace] = []
+        summary = evaluate_policy(
+            self.policy, cfg, cfg.hindsight_episodes, seed, on_episode=traces.append
+        )
+        found = hindsight_corrections(cfg.scenario, cfg.env_config, traces, cfg.hindsight_nodes)
+        if found.corrections:
+            obs = np.stack([np.asarray(o, np.float32).reshape(-1) for o, _ in found.corrections])
+            idx = np.array([self.names.index(a) for _, a in found.corrections])
+            self.hindsight_data.add(obs, np.eye(len(self.names), dtype=np.float32)[idx], idx)
+        counts = st.reflect_counts
+        for key, n in (
+            ("hindsight_episodes", found.episodes),
+            ("hindsight_crashes", found.crashes),
+            ("hindsight_corrections", len(found.corrections)),
+        ):
+            counts[key] = counts.get(key, 0) + n
+        self._log(
+            {
+                "type": "hindsight",
+                "step": st.global_step,
+                "seed": seed,
+                "success_rate": summary["success_rate"],
+                "episodes": found.episodes,
+                "crashes": found.crashes,
+                "corrections": len(found.corrections),
+                "corrected_to": sorted(a for _, a in found.corrections),
+                "nodes": found.nodes,
+                "hindsight_set": self.hindsight_data.size,
+                "seconds": round(time.perf_counter() - t0, 3),
+            }
+        )
 
     def _maybe_select(self) -> None:
         """With ``select_every``: the greedy policy on the validation episodes, which pick the
@@ -681,17 +734,21 @@ def ppo_update(
     adv: np.ndarray,
     returns: np.ndarray,
     rng: np.random.Generator,
+    hindsight_data: TeacherBuffer | None = None,
 ) -> dict[str, float]:
     """One PPO update on a rollout, in the paper's order: for each epoch and minibatch, the
     clipped policy loss, the value loss and the entropy bonus; la-ppo's Q_hat_T loss; while
     the teacher-labelled buffer D_T holds states, the KL to the teacher weighted by the
     Lagrange multiplier and the distillation loss of pi_hat_T, with dual ascent on the
-    multiplier after every minibatch (``st.multiplier``). Returns the mean of each term."""
+    multiplier after every minibatch (``st.multiplier``); while ``hindsight_data`` (D_H) holds
+    states, -log pi(a_H|s) on a minibatch of them, weighted by ``hindsight_coef``. Returns the
+    mean of each term."""
     clip = cfg.clip(st.global_step)
     for group in optimizer.param_groups:
         group["lr"] = cfg.lr(st.global_step)
     sigma = cfg.sigma(st.global_step) * st.sigma_scale
     use_teacher = cfg.algo == "la-ppo" and teacher_data.size > 0
+    use_hindsight = hindsight_data is not None and hindsight_data.size > 0
     sums: dict[str, float] = {}
     n = 0
     kl_values: list[float] = []
@@ -735,6 +792,12 @@ def ppo_update(
                 )
                 terms["kl_to_teacher"] = kl.item()
                 terms["distill_loss"] = distill.item()
+            if use_hindsight:
+                assert hindsight_data is not None
+                h_obs, _, h_act = hindsight_data.sample(cfg.batch_size, rng)
+                h_loss = torch.nn.functional.cross_entropy(policy(h_obs).logits, h_act)
+                loss = loss + cfg.hindsight_coef * h_loss
+                terms["hindsight_loss"] = h_loss.item()
             optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
