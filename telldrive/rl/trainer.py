@@ -614,7 +614,7 @@ class Trainer:
         found = hindsight_corrections(cfg.scenario, cfg.env_config, traces, cfg.hindsight_nodes)
         if found.corrections:
             obs = np.stack([np.asarray(o, np.float32).reshape(-1) for o, _ in found.corrections])
-            idx = np.array([self.names.index(a) for _, a in found.corrections])
+            idx = np.array([self.names.index(a) for _, a in found.corrections])  # type: ignore[arg-type]
             self.hindsight_data.add(obs, np.eye(len(self.names), dtype=np.float32)[idx], idx)
         counts = st.reflect_counts
         for key, n in (
