@@ -49,6 +49,20 @@ class EvalConfig(_Strict):
     every: int = Field(default=500, ge=1, description="env steps between curve points")
     curve_episodes: int = Field(default=5, ge=1, description="episodes per curve point")
     seed: int = Field(default=10_000, ge=0, description="episode k uses seed + k")
+    curve_seed: int | None = Field(
+        default=None,
+        ge=0,
+        description="curve episode k uses curve_seed + k; default seed + episodes, after the "
+        "test's: la-ppo reflects on its curve episodes, so they must not be test episodes",
+    )
+
+    @property
+    def curve_start(self) -> int:
+        return self.seed + self.episodes if self.curve_seed is None else self.curve_seed
+
+    def resolved(self) -> dict[str, Any]:
+        """As recorded in a cell's spec: the curve's seed resolved."""
+        return {**self.model_dump(), "curve_seed": self.curve_start}
 
 
 class TeacherConfig(_Strict):
@@ -247,7 +261,7 @@ def train_config(
         env_config=cfg.env_for(scenario),
         eval_every=cfg.eval.every,
         eval_episodes=cfg.eval.curve_episodes,
-        eval_seed=cfg.eval.seed,
+        eval_seed=cfg.eval.curve_start,
         **cfg.overrides.get(method, {}),
     )
 
@@ -261,7 +275,7 @@ def cell_spec(
         "seed": seed,
         "steps": cfg.steps,
         "num_envs": cfg.num_envs,
-        "eval": cfg.eval.model_dump(),
+        "eval": cfg.eval.resolved(),
         "env_config": cfg.env_for(scenario),
     }
     # The config's own words, not the resolved defaults: a default added to TrainConfig later
@@ -373,6 +387,23 @@ def _check(cfg: ExperimentConfig) -> None:
         _check_method(cfg, method)
 
 
+def _check_test_seeds(cfg: ExperimentConfig, method: MethodName, used: dict[str, range]) -> None:
+    """The final test's episodes are none that training saw: the curve's (la-ppo reflects on
+    them), reflection's validation, hindsight rounds, checkpoint selection."""
+    ev = cfg.eval
+    test = range(ev.seed, ev.seed + ev.episodes)
+    for name, seen in used.items():
+        if seen.start < test.stop and test.start < seen.stop:
+            where = "eval.curve_seed" if name == "eval_seed" else f"overrides.{method}.{name}"
+            what = "curve" if name == "eval_seed" else name
+            raise ExperimentConfigError(
+                where,
+                f"{method}'s {what} episodes (seeds {seen.start}-{seen.stop - 1}) overlap the "
+                f"final test's (eval.seed + k: {test.start}-{test.stop - 1}); test episodes "
+                "must be ones training never saw",
+            )
+
+
 def _check_method(cfg: ExperimentConfig, method: MethodName) -> None:
     field = f"overrides.{method}"
     given = cfg.overrides.get(method, {})
@@ -393,9 +424,10 @@ def _check_method(cfg: ExperimentConfig, method: MethodName) -> None:
                 f"{field}.teacher", "the experiment's teacher (backend openai) guides la-ppo"
             )
         try:
-            train_config(cfg, method, cfg.scenarios[0], cfg.seeds[0])
+            tcfg = train_config(cfg, method, cfg.scenarios[0], cfg.seeds[0])
         except ValidationError as exc:
             raise _first_error(exc, field) from None
+        _check_test_seeds(cfg, method, tcfg.used_seeds())
         return
     try:
         params = method_params(cfg, method)

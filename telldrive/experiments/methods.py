@@ -1,8 +1,9 @@
 """How each method trains and is evaluated inside a cell (one process per cell).
 
 Every method ends with the same evaluation: ``telldrive.evaluation.run_episodes`` on episodes
-``eval.seed + k``, greedy policy, the same metrics; curve points use ``eval.curve_episodes`` of
-those episodes every ``eval.every`` env steps (our Trainer: after the first update past it).
+``eval.seed + k``, greedy policy, the same metrics; curve points use ``eval.curve_episodes``
+episodes ``eval.curve_seed + k`` (never test episodes: la-ppo reflects on its curve episodes)
+every ``eval.every`` env steps (our Trainer: after the first update past it).
 
 Resume: our methods restart from ``run/checkpoints/last`` (``Trainer.resume``, exact); the SB3
 methods save their model (and DQN its replay buffer) with every curve point and continue from
@@ -54,14 +55,23 @@ class Stop:
 
 
 def evaluate(
-    spec: dict[str, Any], chooser: Chooser, episodes: int, stop: Stop, label: str
+    spec: dict[str, Any],
+    chooser: Chooser,
+    episodes: int,
+    stop: Stop,
+    label: str,
+    *,
+    curve: bool = False,
 ) -> dict[str, Any]:
+    """The final test (episodes ``eval.seed + k``) or, with ``curve``, a curve point
+    (``eval.curve_seed + k``, never test episodes)."""
     results: list[EpisodeResult] = []
     ev = spec["eval"]
-    for r in run_episodes(spec["scenario"], chooser, episodes, ev["seed"], spec["env_config"]):
+    seed = ev["curve_seed"] if curve else ev["seed"]
+    for r in run_episodes(spec["scenario"], chooser, episodes, seed, spec["env_config"]):
         results.append(r)
         stop.check()
-    return summarize(spec["scenario"], label, ev["seed"], results).as_dict()
+    return summarize(spec["scenario"], label, seed, results).as_dict()
 
 
 def atomic_write(path: Path, text: str) -> None:
@@ -293,7 +303,12 @@ def run_sb3(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop) ->
         clock["train_s"] += now - clock["t"]
         step = int(model.num_timesteps)
         summary = evaluate(
-            spec, sb3_chooser(model, recurrent), spec["eval"]["curve_episodes"], stop, method
+            spec,
+            sb3_chooser(model, recurrent),
+            spec["eval"]["curve_episodes"],
+            stop,
+            method,
+            curve=True,
         )
         state.update(step=step, last_eval=step, train_s=clock["train_s"])
         state["curve"].append(curve_point(step, summary))

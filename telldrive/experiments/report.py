@@ -223,7 +223,10 @@ def curves_png(
         axes[0].legend(fontsize=8, loc="best")
     else:
         axes[0].text(0.5, 0.5, "no finished cells yet", ha="center", transform=axes[0].transAxes)
-    fig.suptitle(f"{scenario}: mean and 95% CI over seeds ({cfg.eval.curve_episodes} episodes)")
+    fig.suptitle(
+        f"{scenario}: mean and 95% CI over seeds ({cfg.eval.curve_episodes} episodes, seeds "
+        f"{cfg.eval.curve_start}+k)"
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -64,6 +64,12 @@ FAST_ENV = {"duration": 6}
         ({"teacher": {"backend": "gpt"}}, "teacher.backend"),
         ({"teacher": {"backend": "openai", "model": "m"}}, "teacher.base_url"),
         ({"teacher": {**LLM, "base_url": "ftp://x"}}, "teacher.base_url"),
+        # test episodes training saw: la-ppo reflects on its curve episodes
+        ({"methods": ["la-ppo"], "eval": {"curve_seed": 10_095}}, "eval.curve_seed"),
+        (
+            {"methods": ["la-ppo"], "overrides": {"la-ppo": {"reflect_validation_seed": 10_050}}},
+            "overrides.la-ppo.reflect_validation_seed",
+        ),
     ],
 )
 def test_config_errors_name_the_field(change: dict[str, Any], field: str) -> None:
@@ -87,6 +93,9 @@ def test_valid_config_and_grid() -> None:
     assert grid[2].spec["params"]["n_steps"] == 10
     assert grid[2].spec["params"]["net_arch"] == [128, 128]
     assert grid[0].spec["train_config"]["hidden"] == 128
+    # curve points run on the episodes after the test's 100, never on test episodes
+    assert grid[0].spec["eval"]["seed"] == 10_000
+    assert grid[0].spec["eval"]["curve_seed"] == grid[0].spec["train_config"]["eval_seed"] == 10_100
 
 
 def _write(path: Path, data: dict[str, Any]) -> Path:
