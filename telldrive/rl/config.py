@@ -183,13 +183,15 @@ class TrainConfig(BaseModel):
         if self.rollout_steps < self.num_envs:
             raise ValueError("rollout_steps must be >= num_envs")
         used = self.used_seeds()
-        chosen = used.pop("select_seed", None)
-        for name, seen in used.items():
-            if chosen is not None and seen.start < chosen.stop and chosen.start < seen.stop:
-                raise ValueError(
-                    f"select_seed: validation seeds {chosen.start}-{chosen.stop - 1} overlap "
-                    f"{name}'s {seen.start}-{seen.stop - 1}"
-                )
+        # checkpoint selection and hindsight rounds need episodes of their own
+        for own, what in (("select_seed", "validation"), ("hindsight_seed", "hindsight")):
+            chosen = used.pop(own, None)
+            for name, seen in used.items():
+                if chosen is not None and seen.start < chosen.stop and chosen.start < seen.stop:
+                    raise ValueError(
+                        f"{own}: {what} seeds {chosen.start}-{chosen.stop - 1} overlap "
+                        f"{name}'s {seen.start}-{seen.stop - 1}"
+                    )
         if self.llm_prompt is not None:
             from telldrive.teachers.config import prompt_versions
 

@@ -117,5 +117,10 @@ def test_hindsight_seeds_are_kept_apart_and_other_algorithms_are_refused() -> No
             select_every=1600,
             select_seed=60000,
         )
+    # rounds that would drive the evaluation's episodes (which reflection learns from)
+    with pytest.raises(
+        ValueError, match="hindsight_seed: hindsight seeds 9990-10037 overlap eval_seed's"
+    ):
+        TrainConfig(scenario="intersection", steps=3200, hindsight_every=1600, hindsight_seed=9990)
     with pytest.raises(ValueError, match=r"hindsight_every: .*la-ppo's.*not v-ppo's"):
         TrainConfig(scenario="intersection", algo="v-ppo", hindsight_every=1600)

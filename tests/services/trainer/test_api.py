@@ -71,6 +71,11 @@ def status_of(client: TestClient, run_id: str, wanted: str) -> dict[str, Any]:
         # Regression (found by schemathesis): max_steps was documented but never enforced.
         ({"scenario": "intersection", "steps": 10**9}, "steps: at most 10000000"),
         ({"scenario": "intersection", "env_config": {"duration": -3}}, "'duration' must be in"),
+        (
+            {"scenario": "merge", "algo": "v-ppo", "hindsight_every": 100},
+            "hindsight_every: hindsight corrections are la-ppo's",
+        ),
+        ({"scenario": "merge", "hindsight_nodes": 0}, "hindsight_nodes"),
         # the default batched simulation refuses what it does not reproduce, naming the key
         (
             {"scenario": "merge", "env_config": {"show_trajectories": True}},
@@ -140,6 +145,10 @@ def test_options_reach_the_worker(tmp_path: Path) -> None:
             "select_every": 20,
             "select_episodes": 2,
             "num_envs": 1,
+            "hindsight_every": 20,
+            "hindsight_episodes": 2,
+            "hindsight_nodes": 30,
+            "hindsight_coef": 0.5,
         }
         run = c.post("/runs", json=body).json()
         done = status_of(c, run["id"], "finished")
@@ -153,7 +162,8 @@ def test_options_reach_the_worker(tmp_path: Path) -> None:
     assert TrainConfig.model_validate(config).rollout_steps == 20
     want = {"rollout_steps": 20, "batch_size": 8, "epochs": 1, "eval_every": 20,
             "eval_episodes": 1, "select_every": 20, "select_episodes": 2, "num_envs": 1,
-            "env_config": {"duration": 5}}  # fmt: skip
+            "env_config": {"duration": 5}, "hindsight_every": 20, "hindsight_episodes": 2,
+            "hindsight_nodes": 30, "hindsight_coef": 0.5}  # fmt: skip
     assert {k: config[k] for k in want} == want
 
 
