@@ -725,8 +725,8 @@ class RunRequest(BaseModel):
     select_every: int | None = _option("select_every", optional=True)
     select_episodes: int | None = _option("select_episodes", optional=True)
     hindsight_every: int | None = _option("hindsight_every", optional=True)
-    hindsight_episodes: int | None = _option("hindsight_episodes", optional=True)
-    hindsight_nodes: int | None = _option("hindsight_nodes", optional=True)
+    hindsight_episodes: int | None = _option("hindsight_episodes", optional=True, le=1000)
+    hindsight_nodes: int | None = _option("hindsight_nodes", optional=True, le=100_000)
     hindsight_coef: float | None = _option("hindsight_coef", optional=True)
 
     @field_validator("env_config")

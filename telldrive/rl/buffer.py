@@ -110,17 +110,24 @@ class TeacherBuffer:
         )
 
     def state(self) -> dict[str, np.ndarray]:
+        """The filled slots in slot order, and the next slot to write (``pos``: once the ring
+        has wrapped it is not ``size % capacity``)."""
         return {
             "obs": self.obs[: self.size],
             "probs": self.probs[: self.size],
             "actions": self.actions[: self.size],
+            "pos": np.array([self.pos], np.int64),
         }
 
     def load(self, state: dict[str, np.ndarray]) -> None:
+        """``state()`` back; a state saved without ``pos`` (before 2026-12-22) resumes at
+        ``size % capacity``, exact while the ring had not wrapped."""
         n = min(len(state["actions"]), self.capacity)
         self.obs[:n], self.probs[:n], self.actions[:n] = (
             state["obs"][:n],
             state["probs"][:n],
             state["actions"][:n],
         )
-        self.size, self.pos = n, n % self.capacity
+        pos = state.get("pos")
+        self.size = n
+        self.pos = int(pos[0]) % self.capacity if pos is not None and n else n % self.capacity

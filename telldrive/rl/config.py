@@ -148,7 +148,8 @@ class TrainConfig(BaseModel):
     hindsight_every: int = Field(
         default=0,
         ge=0,
-        description="la-ppo: env steps between hindsight rounds. In each, the greedy student "
+        description="la-ppo: env steps between hindsight rounds (a round runs after the first "
+        "update at least this many steps after the last one). In each, the greedy student "
         "drives hindsight_episodes new episodes; each crash is replayed, and the action at its "
         "decisive step after which an arrival was still found (telldrive.teachers.hindsight) "
         "joins the corrected set D_H, which the student is trained to follow. 0: off",

@@ -175,9 +175,8 @@ class Trainer:
             ("hindsight", trainer.hindsight_data),
         ):
             if f"{prefix}.obs" in extra:
-                buffer.load(
-                    {k: extra[f"{prefix}.{k}"].numpy() for k in ("obs", "probs", "actions")}
-                )
+                keys = [k for k in ("obs", "probs", "actions", "pos") if f"{prefix}.{k}" in extra]
+                buffer.load({k: extra[f"{prefix}.{k}"].numpy() for k in keys})
         return trainer
 
     def _optimizer_tensors(self) -> dict[str, torch.Tensor]:

@@ -67,3 +67,22 @@ def test_a_linear_learning_rate_schedule_reaches_zero_and_stops_the_update(tmp_p
     assert trainer.optimizer.param_groups[0]["lr"] == 0.0
     after = list(trainer.policy.parameters())
     assert all(torch.equal(a, b) for a, b in zip(before, after, strict=True))
+
+
+def test_a_wrapped_teacher_buffer_resumes_where_it_would_have_written() -> None:
+    """D_T / D_H are rings: after save and load the next label replaces the oldest one, as in
+    an uninterrupted run (a checkpoint of a full ring once resumed writing at slot 0)."""
+    from telldrive.rl.buffer import TeacherBuffer
+
+    def labels(buf: TeacherBuffer, actions: list[int]) -> None:
+        n = len(actions)
+        buf.add(np.zeros((n, 2), np.float32), np.full((n, 3), 1 / 3, np.float32), np.array(actions))
+
+    full = TeacherBuffer(3, 2, 3)
+    labels(full, [0, 1, 2, 0])  # wrapped: slot 0 rewritten, the next write goes to slot 1
+    resumed = TeacherBuffer(3, 2, 3)
+    resumed.load({k: v.copy() for k, v in full.state().items()})
+    for buf in (full, resumed):
+        labels(buf, [2])
+    assert resumed.actions.tolist() == full.actions.tolist() == [0, 2, 2]
+    assert resumed.size == full.size == 3

@@ -76,6 +76,7 @@ def status_of(client: TestClient, run_id: str, wanted: str) -> dict[str, Any]:
             "hindsight_every: hindsight corrections are la-ppo's",
         ),
         ({"scenario": "merge", "hindsight_nodes": 0}, "hindsight_nodes"),
+        ({"scenario": "merge", "hindsight_nodes": 10**6}, "hindsight_nodes"),
         # the default batched simulation refuses what it does not reproduce, naming the key
         (
             {"scenario": "merge", "env_config": {"show_trajectories": True}},
