@@ -286,7 +286,7 @@ def hindsight_corrections(
     from which an arrival without a crash was still found, and the action that keeps it in
     reach there. Its pair (the observation the policy saw at that step, that action) is the
     correction. Timeouts are left out: their decisive step lies far from the end, and finding it
-    costs 10-40 times a crash's replay (``bench/results/learning-plateau.md``, section 7)."""
+    costs many times a crash's replay (``bench/results/learning-plateau.md``, section 7)."""
     from telldrive.teachers.hindsight import point_of_no_return
 
     out = HindsightRound(episodes=len(traces))
