@@ -18,25 +18,15 @@ from telldrive.rl.reflect import hindsight_corrections
 from telldrive.rl.trainer import Trainer
 from telldrive.teachers.loop import drive
 from telldrive.teachers.rule import RuleTeacher
+from tests.rl.test_reflect_local import CFG as REFLECT_CFG
 
 #: The rule teacher crashes on this intersection seed (tests/teachers/test_hindsight.py).
 CRASH_SEED = 100024
 
-# Seed 3 with these settings crashes in the first round's episodes, and replay corrects one of
-# them (measured).
+# Seed 3 with the reflection test's settings (full-length episodes) crashes in the first
+# round's episodes, and replay corrects one of them (measured).
 CFG = {
-    "scenario": "intersection",
-    "algo": "la-ppo",
-    "seed": 3,
-    "steps": 200,
-    "num_envs": 2,
-    "rollout_steps": 100,
-    "batch_size": 32,
-    "epochs": 2,
-    "eval_every": 100,
-    "eval_episodes": 3,
-    "teacher_fraction": 0.5,
-    "reflect_validation_episodes": 4,
+    **{k: v for k, v in REFLECT_CFG.items() if k != "env_config"},
     "hindsight_every": 100,
     "hindsight_episodes": 6,
 }
