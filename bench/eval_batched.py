@@ -1,7 +1,7 @@
 """Evaluation episodes one by one against the same episodes simulated as one batch.
 
     python bench/eval_batched.py --checkpoint runs/base-s0/checkpoints/last \
-        --episodes 50 --seed 20000 --out bench/results/eval-batched.md
+        --scenarios intersection,merge,highway --out bench/results/eval-batched.md
 
 ``telldrive.evaluation.run_episodes`` with ``batch`` (what ``telldrive eval``, the demo, the
 trainer's evaluations and ``bench/checkpoints.py`` use) against ``batch=None`` (one env, one
@@ -23,21 +23,22 @@ from typing import Any
 from _report import header  # bench/ (the script's own folder)
 
 from telldrive.evaluation import MAX_BATCH, make_chooser, policy_chooser, run_episodes
+from telldrive.teachers.loop import wilson
 
 
-def policies(scenario: str, checkpoint: Path | None, seed: int) -> list[tuple[str, Any, dict]]:
+def policies(scenario: str, trained: tuple | None, seed: int) -> list[tuple[str, Any, dict]]:
+    """The checkpoint's student (``trained``: its policy, config and path, of this scenario),
+    the same network at the trainer's initial weights, and the rule teacher."""
     import torch
 
     from telldrive.driving import make_env
-    from telldrive.rl import TrainConfig, load_checkpoint
+    from telldrive.rl import TrainConfig
     from telldrive.rl.networks import StudentPolicy
 
     out: list[tuple[str, Any, dict]] = []
-    if checkpoint is not None:
-        trained, cfg, _, _, _ = load_checkpoint(checkpoint)
-        if cfg.scenario != scenario:
-            raise SystemExit(f"--checkpoint {checkpoint} is a {cfg.scenario} run, not {scenario}")
-        out.append((f"student ({checkpoint})", policy_chooser(trained.eval()), cfg.env_config))
+    if trained is not None:
+        policy, cfg, path = trained
+        out.append((f"student ({path})", policy_chooser(policy.eval()), cfg.env_config))
     else:
         cfg = TrainConfig(scenario=scenario)
     env = make_env(scenario, cfg.env_config)
@@ -66,20 +67,25 @@ def main() -> None:
     ap.add_argument("--checkpoint", type=Path, help="a run's checkpoint (its scenario only)")
     ap.add_argument("--scenarios", default="intersection", help="comma-separated")
     ap.add_argument("--episodes", type=int, default=50)
-    ap.add_argument("--seed", type=int, default=20000, help="episode k uses seed + k")
+    ap.add_argument("--seed", type=int, default=40000, help="episode k uses seed + k")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
 
+    trained = None
+    if args.checkpoint is not None:
+        from telldrive.rl import load_checkpoint
+
+        policy, cfg, _, _, _ = load_checkpoint(args.checkpoint)
+        tests = range(args.seed, args.seed + args.episodes)
+        for field, seen in cfg.used_seeds().items():
+            if tests.start < seen.stop and seen.start < tests.stop:
+                raise SystemExit(f"--seed {args.seed}: overlaps the run's {field}")
+        trained = (policy, cfg, args.checkpoint)
     rows = []
     for scenario in args.scenarios.split(","):
-        ckpt = args.checkpoint
-        if ckpt is not None:
-            from telldrive.rl import load_checkpoint
-
-            if load_checkpoint(ckpt)[1].scenario != scenario:
-                ckpt = None
-        for name, choose, env in policies(scenario, ckpt, args.seed):
+        mine = trained if trained is not None and trained[1].scenario == scenario else None
+        for name, choose, env in policies(scenario, mine, args.seed):
             one: list[float] = []
             many: list[float] = []
             for r in range(args.repeats):
@@ -93,8 +99,8 @@ def main() -> None:
                 if found[None] != found[MAX_BATCH]:
                     raise SystemExit(f"{scenario}, {name}: batched episodes differ")
             reference = found[None]
-            success = sum(f[0] for f in reference) / len(reference)
-            rows.append((scenario, name, success, min(one), min(many)))
+            k = sum(f[0] for f in reference)
+            rows.append((scenario, name, k, min(one), min(many)))
             print(rows[-1], file=sys.stderr)
 
     lines = [
@@ -107,11 +113,14 @@ def main() -> None:
         f"the fastest of {args.repeats} repeats (alternating order). Every pair gave the same "
         "episodes: success, crash, steps and return of each.",
         "",
-        "| scenario | policy | success | one by one (s) | batched (s) | batched speed-up |",
+        "| scenario | policy | success [95% interval] | one by one (s) | batched (s) | speed-up |",
         "|---|---|---:|---:|---:|---:|",
     ]
-    for scenario, name, success, a, b in rows:
-        lines.append(f"| {scenario} | {name} | {success:.0%} | {a:.1f} | {b:.1f} | {a / b:.2f}x |")
+    n = args.episodes
+    for scenario, name, k, a, b in rows:
+        low, high = wilson(k, n)
+        rate = f"{k}/{n}, {k / n:.0%} [{low:.0%}, {high:.0%}]"
+        lines.append(f"| {scenario} | {name} | {rate} | {a:.1f} | {b:.1f} | {a / b:.2f}x |")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

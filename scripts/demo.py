@@ -3,7 +3,7 @@
 ``telldrive up`` in the background (its own data dir, without the bundled students, so that
 what it serves is what this demo trains), then la-ppo on merge through the trainer service,
 guided by the teacher service over its Redis queue for the first 10% of the steps. Then, on the
-same 50 held-out seeds (20000+k): the trained student against the untrained policy (the same
+same 50 held-out seeds (40000+k): the trained student against the untrained policy (the same
 network at its initial weights) and the rule teacher, with 95% intervals; a ``POST /decide``
 to the student service serving the published checkpoint; the video of the run's best
 checkpoint; the dashboard's URL. Then a clean shutdown (``--keep``: keep the stack up until
@@ -40,7 +40,7 @@ from telldrive.schemas import (
 )
 
 SCENARIO = "merge"
-EVAL_SEED = 20_000  # neither the training episodes nor the run's own evaluations (10000+k)
+EVAL_SEED = 40_000  # none the run used: its evaluations (10000+k), lesson validation (20000+k)
 EVAL_EPISODES = 50
 
 
@@ -71,6 +71,10 @@ def compare(checkpoint: Path) -> list[tuple[str, Any]]:
     from telldrive.rl.networks import StudentPolicy
 
     trained, cfg, spec, _, _ = load_checkpoint(checkpoint)
+    tests = range(EVAL_SEED, EVAL_SEED + EVAL_EPISODES)
+    for field, seen in cfg.used_seeds().items():
+        if tests.start < seen.stop and seen.start < tests.stop:
+            raise SystemExit(f"demo: test seeds {EVAL_SEED}+k overlap the run's {field}")
     torch.manual_seed(cfg.seed)  # the trainer's own initialization: the policy before learning
     obs_dim = int(torch.tensor(spec.shape).prod())
     untrained = StudentPolicy(obs_dim, len(spec.action_names), cfg.algo, cfg.hidden, cfg.heads)
