@@ -35,11 +35,9 @@ def outcomes(run: Path, name: str, seed: int, episodes: int) -> list[Outcome]:
         return [Outcome(**o) for o in json.loads(cache.read_text())]
     policy, cfg, _, _, _ = load_checkpoint(run / "checkpoints" / name)
     tests = range(seed, seed + episodes)
-    for field, seen in cfg.used_seeds().items():
-        if tests.start < seen.stop and seen.start < tests.stop:
-            raise SystemExit(
-                f"--seeds {seed}: overlaps {run}'s {field} {seen.start}-{seen.stop - 1}"
-            )
+    if (hit := cfg.seeds_overlapping(tests)) is not None:
+        field, seen = hit
+        raise SystemExit(f"--seeds {seed}: overlaps {run}'s {field} {seen.start}-{seen.stop - 1}")
     chooser = policy_chooser(policy.eval())
     run_ = run_episodes(cfg.scenario, chooser, episodes, seed, cfg.env_config, batch=MAX_BATCH)
     found = [Outcome(seed + k, r.success, r.crashed, r.steps) for k, r in enumerate(run_)]

@@ -77,10 +77,9 @@ def main() -> None:
         from telldrive.rl import load_checkpoint
 
         policy, cfg, _, _, _ = load_checkpoint(args.checkpoint)
-        tests = range(args.seed, args.seed + args.episodes)
-        for field, seen in cfg.used_seeds().items():
-            if tests.start < seen.stop and seen.start < tests.stop:
-                raise SystemExit(f"--seed {args.seed}: overlaps the run's {field}")
+        hit = cfg.seeds_overlapping(range(args.seed, args.seed + args.episodes))
+        if hit is not None:
+            raise SystemExit(f"--seed {args.seed}: overlaps the run's {hit[0]}")
         trained = (policy, cfg, args.checkpoint)
     rows = []
     for scenario in args.scenarios.split(","):

@@ -71,10 +71,9 @@ def compare(checkpoint: Path) -> list[tuple[str, Any]]:
     from telldrive.rl.networks import StudentPolicy
 
     trained, cfg, spec, _, _ = load_checkpoint(checkpoint)
-    tests = range(EVAL_SEED, EVAL_SEED + EVAL_EPISODES)
-    for field, seen in cfg.used_seeds().items():
-        if tests.start < seen.stop and seen.start < tests.stop:
-            raise SystemExit(f"demo: test seeds {EVAL_SEED}+k overlap the run's {field}")
+    hit = cfg.seeds_overlapping(range(EVAL_SEED, EVAL_SEED + EVAL_EPISODES))
+    if hit is not None:
+        raise SystemExit(f"demo: test seeds {EVAL_SEED}+k overlap the run's {hit[0]}")
     torch.manual_seed(cfg.seed)  # the trainer's own initialization: the policy before learning
     obs_dim = int(torch.tensor(spec.shape).prod())
     untrained = StudentPolicy(obs_dim, len(spec.action_names), cfg.algo, cfg.hidden, cfg.heads)

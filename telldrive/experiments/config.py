@@ -387,21 +387,21 @@ def _check(cfg: ExperimentConfig) -> None:
         _check_method(cfg, method)
 
 
-def _check_test_seeds(cfg: ExperimentConfig, method: MethodName, used: dict[str, range]) -> None:
+def _check_test_seeds(cfg: ExperimentConfig, method: MethodName, tcfg: Any) -> None:
     """The final test's episodes are none that training saw: the curve's (la-ppo reflects on
     them), reflection's validation, hindsight rounds, checkpoint selection."""
-    ev = cfg.eval
-    test = range(ev.seed, ev.seed + ev.episodes)
-    for name, seen in used.items():
-        if seen.start < test.stop and test.start < seen.stop:
-            where = "eval.curve_seed" if name == "eval_seed" else f"overrides.{method}.{name}"
-            what = "curve" if name == "eval_seed" else name
-            raise ExperimentConfigError(
-                where,
-                f"{method}'s {what} episodes (seeds {seen.start}-{seen.stop - 1}) overlap the "
-                f"final test's (eval.seed + k: {test.start}-{test.stop - 1}); test episodes "
-                "must be ones training never saw",
-            )
+    test = range(cfg.eval.seed, cfg.eval.seed + cfg.eval.episodes)
+    hit = tcfg.seeds_overlapping(test)
+    if hit is not None:
+        name, seen = hit
+        where = "eval.curve_seed" if name == "eval_seed" else f"overrides.{method}.{name}"
+        what = "curve" if name == "eval_seed" else name
+        raise ExperimentConfigError(
+            where,
+            f"{method}'s {what} episodes (seeds {seen.start}-{seen.stop - 1}) overlap the "
+            f"final test's (eval.seed + k: {test.start}-{test.stop - 1}); test episodes "
+            "must be ones training never saw",
+        )
 
 
 def _check_method(cfg: ExperimentConfig, method: MethodName) -> None:
@@ -427,7 +427,7 @@ def _check_method(cfg: ExperimentConfig, method: MethodName) -> None:
             tcfg = train_config(cfg, method, cfg.scenarios[0], cfg.seeds[0])
         except ValidationError as exc:
             raise _first_error(exc, field) from None
-        _check_test_seeds(cfg, method, tcfg.used_seeds())
+        _check_test_seeds(cfg, method, tcfg)
         return
     try:
         params = method_params(cfg, method)

@@ -222,6 +222,14 @@ class TrainConfig(BaseModel):
             used["select_seed"] = range(self.select_seed, self.select_seed + self.select_episodes)
         return used
 
+    def seeds_overlapping(self, tests: range) -> tuple[str, range] | None:
+        """The first of ``used_seeds()`` that shares a seed with ``tests`` (a test set must
+        share none), as (field, its seeds); None when the test set is clean."""
+        for name, seen in self.used_seeds().items():
+            if seen.start < tests.stop and tests.start < seen.stop:
+                return name, seen
+        return None
+
     @property
     def timeout_gamma(self) -> float:
         """The discount of V(final_obs) added at a time-limit truncation: gamma, or 0 where
