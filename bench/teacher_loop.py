@@ -9,7 +9,10 @@ reflects and updates (``telldrive.teachers.loop``); after each round it is evalu
 the same teacher with the loop off (no memory writes, no lessons): it does not change between
 rounds, so its evaluation is run once and compared, paired by seed, with every round.
 
-Seeds: reflection 100000 + round * episodes + k, validation 200000 + k, evaluation 300000 + k.
+Seeds: reflection 100000 + round * episodes + k, validation 200000 + k, evaluation
+``--eval-seed`` (300000) + k. ``--line-steps`` (default 1,2,3): the multiples of a constraint
+proposal's step that are validated (``telldrive.teachers.loop.line_search``); 1 is the loop as
+it was before 2026-12-22 (one step per proposal).
 Resumable: each config's loop state and per-round evaluations live in --runs/<config>/; a
 finished round is never run again. bench/results/teacher-loop.md and teacher-loop.json are
 written from them after every round.
@@ -57,7 +60,28 @@ def run_config(name: str, args: argparse.Namespace, log: Any) -> dict[str, Any]:
     root.mkdir(parents=True, exist_ok=True)
     evals_path = root / "evals.json"
     evals: dict[str, Any] = json.loads(evals_path.read_text()) if evals_path.exists() else {}
-    seeds = range(EVAL_SEED, EVAL_SEED + args.eval)
+    seeds = range(args.eval_seed, args.eval_seed + args.eval)
+    setup = {"eval_seed": args.eval_seed, "line_steps": list(args.line_steps)}
+    setup_path = root / "setup.json"
+    if setup_path.exists() and json.loads(setup_path.read_text()) != setup:
+        raise SystemExit(
+            f"error: {root} was run with {setup_path.read_text().strip()}, not {setup}; "
+            "give this run its own --runs"
+        )
+    if (
+        not setup_path.exists()
+        and (root / "evals.json").exists()
+        and setup
+        != {
+            "eval_seed": EVAL_SEED,
+            "line_steps": [1],
+        }
+    ):
+        raise SystemExit(
+            f"error: {root} was run before --eval-seed and --line-steps (eval seed {EVAL_SEED}, "
+            "line steps 1); give this run its own --runs"
+        )
+    setup_path.write_text(json.dumps(setup))
 
     def save() -> None:
         evals_path.write_text(json.dumps(evals))
@@ -74,6 +98,7 @@ def run_config(name: str, args: argparse.Namespace, log: Any) -> dict[str, Any]:
         episodes=args.episodes,
         validation_episodes=args.validation,
         hindsight=args.hindsight,
+        line_steps=tuple(args.line_steps),
     )
     loop = TeacherLoop(config, root / "loop")
     try:
@@ -154,6 +179,8 @@ def report(results: list[dict[str, Any]], args: argparse.Namespace, wall: float)
             if args.hindsight
             else "the expert's action as the correction"
         ),
+        f"Evaluation seeds: {args.eval_seed} + k. Constraint proposals validated at "
+        f"{', '.join(map(str, args.line_steps))} times their step (the best kept if it helps)",
         f"Wall time of this invocation: {wall:.0f} s (finished rounds are reused)",
         "",
         f"Per round: {args.episodes} reflection sessions (new seeds each round), updates tried "
@@ -248,12 +275,21 @@ def main() -> None:
         help="reflection replays each failed session to its point of no return and writes the "
         "verified correction (telldrive.teachers.hindsight); give it its own --runs and --out",
     )
+    ap.add_argument("--eval-seed", type=int, default=EVAL_SEED)
+    ap.add_argument(
+        "--line-steps",
+        type=lambda v: tuple(int(x) for x in v.split(",")),
+        default=(1, 2, 3),
+        help="multiples of a constraint proposal's step to validate (1: one step, as before)",
+    )
     ap.add_argument("--runs", default="runs/teacher-loop")
     ap.add_argument("--out", default="bench/results/teacher-loop.md")
     args = ap.parse_args()
     for name in args.configs.split(","):
         if name not in CONFIGS:
             ap.error(f"--configs: unknown config {name!r}; expected {', '.join(CONFIGS)}")
+    if not args.line_steps or min(args.line_steps) < 1:
+        ap.error("--line-steps: positive integers, comma-separated")
     for flag in ("rounds", "episodes", "validation", "eval"):
         if getattr(args, flag) < 1:
             ap.error(f"--{flag} must be at least 1")

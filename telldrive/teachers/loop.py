@@ -58,6 +58,9 @@ STEPS: dict[str, float] = {
 BETA, DELTA = 10.0, 1.0
 #: Constraint proposals tried per round, most voted first, until one is kept.
 MAX_TRIALS = 3
+#: How far along its direction a proposal is tried: these multiples of its step
+#: (``line_search``); the best on the validation seeds is kept if it helps.
+LINE_STEPS = (1, 2, 3)
 #: Steps up to the riskiest one that reflection reviews.
 WINDOW = 5
 #: Simulated decisions that hindsight may spend on one failed episode (about 4 ms each).
@@ -345,7 +348,9 @@ def propose_constraint(trace: EpisodeTrace, params: RuleParams) -> tuple[str, in
         asm = assess(scene, "speed_up", params)
         if asm.worst_kind == "crossing":
             slow = asm.worst_speed is not None and asm.worst_speed < params.yield_speed + 3.0
-            blockers["yield_speed" if slow else "buffer_s"] += 1
+            # separation first; once none is left, the conflict zone itself is held too long
+            relax = "buffer_s" if params.buffer_s > _bounds("buffer_s")[0] else "zone_m"
+            blockers["yield_speed" if slow else relax] += 1
         elif asm.worst_kind == "following":
             blockers["min_gap_m"] += 1
     if not blockers:
@@ -358,12 +363,33 @@ def propose_constraint(trace: EpisodeTrace, params: RuleParams) -> tuple[str, in
     )
 
 
-def step_value(param: str, old: float, sign: int) -> float:
-    """``old`` moved one ``STEPS`` step in direction ``sign``, within the parameter's bounds."""
-    bounds = RuleParams.model_fields[param].metadata
-    lo = next(m.ge for m in bounds if hasattr(m, "ge"))
-    hi = next(m.le for m in bounds if hasattr(m, "le"))
-    return round(min(max(old + sign * STEPS[param], lo), hi), 6)
+def _bounds(param: str) -> tuple[float, float]:
+    meta = RuleParams.model_fields[param].metadata
+    return next(m.ge for m in meta if hasattr(m, "ge")), next(
+        m.le for m in meta if hasattr(m, "le")
+    )
+
+
+def step_value(param: str, old: float, sign: int, steps: int = 1) -> float:
+    """``old`` moved ``steps`` ``STEPS`` steps in direction ``sign``, within the parameter's
+    bounds."""
+    lo, hi = _bounds(param)
+    return round(min(max(old + sign * steps * STEPS[param], lo), hi), 6)
+
+
+def line_search(lesson: ParamLesson, steps: Iterable[int] = LINE_STEPS) -> list[ParamLesson]:
+    """The lesson's change at each multiple of its step along its direction (``LINE_STEPS``),
+    the bounds permitting: reflection says which way a parameter should move, validation how
+    far. The one-step lesson comes first; duplicates a bound produces are left out."""
+    sign = 1 if lesson.value > lesson.previous else -1
+    out, seen = [], {lesson.previous}
+    for k in steps:
+        value = step_value(lesson.param, lesson.previous, sign, k)
+        if value in seen:
+            continue
+        seen.add(value)
+        out.append(lesson.model_copy(update={"value": value}))
+    return out
 
 
 def candidate_lessons(
@@ -428,6 +454,9 @@ class LoopConfig:
     #: Replay each failed session (crash or timeout) to its point of no return and write the
     #: verified correction to memory (``hindsight_record``), instead of the expert's action
     hindsight: bool = False
+    #: The multiples of a proposal's step that are validated (``line_search``); ``(1,)``: one
+    #: step per proposal, as before 2026-12-22
+    line_steps: tuple[int, ...] = LINE_STEPS
 
 
 @dataclass(frozen=True)
@@ -591,23 +620,28 @@ class TeacherLoop:
         found = candidate_lessons(
             self.config.scenario, proposals, st.params, rolled_back, r, len(traces)
         )
-        for trials, lesson in enumerate(found, start=1):
-            param, old, value = lesson.param, lesson.previous, lesson.value
+        for trials, proposal in enumerate(found, start=1):
             baseline = self._baseline()
-            new = self.validate(self.teacher(lesson.apply(st.params)))
-            diff, ci = paired(new, baseline)
-            keep = diff > 0
-            if keep:
-                st.params, st.validation = lesson.apply(st.params), new
-            self._record_update(
-                rnd,
-                "constraint",
-                lesson.text(),
-                keep,
-                diff,
-                ci,
-                what=f"{param} {old:g} -> {value:g}",
-                lesson=lesson.model_dump(),
-            )
+            tried = []
+            for lesson in line_search(proposal, self.config.line_steps):
+                new = self.validate(self.teacher(lesson.apply(st.params)))
+                tried.append((lesson, new, *paired(new, baseline)))
+            # the best step on the validation seeds; a tie goes to the smaller change
+            best = max(range(len(tried)), key=lambda i: (tried[i][2], -i))
+            keep = tried[best][2] > 0
+            for i, (lesson, new, diff, ci) in enumerate(tried):
+                kept = keep and i == best
+                if kept:
+                    st.params, st.validation = lesson.apply(st.params), new
+                self._record_update(
+                    rnd,
+                    "constraint",
+                    lesson.text(),
+                    kept,
+                    diff,
+                    ci,
+                    what=f"{lesson.param} {lesson.previous:g} -> {lesson.value:g}",
+                    lesson=lesson.model_dump(),
+                )
             if keep or trials >= MAX_TRIALS:
                 break  # one kept constraint per round

@@ -13,13 +13,14 @@ from telldrive.teachers.loop import (
     LoopState,
     Outcome,
     TeacherLoop,
+    line_search,
     paired,
     propose_constraint,
     wilson,
 )
-from telldrive.teachers.params import DEFAULT_PARAMS, parse_param_lesson
+from telldrive.teachers.params import DEFAULT_PARAMS, ParamLesson, parse_param_lesson
 from tests.teachers.test_learning import waiting_scene
-from tests.teachers.test_rule import crossing_scene
+from tests.teachers.test_rule import crossing_scene, highway_scene, vehicle
 
 
 def trace(scenes: list, actions: list[str], crashed: bool) -> EpisodeTrace:
@@ -47,6 +48,35 @@ def test_a_crash_into_a_crossing_vehicle_proposes_more_separation() -> None:
     param, sign, why = propose_constraint(trace([scene], ["speed_up"], True), DEFAULT_PARAMS)  # type: ignore[misc]
     assert (param, sign) == ("buffer_s", +1)
     assert "crossing" in why
+
+
+def test_a_timeout_with_no_separation_left_relaxes_the_conflict_zone() -> None:
+    # Stopped; a crossing vehicle at speed 10 m from the point: the occupancy test holds it back.
+    scene = highway_scene(
+        [vehicle("crossing", 8.0, 10.0, 9.0)],
+        speed=0.0,
+        vx=0.0,
+        target_speed=0.0,
+        target_speeds=[0.0, 4.5, 9.0],
+    )
+    t = trace([scene] * 8, ["cruise"] * 8, crashed=False)
+    assert propose_constraint(t, DEFAULT_PARAMS)[:2] == ("buffer_s", -1)  # type: ignore[index]
+    no_buffer = DEFAULT_PARAMS.changed(buffer_s=0.0)
+    assert propose_constraint(t, no_buffer)[:2] == ("zone_m", -1)  # type: ignore[index]
+
+
+def test_line_search_tries_multiples_of_the_step_within_the_bounds() -> None:
+    lesson = ParamLesson(
+        scenario="intersection", param="buffer_s", value=0.2, previous=0.3, reason="timed out"
+    )
+    assert [x.value for x in line_search(lesson)] == [0.2, 0.1, 0.0]
+    near = lesson.model_copy(update={"previous": 0.15, "value": 0.05})
+    assert [x.value for x in line_search(near)] == [0.05, 0.0]  # the bound stops the rest
+    up = ParamLesson(
+        scenario="intersection", param="zone_m", value=4.5, previous=4.0, reason="crashed"
+    )
+    assert [x.value for x in line_search(up, (1, 2))] == [4.5, 5.0]
+    assert all(x.reason == "crashed" and x.previous == 4.0 for x in line_search(up))
 
 
 def test_a_success_proposes_nothing() -> None:
@@ -97,12 +127,24 @@ def test_a_round_reflects_validates_and_resumes(tmp_path: Path) -> None:
             assert loop.store.table_counts()["intersection"] >= len(memory.memory_ids)
         constraint = [x for x in st.lessons if x.kind == "constraint"]
         assert constraint, st.lessons  # the timeout's proposal was tried
-        lesson = parse_param_lesson("intersection", constraint[0].text)
-        assert lesson is not None and lesson.round == 0
-        if constraint[0].status == "kept":
-            assert getattr(st.params, lesson.param) == lesson.value
+        lessons = [parse_param_lesson("intersection", x.text) for x in constraint]
+        assert all(x is not None and x.round == 0 for x in lessons)
+        kept = [x for x, rec in zip(lessons, constraint, strict=True) if rec.status == "kept"]
+        assert len(kept) <= 1  # one kept constraint per round
+        if kept:
+            k = kept[0]
+            assert k is not None and getattr(st.params, k.param) == k.value
+            # the best of its line search on the validation seeds, and a gain
+            same = [
+                rec.paired_diff
+                for x, rec in zip(lessons, constraint, strict=True)
+                if x is not None and (x.param, x.previous) == (k.param, k.previous)
+            ]
+            kept_diff = next(rec.paired_diff for rec in constraint if rec.status == "kept")
+            assert kept_diff > 0 and kept_diff == max(same)
         else:
             assert st.params == DEFAULT_PARAMS
+            assert all(rec.paired_diff <= 0 for rec in constraint)
         saved = [asdict(x) for x in st.lessons]
     finally:
         loop.close()
