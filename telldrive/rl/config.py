@@ -128,6 +128,12 @@ class TrainConfig(BaseModel):
         description="la-ppo without reflect_url: reflect on flagged evaluation episodes "
         "in-process (memory, corrections into D_T, teacher parameters, sigma)",
     )
+    teacher_params: dict[str, float] = Field(
+        default_factory=dict,
+        description="la-ppo with the rule teacher: its starting parameters (RuleParams "
+        'fields, e.g. {"buffer_s": 0.0}; a teacher loop\'s learned setting); unset fields '
+        "keep their defaults, and in-process reflection's lessons change them from there",
+    )
     reflect_validation_episodes: int = Field(
         default=20, ge=1, description="seeds a teacher-parameter lesson is validated on"
     )
@@ -181,6 +187,18 @@ class TrainConfig(BaseModel):
                 "hindsight_every: hindsight corrections are la-ppo's (its Reflective "
                 f"Evaluator), not {self.algo}'s"
             )
+        if self.teacher_params:
+            if self.algo != "la-ppo" or self.teacher != "rule":
+                raise ValueError(
+                    "teacher_params: the rule teacher's parameters guide la-ppo with teacher "
+                    f"rule, not {self.algo} with teacher {self.teacher}"
+                )
+            from telldrive.teachers.params import InvalidLesson, RuleParams
+
+            try:
+                RuleParams().changed(**self.teacher_params)
+            except InvalidLesson as exc:
+                raise ValueError(f"teacher_params.{exc}") from None
         if self.rollout_steps < self.num_envs:
             raise ValueError("rollout_steps must be >= num_envs")
         used = self.used_seeds()

@@ -28,4 +28,8 @@ def make_teacher(cfg: TrainConfig) -> Teacher:
 
         # Answer within the trainer's own deadline; what misses it is masked out.
         return RemoteTeacher(cfg.teacher_redis_url, deadline_s=max(cfg.advice_deadline_s - 1, 0.5))
+    if cfg.teacher_params:
+        from telldrive.teachers.params import RuleParams
+
+        return RuleTeacher(params=RuleParams(**cfg.teacher_params))
     return RuleTeacher()

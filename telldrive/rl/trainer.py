@@ -150,6 +150,7 @@ class Trainer:
         #: D_H: the states of the student's own crashes where replay found a correction
         self.hindsight_data = TeacherBuffer(self.cfg.teacher_buffer, self.obs_dim, len(self.names))
         self.state.multiplier = self.cfg.lagrange_init
+        self.state.teacher_params = dict(self.cfg.teacher_params)
         if self.cfg.algo == "la-ppo" and self.teacher is None:
             self.teacher = make_teacher(self.cfg)
         self._stop = False

@@ -105,3 +105,28 @@ def test_the_loop_can_be_turned_off(tmp_path: Path) -> None:
     assert records(tmp_path / "off", "reflect_local") == []
     assert not (tmp_path / "off" / "memory.sqlite3").exists()
     assert t.state.sigma_scale == 1.0
+
+
+def test_a_run_starts_from_given_teacher_parameters_and_keeps_them(tmp_path: Path) -> None:
+    params = {"buffer_s": 0.0, "zone_m": 3.0}
+    cfg = TrainConfig(**{**CFG, "steps": 100, "teacher_params": params})  # type: ignore[arg-type]
+    t = Trainer(cfg, tmp_path / "p", progress=False)
+    t.train()
+    assert isinstance(t.teacher, RuleTeacher)
+    assert (t.teacher.params.buffer_s, t.teacher.params.zone_m) == (0.0, 3.0)
+    assert t.teacher.params.min_gap_m == RuleTeacher().params.min_gap_m  # the rest: defaults
+    again = Trainer.resume(tmp_path / "p", progress=False)
+    assert again.state.teacher_params == params
+
+
+@pytest.mark.parametrize(
+    ("over", "field"),
+    [
+        ({"teacher_params": {"buffer_s": -1.0}}, "teacher_params.buffer_s"),
+        ({"teacher_params": {"nope": 1.0}}, "teacher_params.nope"),
+        ({"teacher_params": {"buffer_s": 0.0}, "algo": "v-ppo"}, "teacher_params"),
+    ],
+)
+def test_bad_teacher_parameters_are_refused_naming_the_field(over: dict, field: str) -> None:
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        TrainConfig(**{**CFG, **over})  # type: ignore[arg-type]

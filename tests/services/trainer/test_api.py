@@ -77,6 +77,12 @@ def status_of(client: TestClient, run_id: str, wanted: str) -> dict[str, Any]:
         ),
         ({"scenario": "merge", "hindsight_nodes": 0}, "hindsight_nodes"),
         ({"scenario": "merge", "hindsight_nodes": 10**6}, "hindsight_nodes"),
+        ({"scenario": "merge", "teacher_params": {"nope": 1.0}}, "teacher_params.nope"),
+        ({"scenario": "merge", "teacher_params": {"buffer_s": 9.0}}, "teacher_params.buffer_s"),
+        (
+            {"scenario": "merge", "algo": "a-ppo", "teacher_params": {"buffer_s": 0.0}},
+            "teacher_params: the rule teacher's parameters guide la-ppo",
+        ),
         # the default batched simulation refuses what it does not reproduce, naming the key
         (
             {"scenario": "merge", "env_config": {"show_trajectories": True}},
