@@ -27,6 +27,19 @@ OURS: tuple[MethodName, ...] = ("la-ppo", "a-ppo", "v-ppo")
 SB3: tuple[MethodName, ...] = ("dqn", "a2c", "recurrent-ppo")
 #: The paper's rollout buffer N_B (all envs together).
 ROLLOUT = 1600
+#: Held-out traffic, per scenario: denser, with twice the paper's share of abnormal-speed
+#: drivers (30% instead of 15%), on top of the experiment's env config; never trained on. The
+#: intersection's differs from the teacher loop's denser config (bench/teacher_loop.py's
+#: intersection-dense: 14 initial vehicles, spawn 0.8, the default driver mix).
+HELDOUT_TRAFFIC: dict[str, dict[str, Any]] = {
+    "intersection": {
+        "initial_vehicle_count": 12,
+        "spawn_probability": 0.7,
+        "traffic": {"abnormal_share": 0.3},
+    },
+    "merge": {"vehicles_count": 12, "traffic": {"abnormal_share": 0.3}},
+    "highway": {"vehicles_count": 30, "vehicles_density": 1.3, "traffic": {"abnormal_share": 0.3}},
+}
 
 
 class ExperimentConfigError(ValueError):
@@ -56,13 +69,28 @@ class EvalConfig(_Strict):
         "test's: la-ppo reflects on its curve episodes, so they must not be test episodes",
     )
 
+    heldout_episodes: int | None = Field(
+        default=None,
+        ge=0,
+        description="final evaluation on the scenario's held-out traffic (HELDOUT_TRAFFIC), "
+        "episodes seed + k like the test; default: as many as the test, 0: none",
+    )
+
+    @property
+    def heldout(self) -> int:
+        return self.episodes if self.heldout_episodes is None else self.heldout_episodes
+
     @property
     def curve_start(self) -> int:
         return self.seed + self.episodes if self.curve_seed is None else self.curve_seed
 
     def resolved(self) -> dict[str, Any]:
-        """As recorded in a cell's spec: the curve's seed resolved."""
-        return {**self.model_dump(), "curve_seed": self.curve_start}
+        """As recorded in a cell's spec: the curve's seed and the held-out episodes resolved."""
+        return {
+            **self.model_dump(),
+            "curve_seed": self.curve_start,
+            "heldout_episodes": self.heldout,
+        }
 
 
 class TeacherConfig(_Strict):
@@ -266,6 +294,13 @@ def train_config(
     )
 
 
+def heldout_config(cfg: ExperimentConfig, scenario: ScenarioName) -> dict[str, Any]:
+    """The env config of the held-out evaluation: the cell's, then ``HELDOUT_TRAFFIC``."""
+    from telldrive.driving import deep_merge
+
+    return deep_merge(cfg.env_for(scenario), HELDOUT_TRAFFIC[scenario])
+
+
 def cell_spec(
     cfg: ExperimentConfig, method: MethodName, scenario: ScenarioName, seed: int
 ) -> dict[str, Any]:
@@ -277,6 +312,7 @@ def cell_spec(
         "num_envs": cfg.num_envs,
         "eval": cfg.eval.resolved(),
         "env_config": cfg.env_for(scenario),
+        "heldout_config": heldout_config(cfg, scenario),
     }
     # The config's own words, not the resolved defaults: a default added to TrainConfig later
     # does not make the finished cells of an earlier run look foreign (each records versions).
@@ -377,6 +413,15 @@ def _check(cfg: ExperimentConfig) -> None:
             check_config(scenario, cfg.env_config)
         except ConfigError as exc:
             raise env_error("env_config", exc, scenario) from None
+        if cfg.eval.heldout:
+            try:
+                check_config(scenario, heldout_config(cfg, scenario))
+            except ConfigError as exc:
+                raise ExperimentConfigError(
+                    "eval.heldout_episodes",
+                    f"the held-out traffic on top of env_config does not validate: {exc} "
+                    f"(scenario {scenario}); set eval.heldout_episodes: 0 to leave it out",
+                ) from None
     tc = cfg.teacher
     if tc.backend == "openai":
         if not tc.base_url:

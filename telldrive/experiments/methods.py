@@ -62,16 +62,37 @@ def evaluate(
     label: str,
     *,
     curve: bool = False,
+    heldout: bool = False,
 ) -> dict[str, Any]:
-    """The final test (episodes ``eval.seed + k``) or, with ``curve``, a curve point
-    (``eval.curve_seed + k``, never test episodes)."""
+    """The final test (episodes ``eval.seed + k``), with ``heldout`` the same seeds on the
+    held-out traffic (``spec["heldout_config"]``), or, with ``curve``, a curve point
+    (``eval.curve_seed + k``, never test episodes). A final test also keeps each episode's
+    outcome in order (``outcomes``: s success, c crash, t timeout), for paired comparisons."""
     results: list[EpisodeResult] = []
     ev = spec["eval"]
     seed = ev["curve_seed"] if curve else ev["seed"]
-    for r in run_episodes(spec["scenario"], chooser, episodes, seed, spec["env_config"]):
+    env = spec["heldout_config"] if heldout else spec["env_config"]
+    for r in run_episodes(spec["scenario"], chooser, episodes, seed, env):
         results.append(r)
         stop.check()
-    return summarize(spec["scenario"], label, seed, results).as_dict()
+    out = summarize(spec["scenario"], label, seed, results).as_dict()
+    if not curve:
+        out["outcomes"] = "".join(outcome_letter(r) for r in results)
+    return out
+
+
+def outcome_letter(r: EpisodeResult) -> str:
+    return "s" if r.success else "c" if r.crashed else "t"
+
+
+def final_tests(spec: dict[str, Any], chooser: Chooser, stop: Stop, label: str) -> dict[str, Any]:
+    """The final test and, where the spec asks for it, the held-out one: ``{"final": ...,
+    "heldout": ...}`` (a spec from before held-out traffic has neither key: no held-out)."""
+    ev = spec["eval"]
+    out = {"final": evaluate(spec, chooser, ev["episodes"], stop, label)}
+    if ev.get("heldout_episodes") and "heldout_config" in spec:
+        out["heldout"] = evaluate(spec, chooser, ev["heldout_episodes"], stop, label, heldout=True)
+    return out
 
 
 def atomic_write(path: Path, text: str) -> None:
@@ -133,14 +154,12 @@ def run_ours(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop) -
             extra["teacher_stats"] = teacher.stats()
         # the run's own env (a run resumed from before the ego_state default keeps its layout)
         spec = {**spec, "env_config": trainer.cfg.env_config}
-        final = evaluate(
-            spec, policy_chooser(trainer.policy), spec["eval"]["episodes"], stop, cfg.algo
-        )
+        tests = final_tests(spec, policy_chooser(trainer.policy), stop, cfg.algo)
     finally:
         if teacher is not None and hasattr(teacher, "close"):
             teacher.close()
     return {
-        "final": final,
+        **tests,
         "curve": curve,
         "steps": state.global_step,
         "resumed_from": start or None,
@@ -334,13 +353,11 @@ def run_sb3(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop) ->
         if state["last_eval"] < model.num_timesteps or not state["curve"]:
             point()
         report(int(model.num_timesteps), "eval")
-        final = evaluate(
-            spec, sb3_chooser(model, recurrent), spec["eval"]["episodes"], stop, method
-        )
+        tests = final_tests(spec, sb3_chooser(model, recurrent), stop, method)
     finally:
         venv.close()
     return {
-        "final": final,
+        **tests,
         "curve": state["curve"],
         "steps": int(model.num_timesteps),
         "resumed_from": start or None,
@@ -365,12 +382,12 @@ def run_teacher(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop
 
     report(0, "eval")
     try:
-        final = evaluate(spec, choose, spec["eval"]["episodes"], stop, f"teacher-{tc.label}")
+        tests = final_tests(spec, choose, stop, f"teacher-{tc.label}")
         stats = teacher.stats() if hasattr(teacher, "stats") else None
     finally:
         if hasattr(teacher, "close"):
             teacher.close()
-    out: dict[str, Any] = {"final": final, "curve": [], "steps": 0, "teacher": tc.label}
+    out: dict[str, Any] = {**tests, "curve": [], "steps": 0, "teacher": tc.label}
     if stats is not None:
         out["teacher_stats"] = stats
     return out

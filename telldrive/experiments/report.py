@@ -99,6 +99,11 @@ def rows(
             }
             for key in [k for k, _, _ in COLUMNS] + list(EXTRA):
                 row[f"{key}_mean"], row[f"{key}_std"] = _stats([r["final"][key] for r in got])
+            held = [r["heldout"] for r in got if "heldout" in r]
+            row["heldout_seeds"] = len(held)
+            row["heldout_success_rate_mean"], row["heldout_success_rate_std"] = _stats(
+                [h["success_rate"] for h in held]
+            )
             row["train_s_mean"], _ = _stats([r.get("train_s") for r in got])
             fallback = sum(
                 r.get("teacher_stats", {}).get("sources", {}).get("fallback", 0) for r in got
@@ -122,7 +127,7 @@ def _fmt(mean: float | None, std: float | None, fmt: str, n: int) -> str:
 def table_md(cfg: ExperimentConfig, table: list[dict[str, Any]]) -> str:
     from telldrive.evaluation import DECISION_TIMING
 
-    head = ["Scenario", "Model", "Seeds", *(h for _, h, _ in COLUMNS)]
+    head = ["Scenario", "Model", "Seeds", *(h for _, h, _ in COLUMNS), "Held-out Success (%)"]
     lines = [
         f"# {cfg.name}: comparison of methods",
         "",
@@ -130,7 +135,8 @@ def table_md(cfg: ExperimentConfig, table: list[dict[str, Any]]) -> str:
         f"seeds {', '.join(map(str, cfg.seeds))}. Final evaluation: {cfg.eval.episodes} "
         f"episodes (seeds {cfg.eval.seed}+k, the same for every method), greedy policy. "
         "Cells: mean ± std over seeds. The teacher acting alone with the rule backend is "
-        "deterministic: one seed. Time per decision (the paper's Consumption Time, there in "
+        "deterministic: one seed. Held-out: the same test seeds on each scenario's held-out "
+        "traffic (below). Time per decision (the paper's Consumption Time, there in "
         f"seconds): {DECISION_TIMING}.",
         "",
         "| " + " | ".join(head) + " |",
@@ -145,10 +151,145 @@ def table_md(cfg: ExperimentConfig, table: list[dict[str, Any]]) -> str:
         cells = [
             _fmt(r[f"{k}_mean"], r[f"{k}_std"], f, n) if n else "unfinished" for k, _, f in COLUMNS
         ]
+        h = r["heldout_seeds"]
+        cells.append(
+            _fmt(r["heldout_success_rate_mean"], r["heldout_success_rate_std"], "pct", h)
+            if h
+            else "-"
+        )
         model = r["label"]
         if r["teacher_fallback_share"]:
             model += f" [{r['teacher_fallback_share']:.0%} rule fallbacks]"
         lines.append("| " + " | ".join([shown, model, seeds, *cells]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+# -- pooled success with intervals, held-out traffic, paired differences ------------------------
+
+
+def _pooled(got: list[dict[str, Any]], key: str) -> dict[str, Any] | None:
+    """Success, crash and timeout pooled over the cells' episodes of ``key`` (final or
+    heldout), with the success's 95% Wilson interval; None if a cell lacks per-episode
+    outcomes."""
+    from telldrive.teachers.loop import wilson
+
+    tests = [r.get(key) or {} for r in got]
+    if not tests or any("outcomes" not in t for t in tests):
+        return None
+    letters = "".join(t["outcomes"] for t in tests)
+    n = len(letters)
+    k = letters.count("s")
+    return {
+        "n": n,
+        "success": k / n,
+        "ci95": wilson(k, n),
+        "crash": letters.count("c") / n,
+        "timeout": letters.count("t") / n,
+    }
+
+
+def paired_diff(
+    ours: list[dict[str, Any]], other: list[dict[str, Any]], key: str
+) -> tuple[float, tuple[float, float], int] | None:
+    """Mean success difference (ours - other) over the same test episodes, with its 95%
+    interval: our seed s's episode k against the other's seed s's (a method with one cell, the
+    deterministic teacher, against each of ours); None without per-episode outcomes."""
+    a = [r.get(key, {}).get("outcomes") for r in ours]
+    b = [r.get(key, {}).get("outcomes") for r in other]
+    if not a or not b or None in a or None in b:
+        return None
+    if len(b) == 1:
+        b = b * len(a)
+    if len(a) != len(b) or any(len(x) != len(y) for x, y in zip(a, b, strict=True)):
+        return None
+    d = [
+        float(p == "s") - float(q == "s")
+        for x, y in zip(a, b, strict=True)
+        for p, q in zip(x, y, strict=True)
+    ]
+    n = len(d)
+    mean = sum(d) / n
+    var = sum((v - mean) ** 2 for v in d) / (n - 1) if n > 1 else 0.0
+    half = 1.96 * math.sqrt(var / n)
+    return mean, (mean - half, mean + half), n
+
+
+def _rate(p: dict[str, Any] | None) -> str:
+    if p is None:
+        return "-"
+    lo, hi = p["ci95"]
+    return (
+        f"{100 * p['success']:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] "
+        f"({p['n']}), {100 * p['crash']:.0f}% / {100 * p['timeout']:.0f}%"
+    )
+
+
+def _diff(d: tuple[float, tuple[float, float], int] | None) -> str:
+    if d is None:
+        return "-"
+    mean, (lo, hi), _ = d
+    verdict = "above" if lo > 0 else "below" if hi < 0 else "n.s."
+    return f"{100 * mean:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] {verdict}"
+
+
+def intervals_md(
+    cfg: ExperimentConfig, plan: list[Cell], results: dict[str, dict[str, Any]]
+) -> str:
+    """Success pooled over seeds with 95% intervals, default and held-out traffic, and the
+    paired differences of la-ppo (or the first of our methods) with every other method."""
+    ours: MethodName | None = "la-ppo" if "la-ppo" in cfg.methods else None
+    lines = [
+        "",
+        "## Success with 95% intervals, default and held-out traffic",
+        "",
+        f"Pooled over the finished seeds: success [95% Wilson interval] (episodes), then crash / "
+        f"timeout. Held-out: the same seeds ({cfg.eval.seed}+k) on each scenario's held-out "
+        "traffic (`telldrive.experiments.config.HELDOUT_TRAFFIC`: denser, 30% abnormal-speed "
+        "drivers; never trained on). "
+        + (
+            "Paired: la-ppo minus the method on the same test episodes (seed s against seed s; "
+            "the deterministic teacher's one cell against each seed), mean and 95% interval; "
+            "'above' / 'below' when the interval excludes zero."
+            if ours
+            else ""
+        ),
+        "",
+    ]
+    head = ["Scenario", "Model", "Success (default)", "Success (held-out)", "Held-out drop"]
+    if ours:
+        head += ["la-ppo minus it (default)", "la-ppo minus it (held-out)"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for scenario in cfg.scenarios:
+        by: dict[str, list[dict[str, Any]]] = {
+            m: [
+                results[c.key]
+                for c in plan
+                if c.scenario == scenario and c.method == m and c.key in results
+            ]
+            for m in cfg.methods
+        }
+        shown: str = scenario
+        for method in cfg.methods:
+            got = by[method]
+            if not got:
+                continue
+            base, held = _pooled(got, "final"), _pooled(got, "heldout")
+            drop = (
+                f"{100 * (base['success'] - held['success']):+.1f} points"
+                if base is not None and held is not None
+                else "-"
+            )
+            row = [shown, label(method, cfg), _rate(base), _rate(held), drop]
+            if ours:
+                if method == ours or not by[ours]:
+                    row += ["", ""]
+                else:
+                    row += [
+                        _diff(paired_diff(by[ours], got, "final")),
+                        _diff(paired_diff(by[ours], got, "heldout")),
+                    ]
+            lines.append("| " + " | ".join(row) + " |")
+            shown = ""
     return "\n".join(lines) + "\n"
 
 
@@ -270,6 +411,7 @@ def write_report(cfg: ExperimentConfig, exp_dir: Path, plan: list[Cell]) -> dict
     table = rows(cfg, plan, results)
     written: dict[str, Path] = {}
     md = table_md(cfg, table)
+    md += intervals_md(cfg, plan, results)
     trained = [m for m in cfg.methods if m != "teacher-only"]
     if trained:
         for scenario in cfg.scenarios:

@@ -48,6 +48,7 @@ FAST_ENV = {"duration": 6}
         ({"seeds": [1, 1]}, "seeds"),
         ({"eval": {"episodes": 0}}, "eval.episodes"),
         ({"eval": {"episdes": 3}}, "eval.episdes"),
+        ({"eval": {"heldout_episodes": -1}}, "eval.heldout_episodes"),
         ({"num_envs": 0}, "num_envs"),
         ({"name": "../x"}, "name"),
         ({"overrides": {"a2c": {"lr": 1e-3}}}, "overrides.a2c.lr"),
@@ -250,6 +251,16 @@ def test_grid_end_to_end_then_skips_finished_cells(tmp_path: Path) -> None:
     res = json.loads((cell / "result.json").read_text())
     assert res["steps"] == 60 and [p["step"] for p in res["curve"]] == [30, 60]
     assert res["final"]["episodes"] == 2 and res["versions"]["sb3-contrib"] == "2.9.2"
+    # each test keeps its episodes' outcomes; the held-out test ran on the held-out traffic
+    for test in ("final", "heldout"):
+        got = res[test]
+        assert len(got["outcomes"]) == 2 and set(got["outcomes"]) <= set("sct")
+        assert got["outcomes"].count("s") / 2 == got["success_rate"]
+    spec = json.loads((cell / "cell.json").read_text())
+    assert spec["heldout_config"]["traffic"]["abnormal_share"] == 0.3
+    assert spec["heldout_config"]["duration"] == FAST_ENV["duration"]
+    assert "Held-out Success (%)" in table and "## Success with 95% intervals" in table
+    assert "| intersection | A2C | " in table and " (4), " in table  # 2 seeds x 2 episodes
     mtimes = {p: p.stat().st_mtime_ns for p in exp.glob("cells/*/*/*/result.json")}
     assert len(mtimes) == 3
 
@@ -349,3 +360,21 @@ def test_an_sb3_cell_saved_before_the_ego_state_default_resumes_on_its_own_layou
     assert make_env("intersection", old["env_config"]).observation_space.shape == (10, 7)
     assert sb3_env_of(spec, tmp_path / "new") == spec  # the default layout: nothing to add
     assert sb3_env_of(spec, None) == spec
+
+
+def test_paired_differences_match_episode_for_episode() -> None:
+    from telldrive.experiments.report import _pooled, paired_diff
+
+    ours = [{"final": {"outcomes": "ssct"}}, {"final": {"outcomes": "sstt"}}]
+    teacher = [{"final": {"outcomes": "scss"}}]  # one deterministic cell against each seed
+    mean, (lo, hi), n = paired_diff(ours, teacher, "final")  # type: ignore[misc]
+    # seed 0: 0, +1, -1, -1; seed 1: 0, +1, -1, -1
+    assert n == 8 and mean == pytest.approx(-0.25) and lo < mean < hi
+    same = paired_diff(ours, ours, "final")
+    assert same is not None and same[:2] == (0.0, (0.0, 0.0))
+    assert paired_diff(ours, [{"final": {"success_rate": 1.0}}], "final") is None  # old cell
+    pooled = _pooled(ours, "final")
+    assert pooled is not None and pooled["n"] == 8 and pooled["success"] == 0.5
+    assert pooled["crash"] == 0.125 and pooled["timeout"] == 0.375
+    lo, hi = pooled["ci95"]
+    assert lo < 0.5 < hi
