@@ -7,7 +7,8 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test test-fast setup demo-setup system-deps debian-deps lint typecheck unit fuzz clean \
 	bench-teachers bench-teacher-loop bench-loop-cost bench-env bench-memory bench-teacher \
-	bench-train bench-learning bench-learning-kinematics bench-distill bench-ceiling llm-local
+	bench-train bench-learning bench-learning-kinematics bench-distill bench-ceiling llm-local \
+	bench-teacher-loop-line bench-rule-params
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -88,10 +89,22 @@ demo: demo-setup
 bench-teachers: setup
 	$(PY) bench/teachers.py --episodes 100 --seed 0
 
-# The teacher's closed loop vs the loop off, K=5 rounds: bench/results/teacher-loop.md
+# The teacher's closed loop vs the loop off, K=5 rounds, one step per constraint proposal:
+# bench/results/teacher-loop.md
 bench-teacher-loop: setup
 	$(PY) bench/teacher_loop.py --configs intersection,intersection-dense,merge,highway \
-		--rounds 5 --episodes 100 --validation 100 --eval 200
+		--rounds 5 --episodes 100 --validation 100 --eval 200 --line-steps 1
+
+# The loop with its line search (1-3 steps per proposal) on fresh evaluation seeds:
+# bench/results/teacher-loop-line.md
+bench-teacher-loop-line: setup
+	$(PY) bench/teacher_loop.py --configs intersection --rounds 5 --episodes 100 --validation 100 \
+		--eval 200 --eval-seed 700000 --runs runs/teacher-loop-ls --out bench/results/teacher-loop-line.md
+
+# How far the rule teacher's parameters alone go (coordinate search): bench/results/rule-params.md
+bench-rule-params: setup
+	$(PY) bench/rule_params.py --scenario intersection --search 200 --eval 400 --passes 2 \
+		--log bench/results/rule-params/intersection.jsonl --out bench/results/rule-params.md
 
 # What la-ppo's in-process teacher loop costs per training step: bench/results/loop-cost.md
 bench-loop-cost: setup
