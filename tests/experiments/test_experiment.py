@@ -378,3 +378,39 @@ def test_paired_differences_match_episode_for_episode() -> None:
     assert pooled["crash"] == 0.125 and pooled["timeout"] == 0.375
     lo, hi = pooled["ci95"]
     assert lo < 0.5 < hi
+
+
+def test_the_report_gives_intervals_held_out_drops_and_la_ppo_paired_differences() -> None:
+    from telldrive.experiments.report import intervals_md
+
+    cfg = parse_config(
+        {
+            **BASE,
+            "methods": ["la-ppo", "v-ppo", "teacher-only"],
+            "seeds": [0, 1],
+            "eval": {"episodes": 4},
+        }
+    )
+    plan = cells(cfg)
+    got = {
+        "la-ppo": ["ssss", "ssst"],
+        "v-ppo": ["sccc", "scct"],
+        "teacher-only": ["ssst"],
+    }
+    results = {
+        c.key: {
+            "final": {"outcomes": got[c.method][c.seed]},
+            "heldout": {"outcomes": "sstt"},
+        }
+        for c in plan
+    }
+    md = intervals_md(cfg, plan, results)
+    rows = {line.split(" | ")[1]: line for line in md.splitlines() if line.startswith("| ")}
+    la, vp, teacher = rows["LA-PPO (ours)"], rows["V-PPO"], rows["Teacher only (rule)"]
+    assert "87.5% [" in la and "(8), 0% / 12%" in la  # 7 of 8, pooled over 2 seeds
+    assert "+37.5 points" in la  # 87.5% default, 50% held-out
+    # la-ppo minus v-ppo: 5 of 8 episodes better, none worse
+    assert "+62.5 [" in vp and "] above |" in vp
+    # the teacher's one cell against each seed: +1 once, 0 elsewhere: not significant
+    assert "+12.5 [" in teacher and "n.s." in teacher
+    assert "+0.0 [+0.0, +0.0] n.s." in teacher  # held-out: the same outcomes
