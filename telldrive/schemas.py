@@ -673,9 +673,7 @@ def _option(name: str, *, optional: bool = False, **own: Any) -> Any:
     kw.update(own)
     if optional:
         _OPTIONAL.append(name)
-        if "description" not in own:
-            default = f"null: TrainConfig's default, {info.default!r}"
-            kw["description"] = f"{kw['description']}; {default}"
+        kw["description"] = f"{kw['description']}; null: TrainConfig's default, {info.default!r}"
         return Field(default=None, **kw)
     if info.default_factory is not None:
         return Field(default_factory=info.default_factory, **kw)
@@ -730,12 +728,7 @@ class RunRequest(BaseModel):
     hindsight_episodes: int | None = _option("hindsight_episodes", optional=True, le=1000)
     hindsight_nodes: int | None = _option("hindsight_nodes", optional=True, le=100_000)
     hindsight_coef: float | None = _option("hindsight_coef", optional=True)
-    teacher_params: dict[str, float] | None = _option(
-        "teacher_params",
-        optional=True,
-        description="la-ppo with the rule teacher: its starting parameters (RuleParams "
-        'fields, e.g. {"buffer_s": 0.0}); null: the defaults',
-    )
+    teacher_params: dict[str, float] = _option("teacher_params")
 
     @field_validator("env_config")
     @classmethod

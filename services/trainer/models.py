@@ -35,6 +35,7 @@ def train_config(request: RunRequest, settings: Settings) -> TrainConfig:
         seed=request.seed,
         num_envs=request.num_envs,
         env_config=request.env_config,
+        teacher_params=request.teacher_params,
         **fields,
     )
 

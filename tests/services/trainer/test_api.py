@@ -379,3 +379,19 @@ def test_run_requests_are_declared_by_trainconfig(client: TestClient) -> None:
     r = client.post("/runs", json={"scenario": "merge", "steps": 100, "rollout_steps": None})
     assert r.status_code == 201, r.text
     assert r.json()["request"]["rollout_steps"] is None
+
+
+def test_a_run_request_carries_the_teachers_starting_parameters(client: TestClient) -> None:
+    body = {"scenario": "merge", "steps": 100, "teacher_params": {"buffer_s": 0.0}}
+    r = client.post("/runs", json=body)
+    assert r.status_code == 201, r.text
+    assert r.json()["request"]["teacher_params"] == {"buffer_s": 0.0}
+
+
+def test_the_teachers_starting_parameters_reach_the_runs_config(tmp_path: Path) -> None:
+    from services.trainer.models import train_config
+    from telldrive.schemas import RunRequest
+
+    body = {"scenario": "merge", "steps": 100, "teacher_params": {"buffer_s": 0.0}}
+    cfg = train_config(RunRequest.model_validate(body), settings(tmp_path))
+    assert cfg.teacher_params == {"buffer_s": 0.0}
