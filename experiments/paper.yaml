@@ -21,6 +21,8 @@ eval:
   every: 500          # env steps between learning-curve points
   curve_episodes: 5
   seed: 10000         # test episode k uses seed 10000 + k, for every method
+  # heldout_episodes defaults to episodes: every final policy is also tested on its scenario's
+  # held-out traffic (telldrive.experiments.config.HELDOUT_TRAFFIC: denser, 30% abnormal drivers)
 # The paper's teacher is GPT-4o-mini. The rule expert is the offline default; for the LLM:
 #   teacher: {backend: openai, base_url: https://api.openai.com/v1, model: gpt-4o-mini,
 #             api_key_env: OPENAI_API_KEY}

@@ -25,5 +25,7 @@ eval:
   every: 800
   curve_episodes: 3
   seed: 10000
+  # heldout_episodes defaults to episodes: every final policy is also tested on its scenario's
+  # held-out traffic (telldrive.experiments.config.HELDOUT_TRAFFIC: denser, 30% abnormal drivers)
 teacher:
   backend: rule
