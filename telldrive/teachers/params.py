@@ -20,7 +20,7 @@ import re
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from telldrive.schemas import ScenarioName
+from telldrive.names import ScenarioName
 
 
 class InvalidLesson(ValueError):
