@@ -29,7 +29,15 @@ from typing import Any
 
 from _report import header  # bench/ (the script's own folder)
 
-from telldrive.teachers.loop import LoopConfig, Outcome, TeacherLoop, drive, paired, wilson
+from telldrive.teachers.loop import (
+    LINE_STEPS,
+    LoopConfig,
+    Outcome,
+    TeacherLoop,
+    drive,
+    paired,
+    wilson,
+)
 from telldrive.teachers.rule import RuleTeacher
 
 EVAL_SEED = 300_000
@@ -63,23 +71,12 @@ def run_config(name: str, args: argparse.Namespace, log: Any) -> dict[str, Any]:
     seeds = range(args.eval_seed, args.eval_seed + args.eval)
     setup = {"eval_seed": args.eval_seed, "line_steps": list(args.line_steps)}
     setup_path = root / "setup.json"
-    if setup_path.exists() and json.loads(setup_path.read_text()) != setup:
+    # a runs dir from before these options had the fixed evaluation seeds and one step
+    legacy = {"eval_seed": EVAL_SEED, "line_steps": [1]} if evals_path.exists() else setup
+    before = json.loads(setup_path.read_text()) if setup_path.exists() else legacy
+    if before != setup:
         raise SystemExit(
-            f"error: {root} was run with {setup_path.read_text().strip()}, not {setup}; "
-            "give this run its own --runs"
-        )
-    if (
-        not setup_path.exists()
-        and (root / "evals.json").exists()
-        and setup
-        != {
-            "eval_seed": EVAL_SEED,
-            "line_steps": [1],
-        }
-    ):
-        raise SystemExit(
-            f"error: {root} was run before --eval-seed and --line-steps (eval seed {EVAL_SEED}, "
-            "line steps 1); give this run its own --runs"
+            f"error: {root} was run with {before}, not {setup}; give this run its own --runs"
         )
     setup_path.write_text(json.dumps(setup))
 
@@ -279,7 +276,7 @@ def main() -> None:
     ap.add_argument(
         "--line-steps",
         type=lambda v: tuple(int(x) for x in v.split(",")),
-        default=(1, 2, 3),
+        default=LINE_STEPS,
         help="multiples of a constraint proposal's step to validate (1: one step, as before)",
     )
     ap.add_argument("--runs", default="runs/teacher-loop")

@@ -202,16 +202,14 @@ def paired_diff(
         b = b * len(a)
     if len(a) != len(b) or any(len(x) != len(y) for x, y in zip(a, b, strict=True)):
         return None
+    from telldrive.teachers.loop import mean_ci95
+
     d = [
         float(p == "s") - float(q == "s")
         for x, y in zip(a, b, strict=True)
         for p, q in zip(x, y, strict=True)
     ]
-    n = len(d)
-    mean = sum(d) / n
-    var = sum((v - mean) ** 2 for v in d) / (n - 1) if n > 1 else 0.0
-    half = 1.96 * math.sqrt(var / n)
-    return mean, (mean - half, mean + half), n
+    return (*mean_ci95(d), len(d))
 
 
 def _rate(p: dict[str, Any] | None) -> str:

@@ -134,7 +134,11 @@ class LoopState:
 def paired(new: list[Outcome], old: list[Outcome]) -> tuple[float, tuple[float, float]]:
     """Mean paired success difference (new - old) over the same seeds, with its 95% interval."""
     assert [o.seed for o in new] == [o.seed for o in old], "paired on the same seeds"
-    d = [float(a.success) - float(b.success) for a, b in zip(new, old, strict=True)]
+    return mean_ci95([float(a.success) - float(b.success) for a, b in zip(new, old, strict=True)])
+
+
+def mean_ci95(d: list[float]) -> tuple[float, tuple[float, float]]:
+    """The mean of paired differences with its 95% interval (normal approximation)."""
     n = len(d)
     mean = sum(d) / n
     var = sum((x - mean) ** 2 for x in d) / (n - 1) if n > 1 else 0.0
@@ -365,9 +369,9 @@ def propose_constraint(trace: EpisodeTrace, params: RuleParams) -> tuple[str, in
 
 def _bounds(param: str) -> tuple[float, float]:
     meta = RuleParams.model_fields[param].metadata
-    return next(m.ge for m in meta if hasattr(m, "ge")), next(
-        m.le for m in meta if hasattr(m, "le")
-    )
+    lo = next(m.ge for m in meta if hasattr(m, "ge"))
+    hi = next(m.le for m in meta if hasattr(m, "le"))
+    return lo, hi
 
 
 def step_value(param: str, old: float, sign: int, steps: int = 1) -> float:
@@ -626,6 +630,8 @@ class TeacherLoop:
             for lesson in line_search(proposal, self.config.line_steps):
                 new = self.validate(self.teacher(lesson.apply(st.params)))
                 tried.append((lesson, new, *paired(new, baseline)))
+            if not tried:
+                continue
             # the best step on the validation seeds; a tie goes to the smaller change
             best = max(range(len(tried)), key=lambda i: (tried[i][2], -i))
             keep = tried[best][2] > 0
