@@ -36,7 +36,7 @@ from telldrive.driving import action_index
 from telldrive.driving.risk import omega
 from telldrive.driving.scene import scene_features
 from telldrive.driving.text import describe_scene
-from telldrive.evaluation import EpisodeResult, EpisodeTrace, run_episodes
+from telldrive.evaluation import EpisodeResult, EpisodeTrace, run_episodes, run_episodes_batched
 from telldrive.memory import MemoryStore, StoreConfig
 from telldrive.schemas import ActionName, MemoryCreate, ScenarioName, Scene
 from telldrive.teachers.params import DEFAULT_PARAMS, ParamLesson, RuleParams
@@ -167,20 +167,43 @@ def drive(
     env_config: dict[str, Any] | None = None,
     traces: list[EpisodeTrace] | None = None,
 ) -> list[Outcome]:
-    """The teacher drives one episode per seed; ``traces`` receives them when given."""
+    """The teacher drives one episode per seed; ``traces`` receives them (in seed order) when
+    given.
+
+    The rule teacher decides from the scene alone (it reads its memory, never writes it), so
+    the episodes are simulated as batches (``run_episodes_batched``: the same episodes and
+    traces as one by one, faster). They run one by one, on the fast simulation unless the config
+    names another, where the batched simulator does not apply."""
 
     def chooser(env: Any, scene: Scene, obs: Any) -> int:
         return action_index(env, teacher.advise_one(scene).action)
 
-    out = []
-    config = {"simulation": "fast", **(env_config or {})}
-    for seed in seeds:
+    seeds = list(seeds)
+    config = dict(env_config or {})
+    if config.get("simulation", "batched") == "batched":
+        from telldrive.driving.batched import BatchedUnsupported
+
         got: list[EpisodeTrace] = []
-        sink: Callable[[EpisodeTrace], None] | None = got.append if traces is not None else None
+        try:
+            results = run_episodes_batched(
+                scenario, chooser, seeds, config, got.append if traces is not None else None
+            )
+        except BatchedUnsupported:
+            if "simulation" in config:
+                raise
+        else:
+            if traces is not None:
+                traces.extend(got)
+            return [_outcome(seed, r) for seed, r in zip(seeds, results, strict=True)]
+    config.setdefault("simulation", "fast")
+    out = []
+    for seed in seeds:
+        one: list[EpisodeTrace] = []
+        sink: Callable[[EpisodeTrace], None] | None = one.append if traces is not None else None
         (r,) = list(run_episodes(scenario, chooser, 1, seed, config, on_episode=sink))
         out.append(_outcome(seed, r))
         if traces is not None:
-            traces.extend(got)
+            traces.extend(one)
     return out
 
 

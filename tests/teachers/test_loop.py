@@ -13,12 +13,14 @@ from telldrive.teachers.loop import (
     LoopState,
     Outcome,
     TeacherLoop,
+    drive,
     line_search,
     paired,
     propose_constraint,
     wilson,
 )
 from telldrive.teachers.params import DEFAULT_PARAMS, ParamLesson, parse_param_lesson
+from telldrive.teachers.rule import RuleTeacher
 from tests.teachers.test_learning import waiting_scene
 from tests.teachers.test_rule import crossing_scene, highway_scene, vehicle
 
@@ -158,3 +160,21 @@ def test_a_round_reflects_validates_and_resumes(tmp_path: Path) -> None:
         assert other.state.params == again.params
     finally:
         other.close()
+
+
+def test_drive_batches_the_episodes_and_gets_those_of_one_by_one() -> None:
+    """The teacher's sessions run as one batch by default; the outcomes and the traces are
+    those of one episode at a time (``simulation: fast``), in seed order, for seeds that need
+    not be consecutive."""
+    seeds = [800006, 5, 800003, 12]
+    batched_traces: list[EpisodeTrace] = []
+    alone_traces: list[EpisodeTrace] = []
+    batched = drive(RuleTeacher(), "intersection", seeds, None, batched_traces)
+    alone = drive(RuleTeacher(), "intersection", seeds, {"simulation": "fast"}, alone_traces)
+    assert [o.seed for o in batched] == seeds
+    assert batched == alone
+    assert [t.seed for t in batched_traces] == seeds
+    assert [t.actions for t in batched_traces] == [t.actions for t in alone_traces]
+    assert [t.rewards for t in batched_traces] == [t.rewards for t in alone_traces]
+    # 800006 is a timeout of the default rule teacher, 800003 a crash (seeds of the diagnosis)
+    assert not batched[0].success and not batched[0].crashed and batched[2].crashed
