@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 .PHONY: demo test test-fast setup demo-setup system-deps debian-deps lint typecheck unit fuzz clean \
 	bench-teachers bench-teacher-loop bench-loop-cost bench-env bench-memory bench-teacher \
 	bench-train bench-learning bench-learning-kinematics bench-distill bench-ceiling llm-local \
-	bench-teacher-loop-line bench-rule-params
+	bench-teacher-loop-line bench-rule-params bench-loop-training
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -140,6 +140,11 @@ bench-ceiling: setup
 		--log bench/results/ceiling/intersection-999.jsonl
 	$(PY) bench/ceiling.py --scenario intersection --seeds 999 --episodes 100 --horizon 5 \
 		--nodes 500 --log bench/results/ceiling/mpc-intersection-999.jsonl
+
+# la-ppo with the teacher's closed loop vs the open loop (reflect_local false), 3 seeds, 3e4
+# steps: bench/results/loop-training.md (finished runs are reused)
+bench-loop-training: setup
+	$(PY) bench/loop_training.py --scenarios intersection,merge --steps 30000 --seeds 0,1,2
 
 bench-distill: setup
 	$(PY) bench/distillation.py --scenario intersection --train-episodes 200,400,800 \
