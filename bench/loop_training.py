@@ -25,13 +25,14 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from _report import header  # bench/ (the script's own folder)
 from checkpoints import outcomes, rate
 from learning import band, curve, finished, run_dir
 
-from telldrive.teachers.loop import paired
+from telldrive.teachers.loop import paired, wilson
 
 SETTINGS = {"closed": [], "open": ["--set", "reflect_local=false"]}
 
@@ -46,10 +47,14 @@ def run_all(args: argparse.Namespace) -> None:
         subprocess.run(cmd, check=True)
 
 
+def _records(run: Path, kind: str) -> list[dict[str, Any]]:
+    records = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
+    return [r for r in records if r["type"] == kind]
+
+
 def last_sps(run: Path) -> float:
     """Steps/s of the whole run, from its last train record."""
-    records = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
-    return float([r for r in records if r["type"] == "train"][-1]["sps"])
+    return float(_records(run, "train")[-1]["sps"])
 
 
 def test_pair(a: list[Path], b: list[Path], seeds: list[int], n: int) -> list[str]:
@@ -112,8 +117,8 @@ def main() -> None:
         "Wilson interval], crash / timeout rates. Steps/s: a closed and an open run of each seed "
         "trained side by side (4 processes on 2 cores), so only their ratio compares.",
         "",
-        "| scenario | loop | final evaluation (3-seed mean of 20 episodes) | steps to 70% | "
-        "training steps/s (seed mean) |",
+        "| scenario | loop | final evaluation (pooled over the seeds) "
+        "| first step at 70% (seed mean) | training steps/s (seed mean) |",
         "|---|---|---|---|---|",
     ]
     fig, axes = plt.subplots(1, len(scenarios), figsize=(5.5 * len(scenarios), 4), squeeze=False)
@@ -133,7 +138,14 @@ def main() -> None:
             reach = steps[np.argmax(mean >= 0.7)] if np.any(mean >= 0.7) else None
             shown = "never" if reach is None else str(reach)
             sps = np.mean([last_sps(d) for d in ds])
-            lines.append(f"| {scenario} | {name} | {mean[-1]:.0%} | {shown} | {sps:.0f} |")
+            final = [e for d in ds for e in _records(d, "eval")[-1:]]
+            k = round(sum(e["success_rate"] * e["episodes"] for e in final))
+            n_final = sum(e["episodes"] for e in final)
+            lo, hi = wilson(k, n_final)
+            lines.append(
+                f"| {scenario} | {name} | {k / n_final:.0%} of {n_final} [{lo:.0%}, {hi:.0%}] "
+                f"| {shown} | {sps:.0f} |"
+            )
         ax.set_title(f"{scenario}: la-ppo, 3-seed mean, 95% band")
         ax.set_xlabel("env steps")
         ax.set_ylabel("evaluation success (20 episodes)")

@@ -28,8 +28,7 @@ from typing import Any
 
 from _report import header  # bench/ (the script's own folder)
 
-from telldrive.driving import action_index
-from telldrive.evaluation import MAX_BATCH, run_episodes
+from telldrive.teachers import loop
 from telldrive.teachers.loop import Outcome, paired, wilson
 from telldrive.teachers.params import DEFAULT_PARAMS, RuleParams
 from telldrive.teachers.rule import RuleTeacher
@@ -66,16 +65,9 @@ USED = {
 def drive(
     scenario: str, params: RuleParams, seed: int, episodes: int, env_config: dict[str, Any]
 ) -> list[Outcome]:
+    """The teacher with ``params`` on seeds seed..seed+episodes-1 (``teachers.loop.drive``)."""
     teacher = RuleTeacher(params=params)
-
-    def choose(env: Any, scene: Any, obs: Any) -> int:
-        return action_index(env, teacher.advise_one(scene).action)
-
-    results = run_episodes(scenario, choose, episodes, seed, env_config, batch=MAX_BATCH)
-    return [
-        Outcome(seed=seed + k, success=r.success, crashed=r.crashed, steps=r.steps)
-        for k, r in enumerate(results)
-    ]
+    return loop.drive(teacher, scenario, range(seed, seed + episodes), env_config)  # type: ignore[arg-type]
 
 
 class Log:

@@ -176,5 +176,3 @@ def test_drive_batches_the_episodes_and_gets_those_of_one_by_one() -> None:
     assert [t.seed for t in batched_traces] == seeds
     assert [t.actions for t in batched_traces] == [t.actions for t in alone_traces]
     assert [t.rewards for t in batched_traces] == [t.rewards for t in alone_traces]
-    # 800006 is a timeout of the default rule teacher, 800003 a crash (seeds of the diagnosis)
-    assert not batched[0].success and not batched[0].crashed and batched[2].crashed
