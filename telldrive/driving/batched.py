@@ -35,7 +35,8 @@ IDM/MOBIL drivers, the controlled ego vehicle, obstacles); what is not is refuse
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -46,7 +47,7 @@ from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Landmark, RoadObject
 
-from telldrive.driving.fast import geometry
+from telldrive.driving.fast import geometry, kernel
 from telldrive.driving.fast import vehicles as fast_vehicles
 from telldrive.driving.fast.road import (
     _ROUTE_PREDICTION,
@@ -55,7 +56,7 @@ from telldrive.driving.fast.road import (
     FastRoadNetwork,
 )
 
-__all__ = ["BatchedUnsupported", "presimulate", "simulate"]
+__all__ = ["BatchedUnsupported", "presimulate", "road_steps", "simulate"]
 
 EPS = 1e-2  # highway_env.utils.not_zero
 _QUARTER_PI = np.pi / 4
@@ -495,6 +496,8 @@ class Batch:
         self.acc = np.ascontiguousarray(dy["acceleration"])
         self.idm = self.kind == KIND_IDM
         self.regulated = any(isinstance(r, FastRegulatedRoad) for r in self.roads)
+        #: the compiled kernels (fast/kernel.py), None: the numpy code
+        self.kernels = kernel.kernels() if kernel.enabled() else None
         self.controlled = self.kind == KIND_CONTROLLED
         self.ab_sqrt2 = 2 * np.sqrt(-self.p["COMFORT_ACC_MAX"] * self.p["COMFORT_ACC_MIN"])
         self.delta_fast = np.isin(self.p["DELTA"], _POWER_FAST) & self.vehicle
@@ -521,14 +524,20 @@ class Batch:
         s, r = t.coordinates_many(self.pos.reshape(-1, 2))
         self.s = s.reshape(E, V, -1)
         self.r = r.reshape(E, V, -1)
-        on = (
-            self.searchable[:, :, None]
-            & (np.abs(self.r) <= t.on_lateral)
-            & (self.s >= t.on_low)
-            & (self.s < t.on_high)
-        )
-        self.on = on
-        self.direction = np.stack([np.cos(self.heading), np.sin(self.heading)], axis=-1)
+        k = self.kernels
+        if k is not None:
+            on = np.empty(s.shape, dtype=bool)
+            k.on_lanes(s, r, self.searchable.ravel(), t.on_lateral, t.on_low, t.on_high, on)
+            self.on = on.reshape(E, V, -1)
+        else:
+            self.on = (
+                self.searchable[:, :, None]
+                & (np.abs(self.r) <= t.on_lateral)
+                & (self.s >= t.on_low)
+                & (self.s < t.on_high)
+            )
+        self.cos_h, self.sin_h = np.cos(self.heading), np.sin(self.heading)
+        self.direction = np.stack([self.cos_h, self.sin_h], axis=-1)
         self.velocity = self.speed[:, :, None] * self.direction
 
     def _neighbours(
@@ -596,14 +605,27 @@ class Batch:
         """``v.acceleration(v, front_vehicle=front[e, i])`` of every slot v (E, V)."""
         p, speed = self.p, self.speed
         limit = self.lanes.limit[self.lane]
-        target = self.target_speed
-        target = np.where(np.isnan(limit), target, _clip(target, 0, limit))
         amax = p["COMFORT_ACC_MAX"]
-        base = np.where(speed < 0, 0.0, speed) / np.abs(_not_zero(target))
+        k = self.kernels
+        if k is not None:
+            base = np.empty(speed.shape)
+            k.idm_free(speed, self.target_speed, limit, base)
+        else:
+            target = self.target_speed
+            target = np.where(np.isnan(limit), target, _clip(target, 0, limit))
+            base = np.where(speed < 0, 0.0, speed) / np.abs(_not_zero(target))
         powered = np.power(base, p["DELTA"])
         if self.any_delta_fast:
             for e, i in zip(*np.nonzero(self.delta_fast), strict=True):
                 powered[e, i] = np.power(base[e, i], float(p["DELTA"][e, i]))
+        if k is not None:
+            acceleration = np.empty(speed.shape)
+            k.idm_own(
+                powered, amax, self.vehicle, front, self.lane, self.s, speed, self.cos_h,
+                self.sin_h, p["DISTANCE_WANTED"], p["TIME_WANTED"], self.ab_sqrt2, k.use_fma,
+                acceleration,
+            )  # fmt: skip
+            return acceleration
         acceleration = amax * (1 - powered)
         has = self.vehicle & (front >= 0)
         if has.any():
@@ -761,6 +783,9 @@ class Batch:
     def _act(self) -> None:
         self._coordinates()
         self._decide()
+        if self.kernels is not None:
+            self._act_compiled(self.kernels)
+            return
         lanes, p = self.lanes, self.p
         acting = self.controlled | (self.idm & ~self.crashed)
         # steering_control(target_lane_index)
@@ -793,6 +818,36 @@ class Batch:
         self.steer = np.where(acting, steering, self.steer)
         self.acc = np.where(acting, acc, self.acc)
 
+    def _act_compiled(self, k: Any) -> None:
+        """``_act``'s steering and accelerations by the kernels, the trigonometry numpy's."""
+        p, speed, shape = self.p, self.speed, (self.E, self.V)
+        tgt = self.target
+        lane_next, arg, speed_nz = np.empty(shape), np.empty(shape), np.empty(shape)
+        k.steer_a(
+            self.s, self.r, tgt, speed, p["TAU_PURSUIT"], p["KP_LATERAL"], lane_next, arg,
+            speed_nz,
+        )  # fmt: skip
+        future_heading = self.lanes.heading_at(tgt, lane_next)
+        heading_command = np.arcsin(arg)
+        k.steer_b(
+            future_heading, heading_command, self.heading, p["KP_HEADING"], self.length,
+            speed_nz, arg,
+        )  # fmt: skip
+        steering = np.arctan(2 * np.tan(np.arcsin(arg)))
+        front = np.empty(shape, dtype=np.intp)
+        k.fronts(self.s, self.on, self.lane, front)
+        acc = self._own_accelerations(front)
+        changing = self.idm & (self.lane != tgt)
+        if changing.any():
+            ce, ci = np.nonzero(changing)
+            acc_t = self._accelerations(ce, ci, ci, self._neighbours(ce, ci, tgt[ce, ci])[0])
+            acc[ce, ci] = np.where(acc_t < acc[ce, ci], acc_t, acc[ce, ci])
+        acting = self.controlled | (self.idm & ~self.crashed)
+        k.act_finish(
+            steering, p["MAX_STEERING_ANGLE"], acc, p["ACC_MAX"], self.controlled, p["KP_A"],
+            self.target_speed, speed, acting, self.steer, self.acc,
+        )  # fmt: skip
+
     def _regulate(self, dt: float) -> None:
         """``RegulatedRoad.step``'s road rules, every ``1 / dt / REGULATION_FREQUENCY`` steps,
         on the vehicles written back first; the yielding they decide (target speeds) is read
@@ -815,6 +870,8 @@ class Batch:
         upstream's own code, in upstream's order. False (nothing done) where a vehicle predicts
         otherwise or a lane is of another kind."""
         vehicles = road.vehicles
+        if not vehicles:  # a warm-up before any vehicle spawned: upstream does nothing
+            return True
         if any(
             type(v).predict_trajectory_constant_speed is not _ROUTE_PREDICTION for v in vehicles
         ):
@@ -932,6 +989,9 @@ class Batch:
     def _step(self, dt: float) -> None:
         if self.regulated:
             self._regulate(dt)
+        if self.kernels is not None:
+            self._step_compiled(self.kernels, dt)
+            return
         veh = self.vehicle
         self.timer = np.where(self.idm, self.timer + dt, self.timer)
         crashed = self.crashed
@@ -959,9 +1019,27 @@ class Batch:
         self.speed = np.where(veh, speed + acc * dt, speed)
         # on_state_update: the closest lane of every vehicle
         m = self.veh_flat
-        dist = self.lanes.table.distances_many(self.pos.reshape(-1, 2)[m], self.heading.ravel()[m])
         lane = self.lane.ravel().copy()
-        lane[m] = np.argmin(dist, axis=1)
+        lane[m] = self.lanes.table.closest_many(self.pos.reshape(-1, 2)[m], self.heading.ravel()[m])
+        self.lane = lane.reshape(self.E, self.V)
+        self._collide(dt)
+
+    def _step_compiled(self, k: Any, dt: float) -> None:
+        """``_step`` by the kernels (in place), the trigonometry numpy's."""
+        k.step_a(
+            self.steer, self.acc, self.crashed, self.speed, self.max_speed, self.min_speed,
+            self.idm, self.timer, dt,
+        )  # fmt: skip
+        beta = np.arctan(1 / 2 * np.tan(self.steer))
+        angle = self.heading + beta
+        k.step_b(
+            self.pos[:, :, 0], self.pos[:, :, 1], self.heading, self.speed, self.acc,
+            np.sin(beta), np.cos(angle), np.sin(angle), self.length, self.vehicle,
+            self.has_impact, self.impact, self.crashed, dt,
+        )  # fmt: skip
+        m = self.veh_flat
+        lane = self.lane.ravel().copy()
+        lane[m] = self.lanes.table.closest_many(self.pos.reshape(-1, 2)[m], self.heading.ravel()[m])
         self.lane = lane.reshape(self.E, self.V)
         self._collide(dt)
 
@@ -970,14 +1048,24 @@ class Batch:
         objects): upstream's sphere pre-check for all pairs at once, then a rectangle test with
         a margin; the pairs neither rules out go to upstream's ``handle_collisions``, in
         upstream's order."""
-        d = self.pos[:, None, :, :] - self.pos[:, :, None, :]  # [e, i, j] = p_j - p_i
-        dist = np.sqrt(np.vecdot(d, d))  # np.linalg.norm of a 2-vector
-        reach = (self.diagonal[:, :, None] + self.diagonal[:, None, :]) / 2
-        reach = reach + self.speed[:, :, None] * dt
-        near = ~(dist > reach) & self.pair_mask
-        if not near.any():
-            return
-        e, i, j = np.nonzero(near)
+        k = self.kernels
+        if k is not None:
+            pairs = k.near_pairs(
+                np.ascontiguousarray(self.pos[:, :, 0]), np.ascontiguousarray(self.pos[:, :, 1]),
+                self.diagonal, self.speed, self.vehicle, self.valid, dt, k.use_fma,
+            )  # fmt: skip
+            if not len(pairs):
+                return
+            e, i, j = pairs[:, 0], pairs[:, 1], pairs[:, 2]
+        else:
+            d = self.pos[:, None, :, :] - self.pos[:, :, None, :]  # [e, i, j] = p_j - p_i
+            dist = np.sqrt(np.vecdot(d, d))  # np.linalg.norm of a 2-vector
+            reach = (self.diagonal[:, :, None] + self.diagonal[:, None, :]) / 2
+            reach = reach + self.speed[:, :, None] * dt
+            near = ~(dist > reach) & self.pair_mask
+            if not near.any():
+                return
+            e, i, j = np.nonzero(near)
         keep = self._maybe_touching(e, i, j, dt)
         for k in np.flatnonzero(keep).tolist():
             self._collide_pair(int(e[k]), int(i[k]), int(j[k]), dt)
@@ -1094,6 +1182,38 @@ def simulate(envs: Sequence[Any], actions: Sequence[Any]) -> None:
     for env in envs:
         env.steps += frames
         env.enable_auto_render = False
+
+
+@contextmanager
+def road_steps(env: Any) -> Iterator[None]:
+    """Within: the env's ``road.act()`` / ``road.step(dt)`` pairs (a scenario's warm-up at reset,
+    before the ego vehicle drives) run on this simulator, one batch for consecutive steps, the
+    state written back to the objects after each step. A step after the road's vehicles or
+    objects changed loads them anew."""
+    road = env.road
+    state: dict[str, Any] = {"batch": None, "ids": None, "acted": False}
+
+    def act() -> None:
+        state["acted"] = True
+
+    def step(dt: float) -> None:
+        ids = (*map(id, road.vehicles), None, *map(id, road.objects))
+        batch = state["batch"]
+        if batch is None or state["ids"] != ids:
+            batch = Batch([env])
+            state.update(batch=batch, ids=ids)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            if state["acted"]:
+                batch._act()
+            batch._step(dt)
+        batch.store()
+        state["acted"] = False
+
+    road.act, road.step = act, step
+    try:
+        yield
+    finally:
+        del road.act, road.step
 
 
 def _unwrapped(env: Any) -> Any:

@@ -240,7 +240,13 @@ class IntersectionScenario(TellDriveMixin, IntersectionEnv):
         self._make_road()
 
     def _build_vehicles(self) -> None:
-        self._make_vehicles(self.config["initial_vehicle_count"])
+        if not self._batched():
+            self._make_vehicles(self.config["initial_vehicle_count"])
+            return
+        from telldrive.driving import batched
+
+        with batched.road_steps(self):  # the 45-step warm-up of the spawned traffic
+            self._make_vehicles(self.config["initial_vehicle_count"])
 
     def is_success(self) -> bool:
         return bool(self.has_arrived(self.vehicle) and not self.vehicle.crashed)

@@ -81,6 +81,23 @@ def test_batched_single_env_matches_stock_briefly() -> None:
         assert summary["max_state_diff"] == 0.0 and summary["max_obs_diff"] == 0.0
 
 
+def test_a_reset_whose_warm_up_starts_on_an_empty_road() -> None:
+    """The intersection's reset warm-up runs on the batched simulator; with no vehicle spawned
+    before it (initial_vehicle_count 1: the spawns come after) it is upstream's empty road,
+    then the same episode as stock."""
+    config = {"initial_vehicle_count": 1, "duration": 6}
+    got, want = [], []
+    for mode, out in (("batched", got), ("stock", want)):
+        env = make_env("intersection", {**config, "simulation": mode})
+        obs, _ = env.reset(seed=5)
+        out.append(obs)
+        for _ in range(4):
+            out.append(env.step(1)[:4])
+            out.append(_states([env]))
+        env.close()
+    assert _same(got, want)
+
+
 def test_rendering_is_the_same_picture() -> None:
     frames: list[Any] = []
     for mode in ("fast", "batched"):

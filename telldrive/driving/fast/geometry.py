@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 
+from telldrive.driving.fast import kernel
+
 PI = np.pi
 TWO_PI = 2 * np.pi
 
@@ -85,6 +87,58 @@ class LaneTable:
         self.ci_phase0 = np.array([lane.start_phase for lane in cl], dtype=float)
         self.ci_dir = np.array([lane.direction for lane in cl], dtype=float)
         self.ci_len = np.array([lane.length for lane in cl], dtype=float)
+        # for the compiled kernels (kernel.py): per column, contiguous
+        self.length = np.array([lane.length for lane in lanes], dtype=float)
+        self.st_cols = np.ascontiguousarray(self.st_idx)
+        self.ci_cols = np.ascontiguousarray(self.ci_idx)
+        self.sine_cols = self.st_idx[self.sine] if len(self.sine) else self.sine
+        self.sine_amp_puls = self.sine_amp * self.sine_puls
+
+    def _compiled(self) -> Any:
+        """The compiled kernels, where they run for this table (no lanes of other kinds)."""
+        if self.other or not kernel.enabled():
+            return None
+        return kernel.kernels()
+
+    def _geometry(
+        self, k: Any, points: np.ndarray, heading: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """s, lateral and (with ``heading``) lane heading of n points on every lane, (n, L),
+        by the kernels: the values of ``coordinates_many`` / ``distances_many``."""
+        n = points.shape[0]
+        px = np.ascontiguousarray(points[:, 0], dtype=np.float64)
+        py = np.ascontiguousarray(points[:, 1], dtype=np.float64)
+        s = np.empty((n, self.size))
+        r = np.empty((n, self.size))
+        h = np.empty((n, self.size))
+        if len(self.st_idx):
+            k.straight(
+                px, py, self.st_start, self.st_dir, self.st_lat, self.st_heading,
+                self.st_cols, k.use_fma, s, r, h,
+            )  # fmt: skip
+            if len(self.sine):
+                c = self.sine_cols
+                arg = self.sine_puls * s[:, c] + self.sine_phase
+                r[:, c] = r[:, c] - self.sine_amp * np.sin(arg)
+                if heading:
+                    h[:, c] = h[:, c] + np.arctan(self.sine_amp_puls * np.cos(arg))
+        if len(self.ci_idx):
+            phi = np.arctan2(py[:, None] - self.ci_center[:, 1], px[:, None] - self.ci_center[:, 0])
+            k.circle(
+                px, py, self.ci_center, self.ci_radius, self.ci_phase0, self.ci_dir,
+                self.ci_cols, phi, k.use_fma, s, r, h,
+            )  # fmt: skip
+        return s, r, h
+
+    def closest_many(self, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
+        """``argmin`` over the lanes of ``distances_many(positions, headings)``: (n,) columns."""
+        k = self._compiled()
+        if k is None:
+            return np.argmin(self.distances_many(positions, headings), axis=1)
+        s, r, h = self._geometry(k, positions, heading=True)
+        out = np.empty(positions.shape[0], dtype=np.intp)
+        k.closest(s, r, self.length, h, np.ascontiguousarray(headings, dtype=np.float64), True, out)
+        return out
 
     def distances(self, position: np.ndarray, heading: float | None) -> np.ndarray:
         """``lane.distance_with_heading(position, heading)`` of every lane, in network order."""
@@ -110,6 +164,10 @@ class LaneTable:
     def coordinates_many(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``lane.local_coordinates`` of n points (n, 2) on every lane: s and lateral (n, lanes);
         NaN on lanes of other kinds."""
+        k = self._compiled()
+        if k is not None:
+            s, r, _ = self._geometry(k, points, heading=False)
+            return s, r
         n = points.shape[0]
         s = np.full((n, self.size), np.nan)
         r = np.full((n, self.size), np.nan)

@@ -67,7 +67,7 @@ class FastRoadNetwork(RoadNetwork):
     def closest_lane_indices(self, positions: np.ndarray, headings: np.ndarray) -> list[LaneIndex]:
         """``get_closest_lane_index`` of many (position, heading) pairs at once."""
         table, indexes = self._lane_table()
-        best = np.argmin(table.distances_many(positions, headings), axis=1)
+        best = table.closest_many(positions, headings)
         return [indexes[i] for i in best.tolist()]
 
 

@@ -1,0 +1,114 @@
+"""The compiled kernels of the batched simulator (``telldrive/driving/fast/kernel.py``, issue 17).
+
+The kernels must give the numpy code's values bit for bit: the batched simulator with them on
+against the same envs with them off (``TELLDRIVE_KERNEL=0``'s path), the lane geometry on many
+points, and the dot-product variant that the import-time check picks.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+from telldrive.driving import batched, make_env
+from telldrive.driving.fast import kernel
+
+pytestmark = pytest.mark.skipif(not kernel.enabled(), reason=f"kernels off: {kernel.reason()}")
+
+
+@pytest.fixture
+def toggle() -> Iterator[Any]:
+    """A function that turns the kernels on or off for the Batches made after it."""
+    on = kernel._K
+
+    def set_(enabled: bool) -> None:
+        kernel._K = on if enabled else False
+
+    yield set_
+    kernel._K = on
+
+
+def _bits(x: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(x, dtype=np.float64).view(np.int64)
+
+
+def _state(env: Any) -> list[tuple[Any, ...]]:
+    return [
+        (*v.position, v.heading, v.speed, v.lane_index, v.target_lane_index, v.crashed)
+        for v in env.road.vehicles
+    ]
+
+
+@pytest.mark.parametrize("scenario", ["intersection", "merge", "highway"])
+def test_kernels_simulate_what_numpy_simulates(scenario: str, toggle: Any) -> None:
+    """A batch of 4 envs stepped 12 policy steps (180 simulation steps) with the kernels and a
+    deep copy of it without: every vehicle's position, heading, speed, lanes and crash flag are
+    the same float bits at every step."""
+    config = {"simulation": "batched", "duration": 100}
+    envs = [make_env(scenario, config).unwrapped for _ in range(4)]
+    for k, env in enumerate(envs):
+        env.reset(seed=300 + k)
+    copies = copy.deepcopy(envs)
+    rng = np.random.default_rng(3)
+    for step in range(12):
+        actions = rng.integers(5, size=len(envs)).tolist()
+        toggle(True)
+        batched.simulate(envs, actions)
+        toggle(False)
+        batched.simulate(copies, actions)
+        for a, b in zip(envs, copies, strict=True):
+            assert _state(a) == _state(b), f"step {step} differs"
+
+
+@pytest.mark.parametrize("scenario", ["intersection", "merge"])
+def test_lane_geometry_is_numpys_on_many_points(scenario: str, toggle: Any) -> None:
+    """Coordinates on every lane (straight, sine and circular) and the closest lane of 2,000
+    points around the road, with and without the kernels."""
+    env = make_env(scenario, {"simulation": "batched"}).unwrapped
+    env.reset(seed=1)
+    table, _ = env.road.network._lane_table()
+    rng = np.random.default_rng(0)
+    here = np.array([v.position for v in env.road.vehicles])
+    points = rng.uniform(here.min(0) - 60, here.max(0) + 60, size=(2000, 2))
+    headings = rng.uniform(-4, 4, size=2000)
+    toggle(True)
+    s1, r1 = table.coordinates_many(points)
+    c1 = table.closest_many(points, headings)
+    toggle(False)
+    s0, r0 = table.coordinates_many(points)
+    c0 = np.argmin(table.distances_many(points, headings), axis=1)
+    assert np.array_equal(_bits(s1), _bits(s0))
+    assert np.array_equal(_bits(r1), _bits(r0))
+    assert np.array_equal(c1, c0)
+
+
+def test_the_chosen_dot_product_is_numpys() -> None:
+    """The variant the import-time check chose equals np.vecdot on fresh pairs, and the other
+    variant does not (the check can tell them apart)."""
+    k = kernel.kernels()
+    rng = np.random.default_rng(11)
+    a = rng.normal(size=(20000, 2)) * 10.0 ** rng.uniform(-2, 3, size=(20000, 1))
+    b = rng.normal(size=(20000, 2))
+    got, other = np.empty(len(a)), np.empty(len(a))
+    k.dots(a, b, k.use_fma, got)
+    k.dots(a, b, not k.use_fma, other)
+    assert np.array_equal(_bits(got), _bits(np.vecdot(a, b)))
+    assert not np.array_equal(_bits(other), _bits(got))
+    assert kernel.DOT_VARIANT in ("plain", "fma")
+
+
+def test_kernels_can_be_turned_off() -> None:
+    """``TELLDRIVE_KERNEL=0`` runs the numpy code and says so."""
+    code = "from telldrive.driving.fast import kernel;print(kernel.enabled(), kernel.reason())"
+    env = {**os.environ, "TELLDRIVE_KERNEL": "0"}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == "False TELLDRIVE_KERNEL=0"
