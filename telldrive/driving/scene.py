@@ -15,7 +15,7 @@ from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 
 from telldrive.driving import risk
 from telldrive.driving.actions import available_action_names
-from telldrive.driving.fast import geometry
+from telldrive.driving.fast import geometry, kernel
 from telldrive.driving.fast.vehicles import clip as _clip
 from telldrive.schemas import (
     Conflict,
@@ -121,27 +121,34 @@ def find_conflict(
 ) -> Conflict | None:
     e_pts, e_s = ego_path
     o_pts, o_s = other_path
-    if _apart(e_pts, o_pts):
-        return None
-    # np.linalg.norm(e_pts[:, None] - o_pts[None], axis=-1), the same operations
-    dx = e_pts[:, 0][:, None] - o_pts[:, 0][None, :]
-    dy = e_pts[:, 1][:, None] - o_pts[:, 1][None, :]
-    d = np.sqrt(dx * dx + dy * dy)
-    close = d < CONFLICT_WIDTH
-    if not close.any():
-        return None
+    if kernel.enabled():  # the same search compiled: the first close pair, then the argmin
+        i, j, k = kernel.kernels().first_conflict(e_pts, o_pts, CONFLICT_WIDTH)
+        if i < 0:
+            return None
+    else:
+        if _apart(e_pts, o_pts):
+            return None
+        # np.linalg.norm(e_pts[:, None] - o_pts[None], axis=-1), the same operations
+        dx = e_pts[:, 0][:, None] - o_pts[:, 0][None, :]
+        dy = e_pts[:, 1][:, None] - o_pts[:, 1][None, :]
+        d = np.sqrt(dx * dx + dy * dy)
+        close = d < CONFLICT_WIDTH
+        if not close.any():
+            return None
+        ego_rows = np.flatnonzero(close.any(axis=1))
+        i = int(ego_rows[0])
+        j = int(np.flatnonzero(close[i])[0])
+        if i > 0 and j == 0:
+            k = int(np.argmin(d[:, 0]))
+        elif i == 0 and j > 0:
+            k = int(np.argmin(d[0, :]))
     length = 0.5 * (ego.LENGTH + other.LENGTH)
-    ego_rows = np.flatnonzero(close.any(axis=1))
-    i = int(ego_rows[0])
-    j = int(np.flatnonzero(close[i])[0])
     if i > 0 and j == 0:
         kind = "following"
-        k = int(np.argmin(d[:, 0]))
         ego_distance, other_distance = float(e_s[k]) - length, 0.0
         x, y = float(other.position[0]), float(other.position[1])
     elif i == 0 and j > 0:
         kind = "behind"
-        k = int(np.argmin(d[0, :]))
         ego_distance, other_distance = 0.0, float(o_s[k]) - length
         x, y = float(ego.position[0]), float(ego.position[1])
     else:

@@ -112,3 +112,29 @@ def test_kernels_can_be_turned_off() -> None:
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
     )
     assert out.stdout.strip() == "False TELLDRIVE_KERNEL=0"
+
+
+@pytest.mark.parametrize("scenario", ["intersection", "merge", "highway"])
+def test_scenes_are_numpys(scenario: str, toggle: Any) -> None:
+    """The Scene (paths along the routes, conflicts, TTCP) built with the kernels equals the one
+    built without, and so do the ego-state rows of the observation, over 3 episodes."""
+    from telldrive.driving.observation import ego_rows
+    from telldrive.driving.scene import build_scene
+
+    scenes = 0
+    for seed in range(3):
+        env = make_env(scenario, {"simulation": "batched"})
+        env.reset(seed=70 + seed)
+        for step in range(10):
+            toggle(True)
+            a = build_scene(env.unwrapped)
+            toggle(False)
+            b = build_scene(env.unwrapped)
+            assert a == b, f"seed {70 + seed} step {step}"
+            assert np.array_equal(_bits(ego_rows(a)), _bits(ego_rows(b)))
+            scenes += 1
+            toggle(True)
+            if any(env.step(step % 5)[2:4]):
+                break
+        env.close()
+    assert scenes >= 10

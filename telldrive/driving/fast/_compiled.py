@@ -435,3 +435,106 @@ def step_b(
             py[e, i] = y
             heading[e, i] = heading[e, i] + v * sin_beta[e, i] / (length[e, i] / 2) * dt
             speed[e, i] = v + acc[e, i] * dt
+
+
+@jit
+def route_walk(s: Any, lengths: Any, k: Any) -> None:
+    """``positions_along_route``'s walk: each s moves to the next lane of the route while it is
+    past the lane's length (the same subtractions in the same order), in place; k: the lane."""
+    last = lengths.shape[0] - 1
+    for n in range(s.shape[0]):
+        step = 0
+        v = s[n]
+        while step < last and v > lengths[step]:
+            v = v - lengths[step]
+            step += 1
+        s[n] = v
+        k[n] = step
+
+
+@jit
+def route_args(s: Any, k: Any, kind: Any, a: Any, b: Any, c: Any, arg: Any) -> None:
+    """The argument of each point's trigonometric call: sine lanes ``puls * s + phase``
+    (a=puls, c=phase), circular lanes ``direction * s / radius + phase`` (a=direction,
+    b=radius, c=phase); 0 on straight lanes."""
+    for n in range(s.shape[0]):
+        j = k[n]
+        if kind[j] == 1:
+            arg[n] = a[j] * s[n] + c[j]
+        elif kind[j] == 2:
+            arg[n] = a[j] * s[n] / b[j] + c[j]
+        else:
+            arg[n] = 0.0
+
+
+@jit
+def route_points(
+    s: Any,
+    k: Any,
+    kind: Any,
+    origin: Any,
+    dirv: Any,
+    lat: Any,
+    amp: Any,
+    cdir: Any,
+    radius: Any,
+    cos_arg: Any,
+    sin_arg: Any,
+    lateral: float,
+    out: Any,
+) -> None:
+    """``lane.position(s, lateral)`` of each point on its lane, as upstream evaluates it:
+    straight ``start + s * direction + lateral * direction_lateral``, sine the same with
+    ``lateral + amplitude * sin(.)``, circular ``center + (radius - lateral * direction) *
+    (cos, sin)`` (origin: start or center)."""
+    for n in range(s.shape[0]):
+        j = k[n]
+        if kind[j] == 2:
+            rad = radius[j] - lateral * cdir[j]
+            out[n, 0] = origin[j, 0] + rad * cos_arg[n]
+            out[n, 1] = origin[j, 1] + rad * sin_arg[n]
+            continue
+        lt = lateral
+        if kind[j] == 1:
+            lt = lateral + amp[j] * sin_arg[n]
+        sn = s[n]
+        out[n, 0] = origin[j, 0] + sn * dirv[j, 0] + lt * lat[j, 0]
+        out[n, 1] = origin[j, 1] + sn * dirv[j, 1] + lt * lat[j, 1]
+
+
+@jit
+def first_conflict(e_pts: Any, o_pts: Any, width: float) -> Any:
+    """``find_conflict``'s search: the first ego point i (then other point j) closer than
+    ``width`` (d = sqrt(dx * dx + dy * dy)), and the argmin of d along the other's first point
+    (i > 0, j == 0) or the ego's first point (i == 0, j > 0); (-1, -1, -1): none."""
+    n, m = e_pts.shape[0], o_pts.shape[0]
+    for i in range(n):
+        for j in range(m):
+            dx = e_pts[i, 0] - o_pts[j, 0]
+            dy = e_pts[i, 1] - o_pts[j, 1]
+            if np.sqrt(dx * dx + dy * dy) < width:
+                at = 0
+                if i > 0 and j == 0:
+                    best = np.inf
+                    for r in range(n):
+                        dx = e_pts[r, 0] - o_pts[0, 0]
+                        dy = e_pts[r, 1] - o_pts[0, 1]
+                        d = np.sqrt(dx * dx + dy * dy)
+                        if d != d:
+                            at = r
+                            break
+                        if r == 0 or d < best:
+                            best, at = d, r
+                elif i == 0 and j > 0:
+                    best = np.inf
+                    for r in range(m):
+                        dx = e_pts[0, 0] - o_pts[r, 0]
+                        dy = e_pts[0, 1] - o_pts[r, 1]
+                        d = np.sqrt(dx * dx + dy * dy)
+                        if d != d:
+                            at = r
+                            break
+                        if r == 0 or d < best:
+                            best, at = d, r
+                return i, j, at
+    return -1, -1, -1

@@ -275,6 +275,11 @@ def positions_along_route(
 ) -> np.ndarray:
     """``network.position_heading_along_route(route, s, lateral, route[0])[0]`` of every s, for a
     route whose lane ids are all given: the same lane lengths subtracted in the same order."""
+    k = kernel.kernels() if kernel.enabled() else None
+    if k is not None:
+        table = _route_table(network, route)
+        if table is not None:
+            return _route_positions(k, table, longitudinal, lateral)
     lanes = [network.get_lane(index) for index in route]
     if not all(supported(lane) for lane in lanes):
         return np.array(
@@ -296,4 +301,69 @@ def positions_along_route(
         m = k == step
         if m.any():
             out[m] = positions(lane, s[m], lateral)
+    return out
+
+
+def _route_table(network: Any, route: list[Any]) -> tuple[np.ndarray, ...] | None:
+    """The route's lanes as columns for the kernels (cached on the network by route): kind
+    (0 straight, 1 sine, 2 circular), length, origin, direction, lateral direction, amplitude,
+    trigonometric argument's a, b, c (see ``_compiled.route_args``), circular direction and
+    radius. None where a lane is of another kind."""
+    cache = network.__dict__.setdefault("_route_tables", {})
+    key = tuple(route)
+    if key in cache:
+        return cache[key]
+    lanes = [network.get_lane(index) for index in route]
+    rows = []
+    for lane in lanes:
+        kind = type(lane)
+        if kind is StraightLane or kind is SineLane:
+            sine = kind is SineLane
+            sl: Any = lane
+            rows.append(
+                (1 if sine else 0, lane.length, *sl.start, *sl.direction, *sl.direction_lateral,
+                 sl.amplitude if sine else 0.0, sl.pulsation if sine else 0.0, 1.0,
+                 sl.phase if sine else 0.0, 0.0, 1.0)
+            )  # fmt: skip
+        elif kind is CircularLane:
+            c: Any = lane
+            rows.append(
+                (2, lane.length, *c.center, 0.0, 0.0, 0.0, 0.0, 0.0, c.direction, c.radius,
+                 c.start_phase, c.direction, c.radius)
+            )  # fmt: skip
+        else:
+            cache[key] = None
+            return None
+    a = np.array(rows, dtype=np.float64)
+    table = (
+        np.ascontiguousarray(a[:, 0].astype(np.int64)),
+        np.ascontiguousarray(a[:, 1]),
+        np.ascontiguousarray(a[:, 2:4]),
+        np.ascontiguousarray(a[:, 4:6]),
+        np.ascontiguousarray(a[:, 6:8]),
+        np.ascontiguousarray(a[:, 8]),
+        np.ascontiguousarray(a[:, 9]),
+        np.ascontiguousarray(a[:, 10]),
+        np.ascontiguousarray(a[:, 11]),
+        np.ascontiguousarray(a[:, 12]),
+        np.ascontiguousarray(a[:, 13]),
+    )
+    cache[key] = table
+    return table
+
+
+def _route_positions(
+    k: Any, table: tuple[np.ndarray, ...], longitudinal: np.ndarray, lateral: float
+) -> np.ndarray:
+    kind, length, origin, dirv, lat, amp, a, b, c, cdir, radius = table
+    s = np.array(longitudinal, dtype=np.float64).ravel()
+    lane = np.empty(s.shape, dtype=np.int64)
+    k.route_walk(s, length, lane)
+    arg = np.empty(s.shape)
+    k.route_args(s, lane, kind, a, b, c, arg)
+    out = np.empty((s.size, 2))
+    k.route_points(
+        s, lane, kind, origin, dirv, lat, amp, cdir, radius, np.cos(arg), np.sin(arg),
+        float(lateral), out,
+    )  # fmt: skip
     return out
