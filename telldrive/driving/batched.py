@@ -208,6 +208,16 @@ class _Lanes:
         self.c_radius = _per_column(n, circle, table.ci_radius, fill=1.0)
         self.c_phase = _per_column(n, circle, table.ci_phase0)
         self.any_circle = bool(self.is_circle.any())
+        # per column, for the kernels' lane positions (see fast/_compiled.route_points)
+        kind = np.where(self.is_circle, 2, np.where(self.is_sine, 1, 0)).astype(np.int64)
+        self.k_kind = kind
+        self.k_origin = np.ascontiguousarray(
+            np.where(self.is_circle[:, None], self.c_center, self.start)
+        )
+        self.k_a = np.where(self.is_circle, self.c_dir, self.puls)
+        self.k_b = np.where(self.is_circle, self.c_radius, 1.0)
+        self.k_c = np.where(self.is_circle, self.c_phase, self.phase)
+        self.k_amp_puls = self.amp * self.puls
 
     def same_as(self, network: FastRoadNetwork) -> bool:
         table, indexes = network._lane_table()
@@ -890,14 +900,26 @@ class Batch:
                     v.is_yielding = False
                 else:
                     v.yield_timer += 1
-        delta = positions[None, :, :, :] - positions[:, None, :, :]  # [i, j] = p_j - p_i
         length = self.length[e, :n]
-        close = ~(np.sqrt(np.vecdot(delta, delta)) > length[:, None, None])
-        close &= np.triu(np.ones((n, n), dtype=bool), 1)[:, :, None]
+        k = self.kernels
+        if k is not None:
+            found = k.close_pairs(positions, np.ascontiguousarray(length), k.use_fma)
+            ii, jj, tt = found[:, 0], found[:, 1], found[:, 2]
+        else:
+            delta = positions[None, :, :, :] - positions[:, None, :, :]  # [i, j] = p_j - p_i
+            close = ~(np.sqrt(np.vecdot(delta, delta)) > length[:, None, None])
+            close &= np.triu(np.ones((n, n), dtype=bool), 1)[:, :, None]
+            ii, jj, tt = np.nonzero(close)
         pairs: dict[tuple[int, int], list[int]] = {}
-        ii, jj, tt = np.nonzero(close)
         if len(ii):
-            keep = self._rectangles_may_meet(positions, headings, ii, jj, tt, length, e)
+            if k is not None:
+                keep = np.empty(len(ii), dtype=bool)
+                k.rectangles_may_meet(
+                    positions, headings, found, np.ascontiguousarray(length),
+                    np.ascontiguousarray(self.width[e, :n]), keep,
+                )  # fmt: skip
+            else:
+                keep = self._rectangles_may_meet(positions, headings, ii, jj, tt, length, e)
             for i, j, t in zip(
                 ii[keep].tolist(), jj[keep].tolist(), tt[keep].tolist(), strict=True
             ):
@@ -949,6 +971,11 @@ class Batch:
         idx = np.arange(n)
         s0 = self.s[e, idx, self.lane[e, :n]]  # v.lane.local_coordinates(v.position)[0]
         s = s0[:, None] + self.speed[e, :n][:, None] * times
+        k = self.kernels
+        if k is not None:
+            col = np.empty(s.shape, dtype=np.intp)
+            k.predict_walk(table, count, lanes.length, s, col)
+            return self._lane_points(k, col, s)
         k = np.zeros(s.shape, dtype=np.intp)
         for step in range(depth - 1):
             length = lanes.length[table[:, step]][:, None]
@@ -959,6 +986,24 @@ class Batch:
             k = np.where(move, step + 1, k)
         col = np.take_along_axis(table, k, axis=1)
         return lanes.position_heading(col, s)
+
+    def _lane_points(self, k: Any, col: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``_Lanes.position_heading(col, s)`` by the kernels (the trigonometry numpy's)."""
+        lanes = self.lanes
+        shape = s.shape
+        c, sv = col.ravel(), s.ravel()
+        arg = np.empty(sv.shape)
+        k.route_args(sv, c, lanes.k_kind, lanes.k_a, lanes.k_b, lanes.k_c, arg)
+        cos_arg, sin_arg = np.cos(arg), np.sin(arg)
+        pos = np.empty((sv.size, 2))
+        k.route_points(
+            sv, c, lanes.k_kind, lanes.k_origin, lanes.dir, lanes.lat, lanes.amp, lanes.c_dir,
+            lanes.c_radius, cos_arg, sin_arg, 0.0, pos,
+        )  # fmt: skip
+        atan = np.arctan(lanes.k_amp_puls[c] * cos_arg) if lanes.any_sine else arg
+        heading = np.empty(sv.shape)
+        k.route_headings(c, lanes.k_kind, lanes.heading, lanes.c_dir, arg, atan, heading)
+        return pos.reshape(*shape, 2), heading.reshape(shape)
 
     def _rectangles_may_meet(
         self,

@@ -538,3 +538,110 @@ def first_conflict(e_pts: Any, o_pts: Any, width: float) -> Any:
                             best, at = d, r
                 return i, j, at
     return -1, -1, -1
+
+
+@jit
+def predict_walk(table: Any, count: Any, length: Any, s: Any, k: Any) -> None:
+    """``_predictions``' walk along each vehicle's route (table: its lane columns, count: how
+    many), in place: s past a lane's length moves on to the next one, as in the numpy loop."""
+    n, times = s.shape
+    for v in range(n):
+        last = count[v] - 1
+        for t in range(times):
+            step = 0
+            x = s[v, t]
+            while step < last and x > length[table[v, step]]:
+                x = x - length[table[v, step]]
+                step += 1
+            s[v, t] = x
+            k[v, t] = table[v, step]
+
+
+@jit
+def close_pairs(pos: Any, length: Any, use_fma: bool) -> Any:
+    """The pairs (i < j, t) whose predicted positions are not farther apart than i's length
+    (``~(norm(p_j - p_i) > L_i)``), in ``np.nonzero`` order; pos: (n, T, 2)."""
+    n, times = pos.shape[0], pos.shape[1]
+    out = np.empty((0, 3), dtype=np.intp)
+    count = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            for t in range(times):
+                dx = pos[j, t, 0] - pos[i, t, 0]
+                dy = pos[j, t, 1] - pos[i, t, 1]
+                if not np.sqrt(dot2(dx, dy, dx, dy, use_fma)) > length[i]:
+                    if count == out.shape[0]:
+                        grown = np.empty((max(8, 2 * count), 3), dtype=np.intp)
+                        grown[:count] = out[:count]
+                        out = grown
+                    out[count, 0] = i
+                    out[count, 1] = j
+                    out[count, 2] = t
+                    count += 1
+    return out[:count]
+
+
+@jit
+def _gap_on_axes(
+    cx1: float,
+    cy1: float,
+    h1: float,
+    l1: float,
+    w1: float,
+    cx2: float,
+    cy2: float,
+    h2: float,
+    l2: float,
+    w2: float,
+) -> bool:
+    """Whether the two rectangles are apart by more than 1e-6 along one of their 4 axes."""
+    c1, s1, c2, s2 = np.cos(h1), np.sin(h1), np.cos(h2), np.sin(h2)
+    for a in range(4):
+        if a == 0:
+            ax, ay = c1, s1
+        elif a == 1:
+            ax, ay = c2, s2
+        elif a == 2:
+            ax, ay = -s1, c1
+        else:
+            ax, ay = -s2, c2
+        r1 = l1 / 2 * abs(c1 * ax + s1 * ay) + w1 / 2 * abs(-s1 * ax + c1 * ay)
+        r2 = l2 / 2 * abs(c2 * ax + s2 * ay) + w2 / 2 * abs(-s2 * ax + c2 * ay)
+        p1 = cx1 * ax + cy1 * ay
+        p2 = cx2 * ax + cy2 * ay
+        if max(p2 - r2 - (p1 + r1), p1 - r1 - (p2 + r2)) > 1e-6:
+            return True
+    return False
+
+
+@jit
+def rectangles_may_meet(
+    pos: Any, heading: Any, pairs: Any, length: Any, width: Any, keep: Any
+) -> None:
+    """``Batch._rectangles_may_meet`` (a filter with a margin: False only where upstream's
+    rectangle test of the regulation's 1.5 L x 0.9 W rectangles cannot be true, both ways)."""
+    for p in range(pairs.shape[0]):
+        i, j, t = pairs[p, 0], pairs[p, 1], pairs[p, 2]
+        x1, y1, x2, y2 = pos[i, t, 0], pos[i, t, 1], pos[j, t, 0], pos[j, t, 1]
+        h1, h2 = heading[i, t], heading[j, t]
+        l1, l2 = 1.5 * length[i], 1.5 * length[j]
+        w1, w2 = 0.9 * width[i], 0.9 * width[j]
+        first = _gap_on_axes(x1, y1, h1, l1, w1, x2, y2, -h2, l2, w2)
+        second = _gap_on_axes(x2, y2, h2, l2, w2, x1, y1, -h1, l1, w1)
+        keep[p] = not (first and second)
+
+
+@jit
+def route_headings(
+    k: Any, kind: Any, heading: Any, cdir: Any, arg: Any, atan: Any, out: Any
+) -> None:
+    """``lane.heading_at(s)`` of each point on its lane: straight the lane's heading, sine that
+    plus numpy's ``arctan(amplitude * pulsation * cos(.))``, circular ``phi + pi / 2 * dir``."""
+    for n in range(k.shape[0]):
+        j = k[n]
+        if kind[j] == 0:
+            out[n] = heading[j]
+        elif kind[j] == 1:
+            out[n] = heading[j] + atan[n]
+        else:
+            out[n] = arg[n] + np.pi / 2 * cdir[j]
