@@ -6,7 +6,7 @@ PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.installed
 
 .PHONY: demo test test-fast setup demo-setup system-deps debian-deps lint typecheck unit fuzz clean \
-	bench-teachers bench-teacher-loop bench-loop-cost bench-env bench-memory bench-teacher \
+	bench-teachers bench-teacher-loop bench-loop-cost bench-env bench-memory bench-teacher bench-train-wall \
 	bench-train bench-learning bench-learning-kinematics bench-distill bench-ceiling llm-local \
 	bench-teacher-loop-line bench-rule-params bench-loop-training
 
@@ -122,6 +122,11 @@ bench-teacher: setup
 bench-train: setup
 	$(PY) bench/train_throughput.py --scenario intersection --steps 1600 --la-steps 3200 --num-envs 2 \
 		--rounds 6
+
+# The trainer's wall time at the paper's budget, this tree against BASE (a commit): ~30 min
+BASE ?= f4d556e
+bench-train-wall: setup
+	$(PY) bench/train_wall.py --base $(BASE) --steps 100000 --seed 0
 
 # The default observation (ego_state on): bench/results/learning-ego.md
 bench-learning: setup

@@ -42,11 +42,20 @@ def run(tree: Path, steps: int, seed: int, out: Path) -> dict[str, Any]:
     last = [r for r in train if r.get("type") == "train"][-1]
     evals = [r for r in train if r.get("type") == "eval"]
     return {
+        "log": [_untimed(r) for r in train],
         "wall_s": wall,
         "sps": steps / wall,
         "learn_share": last.get("learn_share", float("nan")),
         "last_eval": evals[-1]["success_rate"] if evals else float("nan"),
     }
+
+
+#: the log fields that hold times (they differ between any two runs)
+TIMED = {"sps", "learn_share", "decision_ms", "seconds"}
+
+
+def _untimed(record: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in record.items() if k not in TIMED}
 
 
 def main() -> None:
@@ -91,7 +100,15 @@ def main() -> None:
             f"| {name} | {r['wall_s']:.0f} | {r['sps']:.0f} | {r['learn_share']:.0%} | "
             f"{r['last_eval']:.0%} |"
         )
-    lines += ["", f"Speed-up: {old['wall_s'] / new['wall_s']:.2f}x.", ""]
+    same = new["log"] == old["log"]
+    lines += [
+        "",
+        f"Speed-up: {old['wall_s'] / new['wall_s']:.2f}x.",
+        "",
+        f"Training logs ({len(new['log'])} and {len(old['log'])} records, the timing fields "
+        f"{', '.join(sorted(TIMED))} left out): {'the same' if same else 'DIFFERENT'}.",
+        "",
+    ]
     args.out.write_text("\n".join(lines))
     print("\n".join(lines))
 

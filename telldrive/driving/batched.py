@@ -25,6 +25,10 @@ exactly where upstream's call takes them; dot products of 2-vectors go through t
 kernel as upstream's ``np.dot`` (``np.vecdot`` row by row, see ``fast/geometry.py``); filters
 only skip pairs whose upstream test is certain to be negative.
 
+With numba installed, the arithmetic of these passes runs in compiled kernels
+(``fast/kernel.py``: the same values, the transcendental calls still numpy's, the 2-vector dot
+product in the variant that equals numpy's on this CPU); without, the numpy code here.
+
 Environments reset with the scenario's own code (the same random draws); a policy step loads
 the road's objects into arrays, runs the simulation steps on the arrays and writes the state
 back to the objects, so rewards, observations, the Scene and rendering read what they read

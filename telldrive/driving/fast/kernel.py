@@ -78,11 +78,20 @@ def enabled() -> bool:
         _off(f"numba is not installed ({exc})")
         _K = False
         return False
+    except Exception as exc:  # e.g. no writable cache directory (set NUMBA_CACHE_DIR)
+        _off(f"the kernels did not compile: {type(exc).__name__}: {exc}")
+        _K = False
+        return False
     a, b = _probe_pairs()
     want = np.vecdot(a, b)
     for variant in ("plain", "fma"):
         got = np.empty(len(a))
-        k.dots(a, b, variant == "fma", got)
+        try:
+            k.dots(a, b, variant == "fma", got)
+        except Exception as exc:  # a kernel that does not compile here: the numpy code
+            _off(f"the kernels did not compile: {type(exc).__name__}: {exc}")
+            _K = False
+            return False
         if np.array_equal(got.view(np.int64), want.view(np.int64)):
             DOT_VARIANT = variant
             k.use_fma = variant == "fma"  # what the callers pass to the kernels
