@@ -821,16 +821,21 @@ class Batch:
         # IDM on the current lane, and on the target lane while changing lanes
         e, i = self.e_flat, self.i_flat
         front = self._neighbours(e, i, self.lane.ravel())[0].reshape(self.E, self.V)
+        acc = self._idm(front, tgt)
+        acc = _clip(acc, -p["ACC_MAX"], p["ACC_MAX"])
+        acc = np.where(self.controlled, p["KP_A"] * (self.target_speed - speed), acc)
+        self.steer = np.where(acting, steering, self.steer)
+        self.acc = np.where(acting, acc, self.acc)
+
+    def _idm(self, front: np.ndarray, tgt: np.ndarray) -> np.ndarray:
+        """IDM on the current lane, and the smaller one on the target lane while changing."""
         acc = self._own_accelerations(front)
         changing = self.idm & (self.lane != tgt)
         if changing.any():
             ce, ci = np.nonzero(changing)
             acc_t = self._accelerations(ce, ci, ci, self._neighbours(ce, ci, tgt[ce, ci])[0])
             acc[ce, ci] = np.where(acc_t < acc[ce, ci], acc_t, acc[ce, ci])
-        acc = _clip(acc, -p["ACC_MAX"], p["ACC_MAX"])
-        acc = np.where(self.controlled, p["KP_A"] * (self.target_speed - speed), acc)
-        self.steer = np.where(acting, steering, self.steer)
-        self.acc = np.where(acting, acc, self.acc)
+        return acc
 
     def _act_compiled(self, k: Any) -> None:
         """``_act``'s steering and accelerations by the kernels, the trigonometry numpy's."""
@@ -850,12 +855,7 @@ class Batch:
         steering = np.arctan(2 * np.tan(np.arcsin(arg)))
         front = np.empty(shape, dtype=np.intp)
         k.fronts(self.s, self.on, self.lane, front)
-        acc = self._own_accelerations(front)
-        changing = self.idm & (self.lane != tgt)
-        if changing.any():
-            ce, ci = np.nonzero(changing)
-            acc_t = self._accelerations(ce, ci, ci, self._neighbours(ce, ci, tgt[ce, ci])[0])
-            acc[ce, ci] = np.where(acc_t < acc[ce, ci], acc_t, acc[ce, ci])
+        acc = self._idm(front, tgt)
         acting = self.controlled | (self.idm & ~self.crashed)
         k.act_finish(
             steering, p["MAX_STEERING_ANGLE"], acc, p["ACC_MAX"], self.controlled, p["KP_A"],

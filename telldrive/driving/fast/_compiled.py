@@ -11,6 +11,8 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
+from telldrive.driving.fast import vehicles as fast_vehicles
+
 
 @intrinsic
 def fma(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
@@ -231,6 +233,19 @@ def idm_own(
 
 
 @jit
+def _push(out: Any, count: int, a: int, b: int, c: int) -> Any:
+    """Row ``count`` of a growing (rows, 3) index array set to (a, b, c); the array (grown)."""
+    if count == out.shape[0]:
+        grown = np.empty((max(8, 2 * count), 3), dtype=np.intp)
+        grown[:count] = out[:count]
+        out = grown
+    out[count, 0] = a
+    out[count, 1] = b
+    out[count, 2] = c
+    return out
+
+
+@jit
 def near_pairs(
     px: Any, py: Any, diag: Any, speed: Any, vehicle: Any, valid: Any, dt: float, use_fma: bool
 ) -> Any:
@@ -251,25 +266,13 @@ def near_pairs(
                 dist = np.sqrt(dot2(dx, dy, dx, dy, use_fma))
                 reach = (diag[e, i] + diag[e, j]) / 2 + speed[e, i] * dt
                 if not dist > reach:
-                    if count == out.shape[0]:
-                        grown = np.empty((max(8, 2 * count), 3), dtype=np.intp)
-                        grown[:count] = out[:count]
-                        out = grown
-                    out[count, 0] = e
-                    out[count, 1] = i
-                    out[count, 2] = j
+                    out = _push(out, count, e, i, j)
                     count += 1
     return out[:count]
 
 
-@jit
-def clip(x: float, low: float, high: float) -> float:
-    """``batched._clip``: np.clip of one element as upstream's scalar call (NaN passes)."""
-    if x < low:
-        x = low
-    if x > high:
-        x = high
-    return x
+#: ``np.clip`` of one element as upstream's scalar call (NaN passes), compiled
+clip = jit(fast_vehicles.clip)
 
 
 @jit
@@ -570,13 +573,7 @@ def close_pairs(pos: Any, length: Any, use_fma: bool) -> Any:
                 dx = pos[j, t, 0] - pos[i, t, 0]
                 dy = pos[j, t, 1] - pos[i, t, 1]
                 if not np.sqrt(dot2(dx, dy, dx, dy, use_fma)) > length[i]:
-                    if count == out.shape[0]:
-                        grown = np.empty((max(8, 2 * count), 3), dtype=np.intp)
-                        grown[:count] = out[:count]
-                        out = grown
-                    out[count, 0] = i
-                    out[count, 1] = j
-                    out[count, 2] = t
+                    out = _push(out, count, i, j, t)
                     count += 1
     return out[:count]
 
