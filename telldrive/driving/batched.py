@@ -1116,8 +1116,8 @@ class Batch:
                 return
             e, i, j = np.nonzero(near)
         keep = self._maybe_touching(e, i, j, dt)
-        for k in np.flatnonzero(keep).tolist():
-            self._collide_pair(int(e[k]), int(i[k]), int(j[k]), dt)
+        for q in np.flatnonzero(keep).tolist():
+            self._collide_pair(int(e[q]), int(i[q]), int(j[q]), dt)
 
     def _maybe_touching(self, e: np.ndarray, i: np.ndarray, j: np.ndarray, dt: float) -> np.ndarray:
         """False where the two rectangles, i's swept by the pair's relative displacement over

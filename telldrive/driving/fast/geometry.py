@@ -360,10 +360,14 @@ def _route_positions(
     lane = np.empty(s.shape, dtype=np.int64)
     k.route_walk(s, length, lane)
     arg = np.empty(s.shape)
-    k.route_args(s, lane, kind, a, b, c, arg)
+    if kind.any():  # a sine or circular lane: its trigonometric values, numpy's
+        k.route_args(s, lane, kind, a, b, c, arg)
+        cos_arg, sin_arg = np.cos(arg), np.sin(arg)
+    else:  # straight lanes only: no trigonometry (route_points reads none)
+        cos_arg = sin_arg = arg
     out = np.empty((s.size, 2))
     k.route_points(
-        s, lane, kind, origin, dirv, lat, amp, cdir, radius, np.cos(arg), np.sin(arg),
+        s, lane, kind, origin, dirv, lat, amp, cdir, radius, cos_arg, sin_arg,
         float(lateral), out,
     )  # fmt: skip
     return out

@@ -12,7 +12,7 @@ What a kernel computes, and what it leaves to numpy:
   scalar calls do;
 - dot products of 2-vectors: upstream's ``np.dot`` and this project's ``np.vecdot`` go through
   BLAS ``ddot``, whose scalar tail is ``a0*b0 + a1*b1`` on some CPUs and
-  ``fma(a1, b1, a0*b0)`` on others. At import the variant that equals ``np.vecdot`` on this CPU
+  ``fma(a1, b1, a0*b0)`` on others. At first use the variant that equals ``np.vecdot`` on this CPU
   is chosen, over probe pairs that tell them apart; if neither equals it on every probe,
   ``enabled()`` is False and the numpy code runs.
 
