@@ -21,7 +21,12 @@ RUN pip install ".[ray,video]" && rm -rf /src
 
 RUN useradd --create-home --uid 1000 telldrive \
     && mkdir -p /data/models /data/runs && chown -R telldrive:telldrive /data
+# The simulator's numba kernels compiled at build time into a cache the service user owns (the
+# installed package is read-only to it), so that no run or request compiles them (~20 s).
+ENV NUMBA_CACHE_DIR=/opt/telldrive/numba-cache
+RUN mkdir -p $NUMBA_CACHE_DIR && chown telldrive:telldrive $NUMBA_CACHE_DIR
 USER telldrive
+RUN telldrive kernels
 WORKDIR /data
 VOLUME ["/data"]
 

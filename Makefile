@@ -45,9 +45,16 @@ debian-deps:
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing) >/dev/null; \
 	fi
 
-setup: system-deps $(STAMP)
+# The batched simulator's numba kernels, compiled once into numba's cache (about 20 s), so that
+# no training run or service request compiles them (`telldrive kernels`; again when they change).
+KERNEL_STAMP := $(VENV)/.kernels
+$(KERNEL_STAMP): telldrive/driving/fast/_compiled.py telldrive/driving/fast/kernel.py | $(DEMO_STAMP)
+	$(VENV)/bin/telldrive kernels
+	touch $(KERNEL_STAMP)
 
-demo-setup: $(DEMO_STAMP)
+setup: system-deps $(STAMP) $(KERNEL_STAMP)
+
+demo-setup: $(DEMO_STAMP) $(KERNEL_STAMP)
 	@$(MAKE) -s debian-deps DEPS="redis-server:redis-server"
 
 lint: setup

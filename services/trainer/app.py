@@ -21,7 +21,7 @@ from services._http.app import background, service_app
 from services._http.auth import AUTH
 from services._http.health import Check, Health, add_probes
 from services._http.metrics import Series
-from services.trainer.models import STATUSES, refusal
+from services.trainer.models import STATUSES, preload, refusal
 from services.trainer.runs import MEDIA_TYPES, Conflict, NotFound, RunManager
 from services.trainer.settings import Settings
 from telldrive.schemas import RunRequest, RunView, Video
@@ -259,6 +259,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         manager = await asyncio.to_thread(RunManager, settings)
+        await asyncio.to_thread(preload)  # the first POST /runs answers at once
         app.state.manager = manager
         supervisor: Supervisor = app.state.supervisor
         try:

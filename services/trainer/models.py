@@ -61,3 +61,14 @@ def refusal(request: RunRequest, settings: Settings) -> str | None:
     except ValueError as exc:
         return f"env_config: {exc}"
     return None
+
+
+def preload() -> None:
+    """What the first ``refusal`` would otherwise pay for, done at start-up: the training
+    modules (torch, highway-env, numba) imported and one env of each scenario built, which loads
+    the simulator's compiled kernels (from numba's cache; ``telldrive kernels`` fills it)."""
+    from telldrive.names import SCENARIOS
+    from telldrive.rl.envs import probe_env
+
+    for scenario in SCENARIOS:
+        probe_env(TrainConfig(scenario=scenario)).close()

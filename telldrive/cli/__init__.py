@@ -14,6 +14,7 @@ import typer
 
 from telldrive.cli.evaluate import eval_cmd, scene_cmd
 from telldrive.cli.experiment import experiment_cmd
+from telldrive.cli.kernels import kernels_cmd
 from telldrive.cli.memory import memory_app
 from telldrive.cli.plot import plot_cmd
 from telldrive.cli.serve import serve_cmd
@@ -45,6 +46,7 @@ app.command("scene")(scene_cmd)
 app.command("train")(train_cmd)
 app.command("plot")(plot_cmd)
 app.command("serve")(serve_cmd)
+app.command("kernels")(kernels_cmd)
 
 
 def main() -> None:

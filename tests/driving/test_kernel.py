@@ -138,3 +138,59 @@ def test_scenes_are_numpys(scenario: str, toggle: Any) -> None:
                 break
         env.close()
     assert scenes >= 10
+
+
+def _signatures() -> dict[str, int]:
+    from telldrive.driving.fast import _compiled
+
+    return {
+        name: len(f.signatures)
+        for name, f in vars(_compiled).items()
+        if hasattr(f, "signatures") and hasattr(f, "py_func")
+    }
+
+
+def test_warm_compiles_what_training_calls() -> None:
+    """After ``kernel.warm()`` (what ``telldrive kernels`` and ``make setup`` run), the training
+    path compiles nothing new: the vector env's batches of 3 and 1 on every scenario, their
+    resets (the intersection's warm-up on the simulator), their Scenes, and the ego vehicle left
+    alone (one slot: numba types its state columns as contiguous arrays, a new signature). A
+    kernel left out of the warm-up would compile inside a run, or inside a service request
+    (about 20 s for all)."""
+    from telldrive.driving.scene import build_scene
+    from telldrive.driving.vector import step_group
+
+    kernel.warm(steps=5)
+    warmed = _signatures()
+    assert sum(n > 0 for n in warmed.values()) > 20  # (helpers called only inside kernels: 0)
+    rng = np.random.default_rng(17)
+    for scenario in ("intersection", "merge", "highway"):
+        for n in (3, 1):
+            envs = [make_env(scenario, {"simulation": "batched"}) for _ in range(n)]
+            for k, env in enumerate(envs):
+                env.reset(seed=400 + k)
+            for _ in range(15):
+                results = step_group(envs, [int(a) for a in rng.integers(0, 5, size=n)], True)
+                for env, r in zip(envs, results, strict=True):
+                    build_scene(env.unwrapped)
+                    if r[2] or r[3]:
+                        env.reset()
+            if n == 1:  # the traffic gone (the intersection removes vehicles that exit)
+                env = envs[0]
+                env.reset(seed=450)
+                env.unwrapped.road.vehicles = [env.unwrapped.vehicle]
+                for _ in range(2):
+                    step_group(envs, [1], True)
+                    build_scene(env.unwrapped)
+            for env in envs:
+                env.close()
+    new = {k: v - warmed[k] for k, v in _signatures().items() if v != warmed[k]}
+    assert not new, f"compiled after the warm-up: {new}"
+
+
+def test_telldrive_kernels_says_whether_they_run() -> None:
+    """`telldrive kernels` reports the kernels on with the dot variant, or off with the reason."""
+    env = {**os.environ, "TELLDRIVE_KERNEL": "0"}
+    cmd = [sys.executable, "-m", "telldrive.cli", "kernels"]
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "kernels: off (TELLDRIVE_KERNEL=0); the numpy code runs"
