@@ -1,5 +1,5 @@
 """``telldrive kernels``: compile the simulator's numba kernels into numba's cache, and say
-whether they run on this machine (``telldrive.driving.fast.kernel``)."""
+whether they run on this machine (``telldrive.driving.warm``, ``telldrive.driving.fast.kernel``)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,9 @@ def kernels_cmd() -> None:
     whether they are on. `make setup` and the Docker image run it once, so that no training run
     and no service request pays for the compilation; the numpy code runs when they are off."""
     from telldrive.driving.fast import kernel
+    from telldrive.driving.warm import warm_kernels
 
-    seconds = kernel.warm()
+    seconds = warm_kernels()
     if kernel.enabled():
         typer.echo(
             f"kernels: on (dot variant {kernel.DOT_VARIANT}); compiled or loaded in {seconds:.1f} s"

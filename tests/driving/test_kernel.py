@@ -151,7 +151,7 @@ def _signatures() -> dict[str, int]:
 
 
 def test_warm_compiles_what_training_calls() -> None:
-    """After ``kernel.warm()`` (what ``telldrive kernels`` and ``make setup`` run), the training
+    """After ``warm_kernels()`` (what ``telldrive kernels`` and ``make setup`` run), the training
     path compiles nothing new: the vector env's batches of 3 and 1 on every scenario, their
     resets (the intersection's warm-up on the simulator), their Scenes, and the ego vehicle left
     alone (one slot: numba types its state columns as contiguous arrays, a new signature). A
@@ -159,8 +159,9 @@ def test_warm_compiles_what_training_calls() -> None:
     (about 20 s for all)."""
     from telldrive.driving.scene import build_scene
     from telldrive.driving.vector import step_group
+    from telldrive.driving.warm import warm_kernels
 
-    kernel.warm(steps=5)
+    warm_kernels(steps=5)
     warmed = _signatures()
     assert sum(n > 0 for n in warmed.values()) > 20  # (helpers called only inside kernels: 0)
     rng = np.random.default_rng(17)
