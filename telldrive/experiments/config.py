@@ -439,13 +439,19 @@ def _check_test_seeds(cfg: ExperimentConfig, method: MethodName, tcfg: Any) -> N
     hit = tcfg.seeds_overlapping(test)
     if hit is not None:
         name, seen = hit
-        where = "eval.curve_seed" if name == "eval_seed" else f"overrides.{method}.{name}"
-        what = "curve" if name == "eval_seed" else name
+        given = cfg.overrides.get(method, {})
+        if name == "eval_seed":
+            where, what = "eval.curve_seed", "curve"
+        elif name in given:  # the user's override moved it onto the test seeds
+            where, what = f"overrides.{method}.{name}", name
+        else:  # a default: the test seeds moved onto it
+            where, what = "eval.seed", f"{name} (default)"
         raise ExperimentConfigError(
             where,
             f"{method}'s {what} episodes (seeds {seen.start}-{seen.stop - 1}) overlap the "
             f"final test's (eval.seed + k: {test.start}-{test.stop - 1}); test episodes "
-            "must be ones training never saw",
+            "must be ones training never saw"
+            + ("" if where != "eval.seed" else f" (or set overrides.{method}.{name})"),
         )
 
 

@@ -71,6 +71,8 @@ FAST_ENV = {"duration": 6}
             {"methods": ["la-ppo"], "overrides": {"la-ppo": {"reflect_validation_seed": 10_050}}},
             "overrides.la-ppo.reflect_validation_seed",
         ),
+        # the test seeds moved onto a default's seeds: the field the user set is eval.seed
+        ({"methods": ["la-ppo"], "eval": {"seed": 20_000}}, "eval.seed"),
     ],
 )
 def test_config_errors_name_the_field(change: dict[str, Any], field: str) -> None:
