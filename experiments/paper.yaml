@@ -4,18 +4,24 @@
 #
 #   telldrive experiment experiments/paper.yaml [--jobs N]       # results/paper/
 #
-# Cost (estimated from the measurement in experiments/quick.yaml, ~24 ms of CPU per training
-# step averaged over the scenarios): 6 trained methods x 3 scenarios x 3 seeds = 54 cells of
-# 1e5 steps, 5.4e6 steps, ~36 core-hours; curve points (200 per SB3 cell, 63 per cell of ours,
-# 5 episodes each) ~7 core-hours; final tests (57 cells x 100 episodes) ~1 core-hour. About 44
-# core-hours: ~22 hours on a 2-core machine (--jobs 2), ~3 hours on 16 cores. Resumable:
+# Cost: 6 trained methods x 3 scenarios x 3 seeds = 54 cells of 1e5 steps. Our 27 cells (16
+# batched envs) take about 12.5 minutes each alone on 2 cores (bench/results/train-wall.md,
+# the intersection), about 6 hours in all. The 27 SB3 cells were estimated at about 40
+# minutes of CPU each (~24 ms per training step on the fast path, experiments/quick.yaml,
+# before the batched simulator), about 18 core-hours, not measured since. Plus the curve points
+# and the final tests (57 cells x 100 episodes, and as many on held-out traffic). Resumable:
 # interrupt it (Ctrl-C) and run the same command again.
 name: paper
 methods: [dqn, a2c, recurrent-ppo, teacher-only, la-ppo, a-ppo, v-ppo]
 scenarios: [intersection, merge, highway]
 seeds: [0, 1, 2]
 steps: 100000
-num_envs: 1
+# Our methods train as `telldrive train` does by default (16 envs simulated in batches, where
+# every 1e5-step learning result of bench/results was measured: learning-plateau.md,
+# envs-16-vs-2.md); a la-ppo cell then takes about 12.5 minutes alone on 2 cores
+# (train-wall.md), so run them with --jobs 1. The SB3 baselines keep one env (their vec envs
+# step one env per process).
+num_envs: {la-ppo: 16, a-ppo: 16, v-ppo: 16, default: 1}
 eval:
   episodes: 100       # the final test of every model, for the table
   every: 500          # env steps between learning-curve points

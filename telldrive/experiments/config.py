@@ -23,6 +23,8 @@ MethodName = Literal["la-ppo", "a-ppo", "v-ppo", "dqn", "a2c", "recurrent-ppo", 
 METHODS: tuple[MethodName, ...] = get_args(MethodName)
 #: Trained by telldrive.rl.Trainer.
 OURS: tuple[MethodName, ...] = ("la-ppo", "a-ppo", "v-ppo")
+#: the most envs a cell may have
+MAX_ENVS = 16
 #: Trained by Stable-Baselines3 / sb3-contrib.
 SB3: tuple[MethodName, ...] = ("dqn", "a2c", "recurrent-ppo")
 #: The paper's rollout buffer N_B (all envs together).
@@ -186,6 +188,29 @@ OURS_RESERVED = frozenset(
 )
 
 
+def env_counts(v: Any) -> int | dict[str, int]:
+    """``num_envs`` checked: a count from 1 to ``MAX_ENVS``, or a mapping of methods (and
+    ``default``) to counts; ExperimentConfigError names the entry (``num_envs.la-ppo``)."""
+
+    def count(x: Any, field: str) -> int:
+        if isinstance(x, bool) or not isinstance(x, int) or not 1 <= x <= MAX_ENVS:
+            raise ExperimentConfigError(
+                field, f"expected a whole number from 1 to {MAX_ENVS}, got {x!r}"
+            )
+        return x
+
+    if not isinstance(v, Mapping):
+        return count(v, "num_envs")
+    out: dict[str, int] = {}
+    for key, x in v.items():
+        if key != "default" and key not in METHODS:
+            raise ExperimentConfigError(
+                f"num_envs.{key}", f"not a method; expected default or one of {', '.join(METHODS)}"
+            )
+        out[key] = count(x, f"num_envs.{key}")
+    return out
+
+
 class ExperimentConfig(_Strict):
     """methods x scenarios x seeds, each trained for ``steps`` env steps and evaluated alike."""
 
@@ -196,7 +221,11 @@ class ExperimentConfig(_Strict):
     scenarios: list[ScenarioName] = Field(min_length=1)
     seeds: list[int] = Field(min_length=1)
     steps: int = Field(ge=1, description="env steps per trained cell")
-    num_envs: int = Field(default=1, ge=1, le=16, description="envs per cell")
+    num_envs: int | dict[str, int] = Field(
+        default=1,
+        description="envs per cell: one count for every method, or a mapping of methods (and "
+        "`default`, 1 unless given) to counts, 1 to 16",
+    )
     eval: EvalConfig = Field(default_factory=EvalConfig)
     env_config: dict[str, Any] = Field(default_factory=dict, description="all scenarios")
     scenario_env_config: dict[ScenarioName, dict[str, Any]] = Field(
@@ -212,6 +241,20 @@ class ExperimentConfig(_Strict):
         if seen:
             raise ValueError(f"{seen[0]!r} is listed twice")
         return v
+
+    @field_validator("num_envs", mode="before")
+    @classmethod
+    def _env_counts(cls, v: Any) -> Any:
+        try:
+            return env_counts(v)
+        except ExperimentConfigError as exc:
+            raise ValueError(str(exc)) from None
+
+    def envs_for(self, method: MethodName) -> int:
+        """The env count of the method's cells (``num_envs``, or its entry in the mapping)."""
+        if isinstance(self.num_envs, int):
+            return self.num_envs
+        return self.num_envs.get(method, self.num_envs.get("default", 1))
 
     def env_for(self, scenario: ScenarioName) -> dict[str, Any]:
         from telldrive.driving import deep_merge
@@ -270,7 +313,7 @@ def method_params(cfg: ExperimentConfig, method: MethodName) -> dict[str, Any]:
     model = TeacherOnlyParams if method == "teacher-only" else SB3_PARAMS[method]
     params = model.model_validate(given).model_dump()
     if method == "recurrent-ppo" and params["n_steps"] is None:
-        params["n_steps"] = max(ROLLOUT // cfg.num_envs, 1)
+        params["n_steps"] = max(ROLLOUT // cfg.envs_for(method), 1)
     return params
 
 
@@ -285,7 +328,7 @@ def train_config(
         algo=method,  # type: ignore[arg-type]
         seed=seed,
         steps=cfg.steps,
-        num_envs=cfg.num_envs,
+        num_envs=cfg.envs_for(method),
         env_config=cfg.env_for(scenario),
         eval_every=cfg.eval.every,
         eval_episodes=cfg.eval.curve_episodes,
@@ -309,7 +352,7 @@ def cell_spec(
         "scenario": scenario,
         "seed": seed,
         "steps": cfg.steps,
-        "num_envs": cfg.num_envs,
+        "num_envs": cfg.envs_for(method),
         "eval": cfg.eval.resolved(),
         "env_config": cfg.env_for(scenario),
         "heldout_config": heldout_config(cfg, scenario),
@@ -367,6 +410,8 @@ def parse_config(data: Any, default_name: str | None = None) -> ExperimentConfig
     data = dict(data)
     if default_name is not None:
         data.setdefault("name", default_name)
+    if "num_envs" in data:
+        data["num_envs"] = env_counts(data["num_envs"])  # names the entry: num_envs.la-ppo
     try:
         cfg = ExperimentConfig.model_validate(data)
     except ValidationError as exc:
@@ -485,19 +530,20 @@ def _check_method(cfg: ExperimentConfig, method: MethodName) -> None:
     except ValidationError as exc:
         raise _first_error(exc, field) from None
     budget = f"the budget (steps: {cfg.steps})"
+    n_envs = cfg.envs_for(method)
     if method in ("a2c", "recurrent-ppo"):
-        rollout = params["n_steps"] * cfg.num_envs
+        rollout = params["n_steps"] * n_envs
         if rollout > cfg.steps:
             raise ExperimentConfigError(
                 f"{field}.n_steps",
                 f"one rollout (n_steps x num_envs = {rollout}) is more than {budget}: "
                 "no update would ever happen; lower n_steps or raise steps",
             )
-    if method == "recurrent-ppo" and params["batch_size"] > params["n_steps"] * cfg.num_envs:
+    if method == "recurrent-ppo" and params["batch_size"] > params["n_steps"] * n_envs:
         raise ExperimentConfigError(
             f"{field}.batch_size",
             f"{params['batch_size']} is more than one rollout ({params['n_steps']} x "
-            f"{cfg.num_envs} envs)",
+            f"{n_envs} envs)",
         )
     if method == "dqn" and params["learning_starts"] >= cfg.steps:
         raise ExperimentConfigError(

@@ -124,6 +124,16 @@ def _fmt(mean: float | None, std: float | None, fmt: str, n: int) -> str:
     return text if n < 2 or std is None else f"{text} ± {fmt.format(std)}"
 
 
+def _envs_text(cfg: ExperimentConfig) -> str:
+    """How many envs the cells had: one count, or each trained method's."""
+    trained = [m for m in cfg.methods if m != "teacher-only"]
+    counts = {m: cfg.envs_for(m) for m in trained}
+    if len(set(counts.values())) <= 1:
+        n = next(iter(counts.values()), cfg.envs_for(cfg.methods[0]))
+        return f"{n} env(s) per cell"
+    return "envs per cell: " + ", ".join(f"{m} {n}" for m, n in counts.items())
+
+
 def table_md(cfg: ExperimentConfig, table: list[dict[str, Any]]) -> str:
     from telldrive.evaluation import DECISION_TIMING
 
@@ -131,7 +141,7 @@ def table_md(cfg: ExperimentConfig, table: list[dict[str, Any]]) -> str:
     lines = [
         f"# {cfg.name}: comparison of methods",
         "",
-        f"Budget: {cfg.steps} env steps per trained cell ({cfg.num_envs} env(s) per cell); "
+        f"Budget: {cfg.steps} env steps per trained cell ({_envs_text(cfg)}); "
         f"seeds {', '.join(map(str, cfg.seeds))}. Final evaluation: {cfg.eval.episodes} "
         f"episodes (seeds {cfg.eval.seed}+k, the same for every method), greedy policy. "
         "Cells: mean ± std over seeds. The teacher acting alone with the rule backend is "

@@ -50,6 +50,9 @@ FAST_ENV = {"duration": 6}
         ({"eval": {"episdes": 3}}, "eval.episdes"),
         ({"eval": {"heldout_episodes": -1}}, "eval.heldout_episodes"),
         ({"num_envs": 0}, "num_envs"),
+        ({"num_envs": {"la-pop": 16}}, "num_envs.la-pop"),
+        ({"num_envs": {"la-ppo": 17}}, "num_envs.la-ppo"),
+        ({"num_envs": {"default": "x"}}, "num_envs.default"),
         ({"name": "../x"}, "name"),
         ({"overrides": {"a2c": {"lr": 1e-3}}}, "overrides.a2c.lr"),
         ({"overrides": {"dqnn": {}}}, "overrides.dqnn"),
@@ -99,6 +102,26 @@ def test_valid_config_and_grid() -> None:
     # curve points run on the episodes after the test's 100, never on test episodes
     assert grid[0].spec["eval"]["seed"] == 10_000
     assert grid[0].spec["eval"]["curve_seed"] == grid[0].spec["train_config"]["eval_seed"] == 10_100
+
+
+def test_env_counts_per_method() -> None:
+    """`num_envs` as a mapping: each method's cells get their own count (our methods' trainer
+    config, SB3's vec env and A2C's/RecurrentPPO's rollout length), the rest `default`."""
+    methods = ["la-ppo", "v-ppo", "a2c", "recurrent-ppo", "teacher-only"]
+    cfg = parse_config(
+        {**BASE, "methods": methods, "steps": 3200, "num_envs": {"la-ppo": 16, "default": 2}}
+    )
+    grid = {c.method: c for c in cells(cfg)}
+    assert grid["la-ppo"].spec["num_envs"] == grid["la-ppo"].spec["train_config"]["num_envs"] == 16
+    assert grid["v-ppo"].spec["train_config"]["num_envs"] == 2
+    assert grid["a2c"].spec["num_envs"] == 2
+    assert grid["recurrent-ppo"].spec["params"]["n_steps"] == 800  # the 1600-step rollout / 2
+    with pytest.raises(ExperimentConfigError) as info:
+        parse_config({**BASE, "num_envs": {"la-pop": 16}})
+    assert str(info.value).startswith("num_envs.la-pop: not a method; expected default or")
+    # a single count is every method's, as before
+    plain = parse_config({**BASE, "num_envs": 4})
+    assert {c.spec["num_envs"] for c in cells(plain)} == {4}
 
 
 def _write(path: Path, data: dict[str, Any]) -> Path:
