@@ -39,7 +39,7 @@ IDM/MOBIL drivers, the controlled ego vehicle, obstacles); what is not is refuse
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
@@ -864,15 +864,15 @@ class Batch:
 
     def _regulate(self, dt: float) -> None:
         """``RegulatedRoad.step``'s road rules, every ``1 / dt / REGULATION_FREQUENCY`` steps,
-        on the vehicles written back first; the yielding they decide (target speeds) is read
-        back."""
+        from the arrays (upstream's code on the vehicles it reads, written back first); the
+        yielding they decide (target speeds) is read back."""
         for e, road in enumerate(self.roads):
             if not isinstance(road, FastRegulatedRoad):
                 continue
             road.steps += 1
             if road.steps % int(1 / dt / road.REGULATION_FREQUENCY) == 0:
-                self.store_env(e)
                 if not self._enforce_road_rules(e, road):
+                    self.store_env(e)
                     road.enforce_road_rules()  # upstream's (fast path's) own
                 for i, o in enumerate(self.objects[e][: self.nveh[e]]):
                     self.target_speed[e, i] = o.target_speed
@@ -895,9 +895,12 @@ class Batch:
             return False
         positions, headings = pred
         n = len(vehicles)
-        # Unfreeze previous yielding vehicles (upstream's loop, as it is)
-        for v in vehicles:
+        # Unfreeze previous yielding vehicles (upstream's loop, as it is). The objects are
+        # written back only where upstream's code reads them: a yielding vehicle's lane here,
+        # a conflicting pair's lanes, positions and headings below (respect_priorities).
+        for i, v in enumerate(vehicles):
             if getattr(v, "is_yielding", False):
+                self.store_env(e, (i,))
                 if v.yield_timer >= road.YIELD_DURATION * road.REGULATION_FREQUENCY:
                     v.target_speed = v.lane.speed_limit
                     delattr(v, "color")
@@ -938,6 +941,7 @@ class Batch:
                 for t in steps
             ):
                 continue
+            self.store_env(e, (i, j))
             yielding = RegulatedRoad.respect_priorities(v1, v2)
             if (
                 yielding is not None
@@ -1176,11 +1180,12 @@ class Batch:
         for e in range(self.E):
             self.store_env(e)
 
-    def store_env(self, e: int) -> None:
+    def store_env(self, e: int, slots: Iterable[int] | None = None) -> None:
+        """Env e's vehicles written back (only ``slots``, when given)."""
         indexes = self.lanes.indexes
         objs = self.objects[e]
         network = self.roads[e].network
-        for i in range(self.nveh[e]):
+        for i in range(self.nveh[e]) if slots is None else slots:
             o = objs[i]
             o.position[:] = self.pos[e, i]
             o.heading = self.heading[e, i]
