@@ -509,6 +509,11 @@ def _check_method(cfg: ExperimentConfig, method: MethodName) -> None:
         from telldrive.rl import TrainConfig
 
         for key in given:
+            if key == "num_envs":
+                raise ExperimentConfigError(
+                    f"{field}.{key}",
+                    f"set by the experiment's num_envs; per method: num_envs: {{{method}: N}}",
+                )
             if key in OURS_RESERVED:
                 raise ExperimentConfigError(
                     f"{field}.{key}", "set by the experiment (steps, seeds, eval, env_config...)"

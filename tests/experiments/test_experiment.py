@@ -119,6 +119,10 @@ def test_env_counts_per_method() -> None:
     with pytest.raises(ExperimentConfigError) as info:
         parse_config({**BASE, "num_envs": {"la-pop": 16}})
     assert str(info.value).startswith("num_envs.la-pop: not a method; expected default or")
+    with pytest.raises(ExperimentConfigError) as info:
+        parse_config({**BASE, "overrides": {"v-ppo": {"num_envs": 16}}})
+    assert info.value.field == "overrides.v-ppo.num_envs"
+    assert "num_envs: {v-ppo: N}" in str(info.value)
     # a single count is every method's, as before
     plain = parse_config({**BASE, "num_envs": 4})
     assert {c.spec["num_envs"] for c in cells(plain)} == {4}
