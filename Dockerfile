@@ -26,8 +26,8 @@ RUN useradd --create-home --uid 1000 telldrive \
 ENV NUMBA_CACHE_DIR=/opt/telldrive/numba-cache
 RUN mkdir -p $NUMBA_CACHE_DIR && chown telldrive:telldrive $NUMBA_CACHE_DIR
 USER telldrive
-RUN telldrive kernels
 WORKDIR /data
+RUN telldrive kernels
 VOLUME ["/data"]
 
 CMD ["telldrive", "--help"]

@@ -896,12 +896,13 @@ class Batch:
         positions, headings = pred
         n = len(vehicles)
         # Unfreeze previous yielding vehicles (upstream's loop, as it is). The objects are
-        # written back only where upstream's code reads them: a yielding vehicle's lane here,
-        # a conflicting pair's lanes, positions and headings below (respect_priorities).
+        # written back only where upstream's code reads them: a vehicle's lane as it stops
+        # yielding here, a conflicting pair's lanes, positions and headings below
+        # (respect_priorities).
         for i, v in enumerate(vehicles):
             if getattr(v, "is_yielding", False):
-                self.store_env(e, (i,))
                 if v.yield_timer >= road.YIELD_DURATION * road.REGULATION_FREQUENCY:
+                    self.store_env(e, (i,))
                     v.target_speed = v.lane.speed_limit
                     delattr(v, "color")
                     v.is_yielding = False

@@ -245,10 +245,7 @@ class ExperimentConfig(_Strict):
     @field_validator("num_envs", mode="before")
     @classmethod
     def _env_counts(cls, v: Any) -> Any:
-        try:
-            return env_counts(v)
-        except ExperimentConfigError as exc:
-            raise ValueError(str(exc)) from None
+        return env_counts(v)  # its ExperimentConfigError names the entry (_first_error)
 
     def envs_for(self, method: MethodName) -> int:
         """The env count of the method's cells (``num_envs``, or its entry in the mapping)."""
@@ -385,6 +382,9 @@ def _loc(parts: tuple[int | str, ...]) -> str:
 
 def _first_error(exc: ValidationError, prefix: str = "") -> ExperimentConfigError:
     err = exc.errors()[0]
+    raised = err.get("ctx", {}).get("error")
+    if isinstance(raised, ExperimentConfigError) and not prefix:
+        return raised  # a validator's own, naming its field (num_envs.la-ppo)
     loc = tuple(p for p in err["loc"] if p not in ("function-after", "function-plain", "[key]"))
     field = _loc(loc)
     if prefix:
@@ -410,8 +410,6 @@ def parse_config(data: Any, default_name: str | None = None) -> ExperimentConfig
     data = dict(data)
     if default_name is not None:
         data.setdefault("name", default_name)
-    if "num_envs" in data:
-        data["num_envs"] = env_counts(data["num_envs"])  # names the entry: num_envs.la-ppo
     try:
         cfg = ExperimentConfig.model_validate(data)
     except ValidationError as exc:
@@ -484,19 +482,19 @@ def _check_test_seeds(cfg: ExperimentConfig, method: MethodName, tcfg: Any) -> N
     hit = tcfg.seeds_overlapping(test)
     if hit is not None:
         name, seen = hit
-        given = cfg.overrides.get(method, {})
+        hint = ""
         if name == "eval_seed":
             where, what = "eval.curve_seed", "curve"
-        elif name in given:  # the user's override moved it onto the test seeds
+        elif name in cfg.overrides.get(method, {}):  # the user's override moved it there
             where, what = f"overrides.{method}.{name}", name
         else:  # a default: the test seeds moved onto it
             where, what = "eval.seed", f"{name} (default)"
+            hint = f" (or set overrides.{method}.{name})"
         raise ExperimentConfigError(
             where,
             f"{method}'s {what} episodes (seeds {seen.start}-{seen.stop - 1}) overlap the "
             f"final test's (eval.seed + k: {test.start}-{test.stop - 1}); test episodes "
-            "must be ones training never saw"
-            + ("" if where != "eval.seed" else f" (or set overrides.{method}.{name})"),
+            f"must be ones training never saw{hint}",
         )
 
 
