@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from telldrive.evaluation import Chooser, EpisodeResult, run_episodes, summarize
+from telldrive.evaluation import MAX_BATCH, Chooser, EpisodeResult, run_episodes, summarize
 from telldrive.experiments.config import TeacherConfig
 
 #: Called with (env steps done, phase) as a cell advances.
@@ -63,16 +63,21 @@ def evaluate(
     *,
     curve: bool = False,
     heldout: bool = False,
+    batch: int | None = None,
 ) -> dict[str, Any]:
     """The final test (episodes ``eval.seed + k``), with ``heldout`` the same seeds on the
     held-out traffic (``spec["heldout_config"]``), or, with ``curve``, a curve point
     (``eval.curve_seed + k``, never test episodes). A final test also keeps each episode's
-    outcome in order (``outcomes``: s success, c crash, t timeout), for paired comparisons."""
+    outcome in order (``outcomes``: s success, c crash, t timeout), for paired comparisons.
+
+    With ``batch`` (for a chooser whose decision for an env depends on that env's episode
+    alone), up to ``batch`` episodes are simulated as one batch: the same episodes, faster
+    (``telldrive.evaluation.run_episodes``)."""
     results: list[EpisodeResult] = []
     ev = spec["eval"]
     seed = ev["curve_seed"] if curve else ev["seed"]
     env = spec["heldout_config"] if heldout else spec["env_config"]
-    for r in run_episodes(spec["scenario"], chooser, episodes, seed, env):
+    for r in run_episodes(spec["scenario"], chooser, episodes, seed, env, batch=batch):
         results.append(r)
         stop.check()
     out = summarize(spec["scenario"], label, seed, results).as_dict()
@@ -85,13 +90,18 @@ def outcome_letter(r: EpisodeResult) -> str:
     return "s" if r.success else "c" if r.crashed else "t"
 
 
-def final_tests(spec: dict[str, Any], chooser: Chooser, stop: Stop, label: str) -> dict[str, Any]:
+def final_tests(
+    spec: dict[str, Any], chooser: Chooser, stop: Stop, label: str, batch: int | None = None
+) -> dict[str, Any]:
     """The final test and, where the spec asks for it, the held-out one: ``{"final": ...,
-    "heldout": ...}`` (a spec from before held-out traffic has neither key: no held-out)."""
+    "heldout": ...}`` (a spec from before held-out traffic has neither key: no held-out).
+    ``batch`` as in ``evaluate``."""
     ev = spec["eval"]
-    out = {"final": evaluate(spec, chooser, ev["episodes"], stop, label)}
+    out = {"final": evaluate(spec, chooser, ev["episodes"], stop, label, batch=batch)}
     if ev.get("heldout_episodes") and "heldout_config" in spec:
-        out["heldout"] = evaluate(spec, chooser, ev["heldout_episodes"], stop, label, heldout=True)
+        out["heldout"] = evaluate(
+            spec, chooser, ev["heldout_episodes"], stop, label, heldout=True, batch=batch
+        )
     return out
 
 
@@ -154,7 +164,7 @@ def run_ours(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop) -
             extra["teacher_stats"] = teacher.stats()
         # the run's own env (a run resumed from before the ego_state default keeps its layout)
         spec = {**spec, "env_config": trainer.cfg.env_config}
-        tests = final_tests(spec, policy_chooser(trainer.policy), stop, cfg.algo)
+        tests = final_tests(spec, policy_chooser(trainer.policy), stop, cfg.algo, MAX_BATCH)
     finally:
         if teacher is not None and hasattr(teacher, "close"):
             teacher.close()
@@ -182,17 +192,19 @@ def _trainer_curve(log: Path) -> list[dict[str, Any]]:
 
 
 def sb3_chooser(model: Any, recurrent: bool) -> Chooser:
-    state: Any = None
+    """The model's greedy action. A recurrent model keeps an LSTM state per env, started
+    afresh at each episode's first step, so that episodes simulated as one batch each see
+    their own history alone."""
+    states: dict[int, Any] = {}
 
     def choose(env: Any, scene: Any, obs: Any) -> int:
-        nonlocal state
         if not recurrent:
             action, _ = model.predict(obs, deterministic=True)
             return int(action)
-        start = float(env.unwrapped.time) == 0.0
-        if start:
-            state = None
-        action, state = model.predict(
+        raw = env.unwrapped
+        start = float(raw.time) == 0.0
+        state = None if start else states.get(id(raw))
+        action, states[id(raw)] = model.predict(
             obs, state=state, episode_start=np.array([start]), deterministic=True
         )
         return int(action)
@@ -233,19 +245,9 @@ def _sb3_class(method: str) -> Any:
 
 
 def _make_vec_env(spec: dict[str, Any]) -> Any:
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    from telldrive.experiments.sb3_envs import sb3_vec_env
 
-    from telldrive.driving import make_env
-
-    scenario, env_config = spec["scenario"], spec["env_config"]
-    n = int(spec["num_envs"])
-    return make_vec_env(
-        lambda: make_env(scenario, env_config),
-        n_envs=n,
-        seed=spec["seed"],
-        vec_env_cls=DummyVecEnv if n == 1 else SubprocVecEnv,
-    )
+    return sb3_vec_env(spec["scenario"], spec["env_config"], int(spec["num_envs"]), spec["seed"])
 
 
 def latest_sb3_checkpoint(cell_dir: Path) -> Path | None:
@@ -328,6 +330,7 @@ def run_sb3(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop) ->
             stop,
             method,
             curve=True,
+            batch=MAX_BATCH,
         )
         state.update(step=step, last_eval=step, train_s=clock["train_s"])
         state["curve"].append(curve_point(step, summary))
@@ -353,7 +356,7 @@ def run_sb3(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop) ->
         if state["last_eval"] < model.num_timesteps or not state["curve"]:
             point()
         report(int(model.num_timesteps), "eval")
-        tests = final_tests(spec, sb3_chooser(model, recurrent), stop, method)
+        tests = final_tests(spec, sb3_chooser(model, recurrent), stop, method, MAX_BATCH)
     finally:
         venv.close()
     return {
@@ -374,7 +377,12 @@ def run_teacher(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop
     from telldrive.experiments.teachers import make_teacher
 
     tc = TeacherConfig.model_validate(spec["teacher"])
-    teacher: Any = make_teacher(tc)
+    params = spec.get("params") or {}
+    loop: dict[str, Any] | None = None
+    if params.get("loop_rounds"):
+        teacher, loop = closed_loop_teacher(cell_dir, spec, params, report, stop)
+    else:
+        teacher = make_teacher(tc)
 
     def choose(env: Any, scene: Any, obs: Any) -> int:
         advice = teacher.advise([scene])[0]
@@ -382,15 +390,89 @@ def run_teacher(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop
 
     report(0, "eval")
     try:
-        tests = final_tests(spec, choose, stop, f"teacher-{tc.label}")
+        # the rule expert decides from the state alone (its memory is only read here); an
+        # LLM's cache and latency do not
+        batch = MAX_BATCH if tc.backend == "rule" else None
+        tests = final_tests(spec, choose, stop, f"teacher-{tc.label}", batch)
         stats = teacher.stats() if hasattr(teacher, "stats") else None
     finally:
         if hasattr(teacher, "close"):
             teacher.close()
+        memory = getattr(teacher, "memory", None)
+        if memory is not None:
+            memory.close()
     out: dict[str, Any] = {**tests, "curve": [], "steps": 0, "teacher": tc.label}
     if stats is not None:
         out["teacher_stats"] = stats
+    if loop is not None:
+        out["loop"] = loop
     return out
+
+
+def closed_loop_teacher(
+    cell_dir: Path, spec: dict[str, Any], params: dict[str, Any], report: Report, stop: Stop
+) -> tuple[Any, dict[str, Any]]:
+    """The rule teacher after ``loop_rounds`` rounds of its closed loop
+    (``telldrive.teachers.loop.TeacherLoop`` in ``cell_dir/loop``), and what the loop did.
+
+    Resumable by round: each round starts from a copy of the loop's state and memory
+    (``loop.round``), so that a round interrupted half-way starts again from there."""
+    from telldrive.memory.store import MemoryStore, StoreConfig
+    from telldrive.teachers import RuleTeacher
+    from telldrive.teachers.loop import LoopConfig, TeacherLoop
+
+    root, snap = cell_dir / "loop", cell_dir / "loop.round"
+    config = LoopConfig(
+        scenario=spec["scenario"],
+        env_config=spec["env_config"],
+        episodes=int(params["loop_episodes"]),
+        validation_episodes=int(params["loop_validation_episodes"]),
+    )
+    rounds = int(params["loop_rounds"])
+    if snap.exists():  # a round was interrupted: its start stands
+        shutil.rmtree(root, ignore_errors=True)
+        os.replace(snap, root)
+    log_path = cell_dir / "loop.log"
+    summaries: list[dict[str, Any]] = []
+
+    def log(text: str) -> None:
+        with log_path.open("a") as f:
+            f.write(text + "\n")
+
+    while True:
+        loop = TeacherLoop(config, root)
+        done = loop.state.rounds_done
+        loop.close()
+        if done >= rounds:
+            break
+        stop.check()
+        report(done, "loop")
+        shutil.rmtree(cell_dir / ".loop.round.tmp", ignore_errors=True)
+        shutil.copytree(root, cell_dir / ".loop.round.tmp")
+        os.replace(cell_dir / ".loop.round.tmp", snap)
+        loop = TeacherLoop(config, root)
+        try:
+            summary = loop.run_round(log)
+        finally:
+            loop.close()
+        summaries.append(json.loads(json.dumps(summary, default=str)))
+        shutil.rmtree(snap)
+    loop = TeacherLoop(config, root)
+    state = loop.state
+    loop.close()
+    store = MemoryStore(
+        StoreConfig(db_path=str(root / "memory.sqlite3"), capacity=config.memory_capacity)
+    ).open()
+    teacher = RuleTeacher(params=state.params, memory=store, lessons=state.kept_texts())
+    kept = [x for x in state.lessons if x.status == "kept"]
+    info = {
+        "rounds": state.rounds_done,
+        "params": state.params.model_dump(),
+        "lessons_kept": len(kept),
+        "lessons_rolled_back": len(state.lessons) - len(kept),
+        "memory": store.table_counts(),
+    }
+    return teacher, info
 
 
 RUNNERS: dict[str, Callable[[Path, dict[str, Any], Report, Stop], dict[str, Any]]] = {
