@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test test-fast setup demo-setup system-deps debian-deps lint typecheck unit fuzz clean \
 	bench-teachers bench-teacher-loop bench-loop-cost bench-env bench-memory bench-teacher bench-train-wall \
-	bench-train bench-learning bench-learning-kinematics bench-distill bench-ceiling llm-local \
+	bench-train bench-learning bench-learning-kinematics bench-distill bench-ceiling bench-paper llm-local \
 	bench-teacher-loop-line bench-rule-params bench-loop-training
 
 $(PY):
@@ -161,6 +161,14 @@ bench-loop-training: setup
 bench-distill: setup
 	$(PY) bench/distillation.py --scenario intersection --train-episodes 200,400,800 \
 		--test-episodes 100 --env-config '{"ego_state": true}'
+
+# The paper's grid (experiments/paper.yaml; issue 19), resumable across sittings and machines:
+# finished cells' compact results are restored from and saved to bench/results/paper-grid/
+# (bench/paper_grid.py). PAPER_METHODS=dqn,a2c runs those methods' cells only.
+PAPER_JOBS ?= 1
+PAPER_METHODS ?=
+bench-paper: setup
+	$(PY) bench/paper_grid.py run --jobs $(PAPER_JOBS) $(if $(PAPER_METHODS),--methods $(PAPER_METHODS))
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -6,11 +6,12 @@
 #
 # Cost: 6 trained methods x 3 scenarios x 3 seeds = 54 cells of 1e5 steps. Our 27 cells (16
 # batched envs) take about 12.5 minutes each alone on 2 cores (bench/results/train-wall.md,
-# the intersection), about 6 hours in all. The 27 SB3 cells were estimated at about 40
-# minutes of CPU each (~24 ms per training step on the fast path, experiments/quick.yaml,
-# before the batched simulator), about 18 core-hours, not measured since. Plus the curve points
-# and the final tests (57 cells x 100 episodes, and as many on held-out traffic). Resumable:
-# interrupt it (Ctrl-C) and run the same command again.
+# the intersection), about 6 hours in all. The 27 SB3 cells (one env on the batched
+# simulator) take 23-35 minutes of one core each with their curve points and tests, about 13
+# hours in all (bench/results/sb3-batched.md, projected from 2000-step runs). teacher-only
+# runs once per scenario (its closed loop, below). Resumable: interrupt it (Ctrl-C) and run
+# the same command again; across machines, `make bench-paper` keeps the finished cells in
+# bench/results/paper-grid/ (docs/experiments.md).
 name: paper
 methods: [dqn, a2c, recurrent-ppo, teacher-only, la-ppo, a-ppo, v-ppo]
 scenarios: [intersection, merge, highway]
@@ -34,3 +35,9 @@ eval:
 #             api_key_env: OPENAI_API_KEY}
 teacher:
   backend: rule
+overrides:
+  # The teacher alone as the closed loop leaves it (issue 19: "teacher-only (rule, with its
+  # closed loop)"): 5 rounds of drive, reflect, validate on seeds 100000+ / 200000+, then the
+  # test on eval.seed + k (bench/results/teacher-loop.md measures the loop over rounds).
+  teacher-only:
+    loop_rounds: 5

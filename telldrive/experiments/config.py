@@ -128,7 +128,18 @@ class TeacherConfig(_Strict):
 
 
 class TeacherOnlyParams(_Strict):
-    """teacher-only has no hyperparameters: the experiment's ``teacher`` acts every step."""
+    """The experiment's ``teacher`` acts every step. With the rule backend it can first run the
+    closed loop (``telldrive.teachers.loop``: drive, reflect, validate, keep or roll back) for
+    ``loop_rounds`` rounds on its own reflection and validation seeds, then be tested as the
+    loop left it (its parameters, lessons and memory)."""
+
+    loop_rounds: int = Field(
+        default=0, ge=0, le=50, description="closed-loop rounds before the test; 0: no loop"
+    )
+    loop_episodes: int = Field(default=100, ge=1, description="episodes driven per round")
+    loop_validation_episodes: int = Field(
+        default=100, ge=1, description="validation episodes that keep or roll back a lesson"
+    )
 
 
 class DQNParams(_Strict):
@@ -498,6 +509,37 @@ def _check_test_seeds(cfg: ExperimentConfig, method: MethodName, tcfg: Any) -> N
         )
 
 
+def loop_seeds(params: dict[str, Any]) -> dict[str, range]:
+    """The seeds teacher-only's closed loop drives: its reflection rounds and its validation."""
+    from telldrive.teachers.loop import LoopConfig
+
+    d = LoopConfig(scenario="merge")
+    rounds, per = params["loop_rounds"], params["loop_episodes"]
+    return {
+        "loop_episodes": range(d.reflect_seed, d.reflect_seed + rounds * per),
+        "loop_validation_episodes": range(
+            d.validation_seed, d.validation_seed + params["loop_validation_episodes"]
+        ),
+    }
+
+
+def _check_loop(cfg: ExperimentConfig, params: dict[str, Any]) -> None:
+    field = "overrides.teacher-only.loop_rounds"
+    if cfg.teacher.backend != "rule":
+        raise ExperimentConfigError(
+            field, f"the closed loop drives the rule teacher, not backend {cfg.teacher.backend}"
+        )
+    test = range(cfg.eval.seed, cfg.eval.seed + cfg.eval.episodes)
+    for name, seen in loop_seeds(params).items():
+        if seen.start < test.stop and test.start < seen.stop:
+            raise ExperimentConfigError(
+                "eval.seed",
+                f"teacher-only's loop drives seeds {seen.start}-{seen.stop - 1} "
+                f"(overrides.teacher-only.{name}), which overlap the final test's "
+                f"({test.start}-{test.stop - 1}); test episodes must be ones the loop never saw",
+            )
+
+
 def _check_method(cfg: ExperimentConfig, method: MethodName) -> None:
     field = f"overrides.{method}"
     given = cfg.overrides.get(method, {})
@@ -548,6 +590,8 @@ def _check_method(cfg: ExperimentConfig, method: MethodName) -> None:
             f"{params['batch_size']} is more than one rollout ({params['n_steps']} x "
             f"{n_envs} envs)",
         )
+    if method == "teacher-only" and params["loop_rounds"]:
+        _check_loop(cfg, params)
     if method == "dqn" and params["learning_starts"] >= cfg.steps:
         raise ExperimentConfigError(
             f"{field}.learning_starts",

@@ -54,7 +54,9 @@ def t95(n: int) -> float:
 
 def label(method: str, cfg: ExperimentConfig) -> str:
     if method == "teacher-only":
-        return f"Teacher only ({cfg.teacher.label})"
+        rounds = cfg.overrides.get("teacher-only", {}).get("loop_rounds", 0)
+        loop = f", closed loop of {rounds} rounds" if rounds else ""
+        return f"Teacher only ({cfg.teacher.label}{loop})"
     return LABELS[method]
 
 

@@ -33,6 +33,8 @@ BASE: dict[str, Any] = {
     "steps": 100,
 }
 LLM = {"backend": "openai", "model": "m"}
+LOOP1 = {"teacher-only": {"loop_rounds": 1}}
+LOOP_FIELD = "overrides.teacher-only.loop_rounds"
 #: Short episodes: the grid tests spend their time in env steps.
 FAST_ENV = {"duration": 6}
 
@@ -76,6 +78,11 @@ FAST_ENV = {"duration": 6}
         ),
         # the test seeds moved onto a default's seeds: the field the user set is eval.seed
         ({"methods": ["la-ppo"], "eval": {"seed": 20_000}}, "eval.seed"),
+        # teacher-only's closed loop: the rule teacher's, on seeds the test never uses
+        ({"overrides": {"teacher-only": {"loop_rounds": -1}}}, LOOP_FIELD),
+        ({"teacher": {**LLM, "base_url": "http://x"}, "overrides": LOOP1}, LOOP_FIELD),
+        ({"overrides": LOOP1, "eval": {"seed": 100_050}}, "eval.seed"),
+        ({"overrides": LOOP1, "eval": {"seed": 199_950}}, "eval.seed"),
     ],
 )
 def test_config_errors_name_the_field(change: dict[str, Any], field: str) -> None:
