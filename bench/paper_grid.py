@@ -8,9 +8,12 @@ bring them back on a fresh machine.
 A finished cell of `telldrive experiment experiments/paper.yaml` (results/paper/cells/...)
 is kept as its ``cell.json`` (what it ran: the spec and the config's words) and its
 ``result.json`` (metrics, curve, outcomes, timings); teacher-only's closed loop adds its
-``loop/loop_state.json`` (parameters, lessons, validation outcomes) and ``loop.log``. No
-checkpoint, model, replay buffer or memory database is kept. ``restore`` copies them back
-without overwriting a cell that is already there, so that the experiment skips them
+``loop/loop_state.json`` (parameters, lessons, validation outcomes) and ``loop.log``; beside
+them the report of the full config from every finished cell (``table.md``, ``table.csv``,
+figures). No checkpoint, model, replay buffer or memory database is kept (a restored
+teacher-only cell is finished; to test it again, delete its folder: its loop runs again).
+``restore`` copies the cells back without overwriting a cell that is already there, so
+that the experiment skips them
 (``telldrive experiment`` treats a cell with a ``result.json`` as finished) and its report can
 be written from them (``--report-only``). ``run`` restores, runs the experiment (all of it, or
 only ``--methods``: a config of those methods under the same name, whose cells are the same
@@ -32,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "experiments" / "paper.yaml"
 RESULTS = ROOT / "results"
 KEEP = ("cell.json", "result.json", "loop/loop_state.json", "loop.log")
-REPORT = ("table.md", "table.csv", "experiment.json")
+REPORT = ("table.md", "table.csv")
 
 
 def experiment_dir(results: Path, config: Path) -> Path:
@@ -43,9 +46,30 @@ def finished_cells(exp_dir: Path) -> list[Path]:
     return sorted(p.parent for p in (exp_dir / "cells").glob("*/*/seed*/result.json"))
 
 
+def report(config: Path, results: Path) -> int:
+    """The experiment's table and figures from every finished cell of the full config (a
+    ``--methods`` run writes its own methods' only)."""
+    cmd = [sys.executable, "-m", "telldrive.cli", "experiment", str(config)]
+    rc = subprocess.call([*cmd, "--out", str(results), "--report-only", "--no-progress"], cwd=ROOT)
+    if rc != 0:
+        print(f"the report of {config} failed (exit status {rc})", file=sys.stderr)
+    return rc
+
+
+def _wait(proc: subprocess.Popen[bytes]) -> int:
+    """The experiment's exit status; Ctrl-C reaches it too (same process group), and it stops
+    its cells, keeps their checkpoints and writes its table before it exits: wait for that."""
+    while True:
+        try:
+            return proc.wait()
+        except KeyboardInterrupt:
+            continue
+
+
 def save(exp_dir: Path, dest: Path) -> int:
     """Copy the compact files of every finished cell (and the report) into ``dest``."""
     n = 0
+    dest.mkdir(parents=True, exist_ok=True)
     for cell in finished_cells(exp_dir):
         rel = cell.relative_to(exp_dir)
         for name in KEEP:
@@ -56,7 +80,6 @@ def save(exp_dir: Path, dest: Path) -> int:
         n += 1
     for name in REPORT:
         if (exp_dir / name).exists():
-            dest.mkdir(parents=True, exist_ok=True)
             shutil.copy2(exp_dir / name, dest / name)
     for fig in exp_dir.glob("*.png"):
         shutil.copy2(fig, dest / fig.name)
@@ -101,8 +124,11 @@ def run(config: Path, results: Path, dest: Path, jobs: int, methods: str | None)
             use.write_text(yaml.safe_dump(data, sort_keys=False))
         cmd = [sys.executable, "-m", "telldrive.cli", "experiment", str(use)]
         cmd += ["--out", str(results), "--jobs", str(jobs), "--no-progress"]
-        rc = subprocess.call(cmd, cwd=ROOT)
-    save(exp_dir, dest)
+        try:
+            rc = _wait(subprocess.Popen(cmd, cwd=ROOT))
+        finally:
+            report(config, results)
+            save(exp_dir, dest)
     return rc
 
 
@@ -115,8 +141,12 @@ def main() -> int:
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--methods", default=None, help="only these methods' cells (comma list)")
     args = ap.parse_args()
+    args.config, args.results, args.dest = (
+        p.resolve() for p in (args.config, args.results, args.dest)
+    )
     exp_dir = experiment_dir(args.results, args.config)
     if args.action == "save":
+        report(args.config, args.results)
         save(exp_dir, args.dest)
         return 0
     if args.action == "restore":

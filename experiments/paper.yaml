@@ -9,9 +9,9 @@
 # the intersection), about 6 hours in all. The 27 SB3 cells (one env on the batched
 # simulator) take 23-35 minutes of one core each with their curve points and tests, about 13
 # hours in all (bench/results/sb3-batched.md, projected from 2000-step runs). teacher-only
-# runs once per scenario (its closed loop, below). Resumable: interrupt it (Ctrl-C) and run
-# the same command again; across machines, `make bench-paper` keeps the finished cells in
-# bench/results/paper-grid/ (docs/experiments.md).
+# runs once per scenario, its closed loop (below) included: 3-5 minutes each. Resumable:
+# interrupt it (Ctrl-C) and run the same command again; across machines, `make bench-paper`
+# keeps the finished cells in bench/results/paper-grid/ (docs/experiments.md).
 name: paper
 methods: [dqn, a2c, recurrent-ppo, teacher-only, la-ppo, a-ppo, v-ppo]
 scenarios: [intersection, merge, highway]

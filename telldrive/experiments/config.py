@@ -486,10 +486,16 @@ def _check(cfg: ExperimentConfig) -> None:
         _check_method(cfg, method)
 
 
+def test_seeds(cfg: ExperimentConfig) -> range:
+    """The seeds of the final tests: ``eval.seed + k`` for the default traffic's episodes and
+    for the held-out traffic's (the same seeds, as many as the longer of the two)."""
+    return range(cfg.eval.seed, cfg.eval.seed + max(cfg.eval.episodes, cfg.eval.heldout))
+
+
 def _check_test_seeds(cfg: ExperimentConfig, method: MethodName, tcfg: Any) -> None:
     """The final test's episodes are none that training saw: the curve's (la-ppo reflects on
     them), reflection's validation, hindsight rounds, checkpoint selection."""
-    test = range(cfg.eval.seed, cfg.eval.seed + cfg.eval.episodes)
+    test = test_seeds(cfg)
     hit = tcfg.seeds_overlapping(test)
     if hit is not None:
         name, seen = hit
@@ -529,7 +535,7 @@ def _check_loop(cfg: ExperimentConfig, params: dict[str, Any]) -> None:
         raise ExperimentConfigError(
             field, f"the closed loop drives the rule teacher, not backend {cfg.teacher.backend}"
         )
-    test = range(cfg.eval.seed, cfg.eval.seed + cfg.eval.episodes)
+    test = test_seeds(cfg)
     for name, seen in loop_seeds(params).items():
         if seen.start < test.stop and test.start < seen.stop:
             raise ExperimentConfigError(

@@ -38,7 +38,8 @@ class Interrupted(Exception):
 
 
 class Stop:
-    """Set by the worker's signal handler; checked between env steps and episodes."""
+    """Set by the worker's signal handler; checked between env steps and episodes (an
+    evaluation simulated as one batch checks it when it has ended)."""
 
     def __init__(self) -> None:
         self.event = threading.Event()
@@ -388,8 +389,8 @@ def run_teacher(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop
         advice = teacher.advise([scene])[0]
         return action_index(env, advice.action if advice is not None else "cruise")
 
-    report(0, "eval")
     try:
+        report(0, "eval")
         # the rule expert decides from the state alone (its memory is only read here); an
         # LLM's cache and latency do not
         batch = MAX_BATCH if tc.backend == "rule" else None
@@ -399,7 +400,8 @@ def run_teacher(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop
         if hasattr(teacher, "close"):
             teacher.close()
         memory = getattr(teacher, "memory", None)
-        if memory is not None:
+        if memory is not None:  # the loop's memory, read by the test and left as it was
+            memory.discard_hits()
             memory.close()
     out: dict[str, Any] = {**tests, "curve": [], "steps": 0, "teacher": tc.label}
     if stats is not None:
@@ -407,6 +409,25 @@ def run_teacher(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop
     if loop is not None:
         out["loop"] = loop
     return out
+
+
+def _swap_in(snap: Path, root: Path) -> None:
+    """``root`` replaced by ``snap``, each step a rename: a crash leaves one of them whole."""
+    trash = root.with_name(f".{root.name}.old")
+    shutil.rmtree(trash, ignore_errors=True)
+    if root.exists():
+        os.replace(root, trash)
+    os.replace(snap, root)
+    shutil.rmtree(trash, ignore_errors=True)
+
+
+def _drop(path: Path) -> None:
+    """``path`` removed by a rename first, so that it is never seen half-deleted."""
+    trash = path.with_name(f".{path.name}.old")
+    shutil.rmtree(trash, ignore_errors=True)
+    if path.exists():
+        os.replace(path, trash)
+    shutil.rmtree(trash, ignore_errors=True)
 
 
 def closed_loop_teacher(
@@ -429,11 +450,16 @@ def closed_loop_teacher(
         validation_episodes=int(params["loop_validation_episodes"]),
     )
     rounds = int(params["loop_rounds"])
+    shutil.rmtree(cell_dir / ".loop.round.tmp", ignore_errors=True)  # a copy never finished
     if snap.exists():  # a round was interrupted: its start stands
-        shutil.rmtree(root, ignore_errors=True)
-        os.replace(snap, root)
+        _swap_in(snap, root)
+    db = root / "memory.sqlite3"
+    if (root / "loop_state.json").exists() and not db.exists():
+        raise RuntimeError(
+            f"{root}: the loop's state is there but not its memory ({db.name}); delete "
+            f"{root} to run the loop again"
+        )
     log_path = cell_dir / "loop.log"
-    summaries: list[dict[str, Any]] = []
 
     def log(text: str) -> None:
         with log_path.open("a") as f:
@@ -447,31 +473,31 @@ def closed_loop_teacher(
             break
         stop.check()
         report(done, "loop")
-        shutil.rmtree(cell_dir / ".loop.round.tmp", ignore_errors=True)
         shutil.copytree(root, cell_dir / ".loop.round.tmp")
         os.replace(cell_dir / ".loop.round.tmp", snap)
         loop = TeacherLoop(config, root)
         try:
-            summary = loop.run_round(log)
+            loop.run_round(log)
         finally:
             loop.close()
-        summaries.append(json.loads(json.dumps(summary, default=str)))
-        shutil.rmtree(snap)
+        _drop(snap)
     loop = TeacherLoop(config, root)
     state = loop.state
     loop.close()
-    store = MemoryStore(
-        StoreConfig(db_path=str(root / "memory.sqlite3"), capacity=config.memory_capacity)
-    ).open()
-    teacher = RuleTeacher(params=state.params, memory=store, lessons=state.kept_texts())
-    kept = [x for x in state.lessons if x.status == "kept"]
-    info = {
-        "rounds": state.rounds_done,
-        "params": state.params.model_dump(),
-        "lessons_kept": len(kept),
-        "lessons_rolled_back": len(state.lessons) - len(kept),
-        "memory": store.table_counts(),
-    }
+    store = MemoryStore(StoreConfig(db_path=str(db), capacity=config.memory_capacity)).open()
+    try:
+        teacher = RuleTeacher(params=state.params, memory=store, lessons=state.kept_texts())
+        kept = [x for x in state.lessons if x.status == "kept"]
+        info = {
+            "rounds": state.rounds_done,
+            "params": state.params.model_dump(),
+            "lessons_kept": len(kept),
+            "lessons_rolled_back": len(state.lessons) - len(kept),
+            "memory": store.table_counts(),
+        }
+    except BaseException:
+        store.close()
+        raise
     return teacher, info
 
 

@@ -272,6 +272,15 @@ class MemoryStore:
                 self._pending_hits.pop(rid, None)
             return len(hits)
 
+    def discard_hits(self) -> int:
+        """Forget the hit counts not yet written (searches since the last flush), so that a
+        read-only use (a test of a teacher on this memory) leaves the file as it found it;
+        returns how many records they touched."""
+        with self._lock:
+            n = len(self._pending_hits)
+            self._pending_hits.clear()
+            return n
+
     # --- validation -----------------------------------------------------------------------------
 
     def vector(

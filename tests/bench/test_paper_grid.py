@@ -56,6 +56,8 @@ def test_saved_cells_come_back_finished_on_a_fresh_machine(tmp_path: Path) -> No
     cell = Path("cells/merge/teacher-only/seed0")
     assert sorted(p.name for p in (dest / cell).iterdir()) == ["cell.json", "result.json"]
     assert not (dest / "cells/merge/v-ppo").exists()  # not asked for, not run
+    # the report of the whole config, from the finished cells
+    assert "Teacher only (rule)" in (dest / "table.md").read_text()
     # A fresh machine: nothing in results; restore brings the finished cell back.
     fresh = tmp_path / "fresh"
     assert grid.restore(dest, fresh / "g") == 1
