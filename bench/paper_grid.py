@@ -8,7 +8,7 @@ bring them back on a fresh machine.
 A finished cell of `telldrive experiment experiments/paper.yaml` (results/paper/cells/...)
 is kept as its ``cell.json`` (what it ran: the spec and the config's words) and its
 ``result.json`` (metrics, curve, outcomes, timings); teacher-only's closed loop adds its
-``loop/loop_state.json`` (parameters, lessons, validation outcomes) and ``loop.log``; beside
+``loop/loop_state.json`` (parameters, lessons, validation outcomes) and ``loop/loop.log``; beside
 them the report of the full config from every finished cell (``table.md``, ``table.csv``,
 figures). No checkpoint, model, replay buffer or memory database is kept (a restored
 teacher-only cell is finished; to test it again, delete its folder: its loop runs again).
@@ -34,7 +34,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "experiments" / "paper.yaml"
 RESULTS = ROOT / "results"
-KEEP = ("cell.json", "result.json", "loop/loop_state.json", "loop.log")
+KEEP = ("cell.json", "result.json", "loop/loop_state.json", "loop/loop.log")
 REPORT = ("table.md", "table.csv")
 
 

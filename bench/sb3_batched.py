@@ -37,7 +37,7 @@ METHODS = ("dqn", "a2c", "recurrent-ppo")
 
 
 def old_vec_env(spec: dict[str, Any]) -> Any:
-    """How an SB3 cell's vec env was made before (d0b3c0e and earlier)."""
+    """How an SB3 cell's vec env was made before 14edbba (one env, as paper.yaml trains them)."""
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
 

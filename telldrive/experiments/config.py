@@ -519,12 +519,12 @@ def loop_seeds(params: dict[str, Any]) -> dict[str, range]:
     """The seeds teacher-only's closed loop drives: its reflection rounds and its validation."""
     from telldrive.teachers.loop import LoopConfig
 
-    d = LoopConfig(scenario="merge")
+    reflect, validation = LoopConfig.reflect_seed, LoopConfig.validation_seed  # its defaults
     rounds, per = params["loop_rounds"], params["loop_episodes"]
     return {
-        "loop_episodes": range(d.reflect_seed, d.reflect_seed + rounds * per),
+        "loop_episodes": range(reflect, reflect + rounds * per),
         "loop_validation_episodes": range(
-            d.validation_seed, d.validation_seed + params["loop_validation_episodes"]
+            validation, validation + params["loop_validation_episodes"]
         ),
     }
 

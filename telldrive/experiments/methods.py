@@ -411,16 +411,6 @@ def run_teacher(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop
     return out
 
 
-def _swap_in(snap: Path, root: Path) -> None:
-    """``root`` replaced by ``snap``, each step a rename: a crash leaves one of them whole."""
-    trash = root.with_name(f".{root.name}.old")
-    shutil.rmtree(trash, ignore_errors=True)
-    if root.exists():
-        os.replace(root, trash)
-    os.replace(snap, root)
-    shutil.rmtree(trash, ignore_errors=True)
-
-
 def _drop(path: Path) -> None:
     """``path`` removed by a rename first, so that it is never seen half-deleted."""
     trash = path.with_name(f".{path.name}.old")
@@ -434,65 +424,62 @@ def closed_loop_teacher(
     cell_dir: Path, spec: dict[str, Any], params: dict[str, Any], report: Report, stop: Stop
 ) -> tuple[Any, dict[str, Any]]:
     """The rule teacher after ``loop_rounds`` rounds of its closed loop
-    (``telldrive.teachers.loop.TeacherLoop`` in ``cell_dir/loop``), and what the loop did.
+    (``telldrive.teachers.loop.TeacherLoop`` in ``cell_dir/loop``, its log in
+    ``loop/loop.log``), and what the loop did.
 
-    Resumable by round: each round starts from a copy of the loop's state and memory
-    (``loop.round``), so that a round interrupted half-way starts again from there."""
+    Resumable by round: each round starts from a copy of the loop's folder (``loop.round``),
+    so that a round interrupted half-way starts again from there."""
     from telldrive.memory.store import MemoryStore, StoreConfig
     from telldrive.teachers import RuleTeacher
-    from telldrive.teachers.loop import LoopConfig, TeacherLoop
+    from telldrive.teachers.loop import LoopConfig, LoopState, TeacherLoop
 
-    root, snap = cell_dir / "loop", cell_dir / "loop.round"
+    root, snap, copy = cell_dir / "loop", cell_dir / "loop.round", cell_dir / ".loop.round.tmp"
     config = LoopConfig(
         scenario=spec["scenario"],
         env_config=spec["env_config"],
         episodes=int(params["loop_episodes"]),
         validation_episodes=int(params["loop_validation_episodes"]),
     )
-    rounds = int(params["loop_rounds"])
-    shutil.rmtree(cell_dir / ".loop.round.tmp", ignore_errors=True)  # a copy never finished
+    shutil.rmtree(copy, ignore_errors=True)  # a copy never finished
     if snap.exists():  # a round was interrupted: its start stands
-        _swap_in(snap, root)
-    db = root / "memory.sqlite3"
-    if (root / "loop_state.json").exists() and not db.exists():
+        _drop(root)
+        os.replace(snap, root)
+    db, state_path = root / "memory.sqlite3", root / "loop_state.json"
+    if state_path.exists() and not db.exists():
         raise RuntimeError(
             f"{root}: the loop's state is there but not its memory ({db.name}); delete "
             f"{root} to run the loop again"
         )
-    log_path = cell_dir / "loop.log"
+
+    def state() -> LoopState:
+        return LoopState.load(state_path) if state_path.exists() else LoopState()
 
     def log(text: str) -> None:
-        with log_path.open("a") as f:
+        with (root / "loop.log").open("a") as f:
             f.write(text + "\n")
 
-    while True:
-        loop = TeacherLoop(config, root)
-        done = loop.state.rounds_done
-        loop.close()
-        if done >= rounds:
-            break
+    while (done := state().rounds_done) < int(params["loop_rounds"]):
         stop.check()
         report(done, "loop")
-        shutil.copytree(root, cell_dir / ".loop.round.tmp")
-        os.replace(cell_dir / ".loop.round.tmp", snap)
+        root.mkdir(parents=True, exist_ok=True)  # round 0 starts from an empty folder
+        shutil.copytree(root, copy)
+        os.replace(copy, snap)
         loop = TeacherLoop(config, root)
         try:
             loop.run_round(log)
         finally:
             loop.close()
         _drop(snap)
-    loop = TeacherLoop(config, root)
-    state = loop.state
-    loop.close()
+    final = state()
     store = MemoryStore(StoreConfig(db_path=str(db), capacity=config.memory_capacity)).open()
     try:
-        teacher = RuleTeacher(params=state.params, memory=store, lessons=state.kept_texts())
-        kept = [x for x in state.lessons if x.status == "kept"]
+        teacher = RuleTeacher(params=final.params, memory=store, lessons=final.kept_texts())
+        kept = [x for x in final.lessons if x.status == "kept"]
         info = {
-            "rounds": state.rounds_done,
-            "params": state.params.model_dump(),
+            "rounds": final.rounds_done,
+            "params": final.params.model_dump(),
             "lessons_kept": len(kept),
-            "lessons_rolled_back": len(state.lessons) - len(kept),
+            "lessons_rolled_back": len(final.lessons) - len(kept),
             "memory": store.table_counts(),
         }
     except BaseException:

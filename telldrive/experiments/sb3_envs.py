@@ -33,18 +33,14 @@ class BatchedDummyVecEnv(DummyVecEnv):
         return super().step_wait()
 
 
-def sb3_simulation(scenario: str, env_config: dict[str, Any], seed: int) -> str:
+def sb3_simulation(scenario: str, env_config: dict[str, Any]) -> str:
     """The simulation an SB3 cell runs on: the env config's own, else ``"batched"`` where the
-    batched simulator reproduces the config (checked on one reset), else ``"fast"`` (the same
-    trajectories, one env at a time)."""
+    batched simulator reproduces the config (checked at the reset that building an env does),
+    else ``"fast"`` (the same trajectories, one env at a time)."""
     if "simulation" in env_config:
         return str(env_config["simulation"])
     try:
-        env = make_env(scenario, {**env_config, "simulation": "batched"})
-        try:
-            env.reset(seed=seed)
-        finally:
-            env.close()
+        make_env(scenario, {**env_config, "simulation": "batched"}).close()
     except BatchedUnsupported:
         return "fast"
     return "batched"
@@ -56,7 +52,7 @@ def sb3_vec_env(scenario: str, env_config: dict[str, Any], n_envs: int, seed: in
     otherwise one ``DummyVecEnv`` env, or a process per env (``SubprocVecEnv``)."""
     if n_envs < 1:
         raise ValueError(f"n_envs must be at least 1, got {n_envs}")
-    simulation = sb3_simulation(scenario, env_config, seed)
+    simulation = sb3_simulation(scenario, env_config)
     config = {**env_config, "simulation": simulation}
     if simulation == "batched":
         cls: type[DummyVecEnv] | type[SubprocVecEnv] = BatchedDummyVecEnv

@@ -65,9 +65,9 @@ def test_batched_vec_env_collects_dummy_vec_envs_transitions(scenario: str) -> N
 
 def test_a_config_the_batched_simulator_does_not_reproduce_runs_one_by_one() -> None:
     linear = {"other_vehicles_type": "highway_env.vehicle.behavior.LinearVehicle"}
-    assert sb3_simulation("highway", linear, 0) == "fast"
-    assert sb3_simulation("highway", {}, 0) == "batched"
-    assert sb3_simulation("merge", {"simulation": "stock"}, 0) == "stock"
+    assert sb3_simulation("highway", linear) == "fast"
+    assert sb3_simulation("highway", {}) == "batched"
+    assert sb3_simulation("merge", {"simulation": "stock"}) == "stock"
     venv = sb3_vec_env("highway", linear, 1, seed=0)
     assert type(venv) is DummyVecEnv
     assert venv.get_attr("config")[0]["simulation"] == "fast"

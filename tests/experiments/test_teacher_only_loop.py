@@ -108,6 +108,22 @@ def test_the_loop_runs_before_the_test_and_resumes_by_round(tmp_path: Path) -> N
     assert _same(resumed["final"], second["final"])
     assert _hits(other) == _hits(cell)
     assert not (other / "loop.round").exists()
+    # the log is part of the round's copy: the redone round is logged once
+    log = (cell / "loop" / "loop.log").read_text()
+    assert (other / "loop" / "loop.log").read_text() == log
+
+
+def test_a_first_round_interrupted_starts_from_nothing(tmp_path: Path) -> None:
+    clean, cut = tmp_path / "clean", tmp_path / "cut"
+    clean.mkdir()
+    want = _run(clean, LOOP)
+    (cut / "loop.round").mkdir(parents=True)  # taken as round 0 started: an empty folder
+    (cut / "loop").mkdir()
+    (cut / "loop" / "loop_state.json").write_text('{"written": "half-way"}')
+    got = _run(cut, LOOP)
+    assert got["loop"] == want["loop"]
+    assert _same(got["final"], want["final"])
+    assert (cut / "loop" / "loop.log").read_text() == (clean / "loop" / "loop.log").read_text()
 
 
 def test_a_loop_state_without_its_memory_is_refused(tmp_path: Path) -> None:
