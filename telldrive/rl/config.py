@@ -69,6 +69,13 @@ class TrainConfig(BaseModel):
     rollout_steps: int = Field(default=1600, ge=2, description="steps per rollout, all envs")
     batch_size: int = Field(default=128, ge=1, description="minibatch size")
     epochs: int = Field(default=10, ge=1, description="passes over each rollout")
+    target_kl: float | None = Field(
+        default=None,
+        gt=0,
+        description="stop an update's epochs at the first minibatch whose approx_kl exceeds "
+        "1.5 x target_kl, before its step (Stable-Baselines3's PPO target_kl); unset: every "
+        "epoch runs (the paper's 10)",
+    )
     ent_coef: float = Field(default=0.01, ge=0, description="entropy bonus")
     vf_coef: float = Field(default=0.5, ge=0, description="value loss weight")
     max_grad_norm: float = Field(default=0.5, gt=0, description="gradient clipping")

@@ -752,6 +752,8 @@ def ppo_update(
     sums: dict[str, float] = {}
     n = 0
     kl_values: list[float] = []
+    epochs_done = 0
+    stopped = False
     for _ in range(cfg.epochs):
         for mb in minibatches(ro, adv, returns, cfg.batch_size, rng):
             out = policy(mb.obs)
@@ -761,6 +763,9 @@ def ppo_update(
             if a.numel() > 1:
                 a = (a - a.mean()) / (a.std() + 1e-8)
             pl = losses.ppo_policy_loss(new_logp, mb.logp, a, clip)
+            if cfg.target_kl is not None and pl.approx_kl.item() > 1.5 * cfg.target_kl:
+                stopped = True  # SB3's early stop: this minibatch takes no step
+                break
             v_loss = losses.value_loss(out.value, mb.returns)
             entropy = dist.entropy().mean()
             loss = pl.pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
@@ -805,7 +810,11 @@ def ppo_update(
             for k, v in terms.items():
                 sums[k] = sums.get(k, 0.0) + v
             n += 1
+        if stopped:
+            break
+        epochs_done += 1
     metrics = {k: v / max(n, 1) for k, v in sums.items()}
+    metrics["epochs_done"] = float(epochs_done)  # fewer than cfg.epochs: target_kl stopped it
     var = float(np.var(returns))
     metrics["explained_variance"] = (
         float(1 - np.var(returns - ro.values) / var) if var > 1e-8 else 0.0

@@ -86,3 +86,31 @@ def test_a_wrapped_teacher_buffer_resumes_where_it_would_have_written() -> None:
         labels(buf, [2])
     assert resumed.actions.tolist() == full.actions.tolist() == [0, 2, 2]
     assert resumed.size == full.size == 3
+
+
+def test_target_kl_stops_the_epochs_once_the_policy_has_moved_that_far(tmp_path: Path) -> None:
+    """SB3's target_kl: the update stops at the first minibatch whose approx_kl exceeds
+    1.5 x target_kl, before its step; unset, all the epochs run."""
+
+    def update(target_kl: float | None) -> tuple[dict[str, float], float]:
+        cfg = TrainConfig(
+            scenario="merge", algo="v-ppo", steps=64, num_envs=1, rollout_steps=64, batch_size=16,
+            epochs=10, seed=0, target_kl=target_kl,
+        )  # fmt: skip
+        trainer = Trainer(cfg, tmp_path / f"run-{target_kl}", progress=False)
+        ro, adv, returns = _fixed_batch(trainer, 64)
+        metrics = trainer._update(ro, adv, returns, np.random.default_rng(1))
+        with torch.no_grad():
+            logits = trainer.policy(torch.as_tensor(ro.obs.reshape(64, -1))).logits
+        new = torch.log_softmax(logits, -1).gather(1, torch.as_tensor(ro.actions))[:, 0]
+        log_ratio = new - torch.as_tensor(ro.logp[:, 0])
+        return metrics, float(((log_ratio.exp() - 1) - log_ratio).mean())
+
+    full, kl_full = update(None)
+    assert full["epochs_done"] == 10
+    stopped, kl_stopped = update(1e-3)
+    assert stopped["epochs_done"] < 10
+    assert stopped["approx_kl"] <= 1.5e-3  # the minibatches that stepped were under the bound
+    assert kl_stopped < kl_full
+    with pytest.raises(ValueError, match="target_kl"):
+        TrainConfig(scenario="merge", target_kl=0)
