@@ -46,7 +46,7 @@ def policies(scenario: str, trained: tuple | None, seed: int) -> list[tuple[str,
     n_actions = int(env.action_space.n)
     env.close()
     torch.manual_seed(cfg.seed)
-    untrained = StudentPolicy(obs_dim, n_actions, cfg.algo, cfg.hidden, cfg.heads)
+    untrained = StudentPolicy(obs_dim, n_actions, cfg.algo, cfg.hidden, cfg.heads, cfg.critic)
     out.append(("untrained policy", policy_chooser(untrained.eval()), cfg.env_config))
     rule, _ = make_chooser("rule", seed)
     out.append(("rule teacher", rule, cfg.env_config))

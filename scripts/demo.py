@@ -76,7 +76,9 @@ def compare(checkpoint: Path) -> list[tuple[str, Any]]:
         raise SystemExit(f"demo: test seeds {EVAL_SEED}+k overlap the run's {hit[0]}")
     torch.manual_seed(cfg.seed)  # the trainer's own initialization: the policy before learning
     obs_dim = int(torch.tensor(spec.shape).prod())
-    untrained = StudentPolicy(obs_dim, len(spec.action_names), cfg.algo, cfg.hidden, cfg.heads)
+    untrained = StudentPolicy(
+        obs_dim, len(spec.action_names), cfg.algo, cfg.hidden, cfg.heads, cfg.critic
+    )
     # the rule teacher on the other core meanwhile (the stack is idle now); each policy's 50
     # episodes are simulated as one batch (the same episodes as one by one, faster)
     with cf.ProcessPoolExecutor(1, mp_context=mp.get_context("fork")) as pool:

@@ -174,7 +174,7 @@ def load_checkpoint(
     for d in spec.shape:
         obs_dim *= d
     policy = StudentPolicy(
-        obs_dim, len(spec.action_names), config.algo, config.hidden, config.heads
+        obs_dim, len(spec.action_names), config.algo, config.hidden, config.heads, config.critic
     )
     sd = {k[len("policy.") :]: v for k, v in weights.items() if k.startswith("policy.")}
     try:

@@ -10,6 +10,7 @@ from telldrive.names import Algo, ScenarioName, TeacherName
 
 ALGOS: tuple[Algo, ...] = ("la-ppo", "a-ppo", "v-ppo")
 TEACHERS: tuple[TeacherName, ...] = get_args(TeacherName)
+Critic = Literal["shared", "separate"]
 
 
 class TrainConfig(BaseModel):
@@ -81,6 +82,11 @@ class TrainConfig(BaseModel):
     max_grad_norm: float = Field(default=0.5, gt=0, description="gradient clipping")
     hidden: int = Field(default=128, ge=8, description="encoder width (MLP hidden x hidden)")
     heads: int = Field(default=2, ge=1, description="attention heads, each `hidden` wide")
+    critic: Critic = Field(
+        default="shared",
+        description="shared: V(s) is a head on the policy's representation; separate: V(s) "
+        "has an MLP of its own (hidden x hidden), as in Stable-Baselines3's PPO",
+    )
     # Teacher guidance (la-ppo)
     teacher_fraction: float = Field(
         default=0.1, ge=0, le=1, description="share of steps whose states the teacher labels"

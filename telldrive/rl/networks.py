@@ -18,7 +18,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from telldrive.rl.config import Algo
+from telldrive.rl.config import Algo, Critic
 
 
 def mlp(inp: int, hidden: int) -> nn.Sequential:
@@ -55,7 +55,19 @@ class FusionAttention(nn.Module):
 
 
 class StudentPolicy(nn.Module):
-    def __init__(self, obs_dim: int, n_actions: int, algo: Algo, hidden: int = 128, heads: int = 2):
+    def __init__(
+        self,
+        obs_dim: int,
+        n_actions: int,
+        algo: Algo,
+        hidden: int = 128,
+        heads: int = 2,
+        critic: Critic = "shared",
+    ):
+        """``critic``: "shared", V(s) is a head on the policy's representation (h, or h_S for
+        v-ppo); "separate", V(s) reads an MLP of its own, f_V (Stable-Baselines3's PPO keeps
+        separate policy and value layers), so the teacher's KL and distillation terms, which
+        shape h, do not shape the value's features."""
         super().__init__()
         self.algo, self.obs_dim, self.n_actions = algo, obs_dim, n_actions
         self.f_s = mlp(obs_dim, hidden)
@@ -70,7 +82,15 @@ class StudentPolicy(nn.Module):
             self.attention = FusionAttention(hidden, heads)
         self.pi = nn.Linear(hidden, n_actions)
         self.v = nn.Linear(hidden, 1)
+        self.f_v: nn.Sequential | None = None
         self._init()
+        if critic == "separate":
+            # built and drawn last: every other weight starts as a shared critic's does
+            self.f_v = mlp(obs_dim, hidden)
+            for m in self.f_v:
+                if isinstance(m, nn.Linear):
+                    nn.init.orthogonal_(m.weight, gain=math.sqrt(2))
+                    nn.init.zeros_(m.bias)
 
     def _init(self) -> None:
         for m in self.modules():
@@ -85,10 +105,12 @@ class StudentPolicy(nn.Module):
         x = obs.reshape(obs.shape[0], -1)
         h_s = self.f_s(x)
         if self.f_t is None or self.attention is None:
-            return PolicyOutput(self.pi(h_s), self.v(h_s).squeeze(-1), None, None, None)
+            h_v = h_s if self.f_v is None else self.f_v(x)
+            return PolicyOutput(self.pi(h_s), self.v(h_v).squeeze(-1), None, None, None)
         h_t = self.f_t(x)
         h, alpha = self.attention(h_s, h_t)
         assert self.pi_hat_t is not None and self.q_hat_t is not None
+        h_v = h if self.f_v is None else self.f_v(x)
         return PolicyOutput(
-            self.pi(h), self.v(h).squeeze(-1), self.pi_hat_t(h_t), self.q_hat_t(h_t), alpha
+            self.pi(h), self.v(h_v).squeeze(-1), self.pi_hat_t(h_t), self.q_hat_t(h_t), alpha
         )

@@ -87,7 +87,7 @@ class RolloutWorker:
         self.n_actions = len(perm)
         self.perm = perm
         self.policy = StudentPolicy(
-            obs_dim, self.n_actions, self.cfg.algo, self.cfg.hidden, self.cfg.heads
+            obs_dim, self.n_actions, self.cfg.algo, self.cfg.hidden, self.cfg.heads, self.cfg.critic
         )
         self.teacher: Any = None
 

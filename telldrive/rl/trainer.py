@@ -141,7 +141,12 @@ class Trainer:
         self._perm = [ACTIONS.index(n) for n in self.names]
         torch.manual_seed(self.cfg.seed)
         self.policy = StudentPolicy(
-            self.obs_dim, len(self.names), self.cfg.algo, self.cfg.hidden, self.cfg.heads
+            self.obs_dim,
+            len(self.names),
+            self.cfg.algo,
+            self.cfg.hidden,
+            self.cfg.heads,
+            self.cfg.critic,
         )
         self.optimizer = torch.optim.Adam(
             self.policy.parameters(), lr=self.cfg.learning_rate, eps=1e-5

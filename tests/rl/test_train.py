@@ -421,3 +421,15 @@ def test_config_runs_a_runs_settings_again(tmp_path: Path) -> None:
     (tmp_path / "bad.json").write_text('{"scenario": "merge", "stepz": 3}')
     bad = CliRunner().invoke(app, ["train", "--config", str(tmp_path / "bad.json")])
     assert bad.exit_code == 2 and "stepz: Extra inputs are not permitted" in bad.output
+
+
+def test_a_separate_critic_trains_and_its_checkpoint_loads_with_its_value(tmp_path: Path) -> None:
+    cfg = TrainConfig(scenario="merge", algo="la-ppo", seed=2, critic="separate", **TINY)  # type: ignore[arg-type]
+    trainer = Trainer(cfg, tmp_path, progress=False)
+    trainer.train()
+    policy, loaded, spec, _, _ = load_checkpoint(tmp_path / "checkpoints" / "last")
+    assert loaded.critic == "separate" and policy.f_v is not None
+    x = torch.rand(4, *spec.shape)
+    with torch.no_grad():
+        want, got = trainer.policy(x), policy(x)
+    assert torch.equal(want.value, got.value) and torch.equal(want.logits, got.logits)

@@ -114,3 +114,32 @@ def test_target_kl_stops_the_epochs_once_the_policy_has_moved_that_far(tmp_path:
     assert kl_stopped < kl_full
     with pytest.raises(ValueError, match="target_kl"):
         TrainConfig(scenario="merge", target_kl=0)
+
+
+@pytest.mark.parametrize("algo", ["la-ppo", "v-ppo"])
+def test_a_separate_critic_has_features_of_its_own_and_leaves_the_policy_as_it_starts(
+    algo: str,
+) -> None:
+    """``critic: separate``: V(s) reads its own MLP, so the value loss no longer shapes the
+    policy's encoders; every other weight starts as with the shared critic (same seed)."""
+    from telldrive.rl.networks import StudentPolicy
+
+    def build(critic: str) -> StudentPolicy:
+        torch.manual_seed(0)
+        return StudentPolicy(35, 3, algo, hidden=16, critic=critic)  # type: ignore[arg-type]
+
+    shared, separate = build("shared"), build("separate")
+    a, b = shared.state_dict(), separate.state_dict()
+    assert {k.split(".")[0] for k in set(b) - set(a)} == {"f_v"}
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    x = torch.randn(8, 35)
+    assert torch.equal(shared(x).logits, separate(x).logits)
+    for net, reaches_policy in ((shared, True), (separate, False)):
+        net.zero_grad()
+        net(x).value.pow(2).mean().backward()
+        grad = net.f_s[0].weight.grad
+        assert (grad is not None and bool(grad.abs().sum() > 0)) is reaches_policy
+    assert separate.f_v is not None
+    assert all(
+        p.grad is not None and bool(p.grad.abs().sum() > 0) for p in separate.f_v.parameters()
+    )

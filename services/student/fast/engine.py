@@ -207,9 +207,30 @@ class NumpyEngine:
         # policy and value heads in one product: [H, A + 1]
         self.w_head = np.concatenate([_w(sd, "pi.weight"), _w(sd, "v.weight")]).T.copy()
         self.b_head = np.concatenate([_w(sd, "pi.bias"), _w(sd, "v.bias")])
+        # A separate critic (``critic: separate``): V(s) from its own MLP f_V, computed beside
+        # the program, whose value column (the v head on h) is then replaced.
+        self.critic: tuple[np.ndarray, ...] | None = None
+        if policy.f_v is not None:
+            self.critic = (
+                _w(sd, "f_v.0.weight").T.copy(),
+                _w(sd, "f_v.0.bias"),
+                _w(sd, "f_v.2.weight").T.copy(),
+                _w(sd, "f_v.2.bias"),
+                _w(sd, "v.weight")[0].copy(),
+                _w(sd, "v.bias"),
+            )
         # The NaN spread needs IEEE products in the BLAS (0 * inf = NaN, no skipped zeros):
         # checked once; a BLAS that fails it gets an explicit check of the input instead.
         self.checks_input = not self._spreads_nan()
+
+    def _value(self, x: np.ndarray) -> np.ndarray:
+        """V(s) of rows ``x`` [B, n_in] through the separate critic."""
+        assert self.critic is not None
+        w1, b1, w2, b2, wv, bv = self.critic
+        h = np.tanh(x @ w1 + b1)
+        h = np.tanh(h @ w2 + b2)
+        value: np.ndarray = h @ wv + bv
+        return value
 
     def _spreads_nan(self) -> bool:
         buf = self._program.input
@@ -227,10 +248,13 @@ class NumpyEngine:
     def values(self) -> list[float]:
         if self.checks_input and not np.isfinite(self._program.input).all():
             return [math.nan] * (self.n_actions + 1)
-        return self._program.values()
+        out = self._program.values()
+        if self.critic is not None and not math.isnan(out[-1]):  # NaN: a non-finite input
+            out[-1] = float(self._value(self._program.input.reshape(1, -1))[0])
+        return out
 
     def one(self) -> Forward:
-        out = np.asarray([self._program.values()], dtype=np.float32)
+        out = np.asarray([self.values()], dtype=np.float32)
         return Forward(out[:, : self.n_actions], out[:, self.n_actions])
 
     def _trunk(self, x: np.ndarray) -> np.ndarray:
@@ -265,4 +289,5 @@ class NumpyEngine:
         x = np.ascontiguousarray(obs, dtype=np.float32).reshape(obs.shape[0], -1)
         out = self._trunk(x) @ self.w_head
         out += self.b_head
-        return Forward(out[:, : self.n_actions], out[:, self.n_actions])
+        value = out[:, self.n_actions] if self.critic is None else self._value(x)
+        return Forward(out[:, : self.n_actions], value)

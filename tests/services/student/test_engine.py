@@ -83,6 +83,35 @@ def test_numpy_engine_is_exact_for_other_widths_and_head_counts(
 
 
 @pytest.mark.parametrize("algo", ALGOS)
+def test_numpy_engine_serves_the_value_of_a_separate_critic(algo: str) -> None:
+    """``critic: separate`` (V(s) from its own MLP): the served value is that critic's, one by
+    one and batched, and an infinite entry still makes every output NaN."""
+    torch.manual_seed(0)
+    policy = StudentPolicy(SHAPE[0] * SHAPE[1], 5, algo, 32, 2, critic="separate")  # type: ignore[arg-type]
+    for p in policy.parameters():
+        p.data.normal_(0.0, 0.3)
+    engine = NumpyEngine(policy, SHAPE)
+    x = observations(8, seed=2)
+    with torch.inference_mode():
+        out = policy.eval()(torch.from_numpy(x))
+    shared_head = policy.v(policy.f_s(torch.from_numpy(x).reshape(8, -1))).squeeze(-1)
+    assert not torch.allclose(out.value, shared_head, atol=1e-2)  # the test can tell them apart
+    for k in range(len(x)):
+        engine.input[0] = x[k]
+        got = engine.values()
+        assert np.allclose(got[:5], out.logits[k].numpy(), atol=2e-5), k
+        assert abs(got[5] - float(out.value[k])) < 2e-5, k
+        assert abs(float(engine.one().value[0]) - float(out.value[k])) < 2e-5, k
+    batch = engine.batch(x)
+    assert np.allclose(batch.logits, out.logits.numpy(), atol=2e-5)
+    assert np.allclose(batch.value, out.value.numpy(), atol=2e-5)
+    engine.input[0] = x[0]
+    engine.input[0][3, 2] = np.inf
+    with np.errstate(all="ignore"):
+        assert all(np.isnan(engine.values()))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
 def test_an_infinite_entry_makes_every_output_nan(tmp_path: Path, algo: str) -> None:
     policy = load_checkpoint(make_checkpoint(tmp_path / algo, algo=algo, seed=4))[0]
     for engine in (NumpyEngine(policy, SHAPE), TorchEngine(policy, SHAPE)):
