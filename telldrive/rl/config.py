@@ -66,6 +66,13 @@ class TrainConfig(BaseModel):
         description="bootstrap a time-limit truncation with V(final_obs); false: a timeout "
         "ends the return as a termination does (waiting out the episode earns nothing more)",
     )
+    scale_rewards: bool = Field(
+        default=False,
+        description="divide the rewards PPO learns from by the running std of the discounted "
+        "return, clipped to +-10 (Stable-Baselines3's VecNormalize norm_reward): value targets "
+        "of about unit scale instead of -5 for a crash against ~1 per step; logged as "
+        "reward_scale. Evaluations and logged episode returns keep the env's rewards",
+    )
     clip_range: float = Field(default=0.2, gt=0, description="initial clip, decays linearly")
     rollout_steps: int = Field(default=1600, ge=2, description="steps per rollout, all envs")
     batch_size: int = Field(default=128, ge=1, description="minibatch size")

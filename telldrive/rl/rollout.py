@@ -53,6 +53,10 @@ def sampler_seeds(seed: int, iteration: int, envs: Sequence[int]) -> list[int]:
     return [derive_seed(seed, iteration, 4, i) for i in envs]
 
 
+#: A scaled reward's bound (Stable-Baselines3's VecNormalize clip_reward).
+REWARD_CLIP = 10.0
+
+
 @dataclass(frozen=True)
 class RolloutTask:
     """All a rollout depends on besides the weights (and the envs' construction)."""
@@ -64,6 +68,8 @@ class RolloutTask:
     guide_prob: float  # act on the teacher's advice with this probability (labels step-wise)
     gamma: float  # bootstraps time-limit truncations (0: they are not bootstrapped)
     first_env: int = 0  # the run-wide index of this task's first env (its row in ``forward``)
+    #: rewards are divided by this and clipped to +-REWARD_CLIP (1: kept as the env gives them)
+    reward_scale: float = 1.0
 
     def part(self, start: int, stop: int) -> RolloutTask:
         """The task of envs [start, stop)."""
@@ -75,6 +81,7 @@ class RolloutTask:
             self.guide_prob,
             self.gamma,
             self.first_env + start,
+            self.reward_scale,
         )
 
 
@@ -99,6 +106,8 @@ class RolloutShard:
     teacher_misses: int = 0
     #: Seconds the worker spent (set by remote workers; the bench reads them).
     timings: dict[str, float] = field(default_factory=dict)
+    #: [T, E] the env's rewards, before ``reward_scale`` and the timeout bootstrap
+    raw_rewards: np.ndarray | None = None
 
     @property
     def num_envs(self) -> int:
@@ -141,6 +150,9 @@ def merge_shards(shards: Sequence[RolloutShard]) -> RolloutShard:
         else cat(lambda s: s.ep_crashed),  # type: ignore[arg-type,return-value]
         teacher_requests=sum(s.teacher_requests for s in shards),
         teacher_misses=sum(s.teacher_misses for s in shards),
+        raw_rewards=None
+        if any(s.raw_rewards is None for s in shards)
+        else cat(lambda s: s.raw_rewards),  # type: ignore[arg-type,return-value]
     )
 
 
@@ -282,6 +294,7 @@ def collect_rollout(
     ep_success = np.full((T, n), np.nan)
     ep_crashed = np.full((T, n), np.nan)
     running = np.zeros(n)
+    raw_rewards = np.zeros((T, n), np.float32)
     for t in range(T):
         if stop is not None and stop():
             return None
@@ -305,6 +318,9 @@ def collect_rollout(
         obs, reward, terminated, truncated, info = envs.step(act)
         reward = reward.astype(np.float32)
         running += reward
+        raw_rewards[t] = reward
+        if task.reward_scale != 1.0:
+            reward = np.clip(reward / np.float32(task.reward_scale), -REWARD_CLIP, REWARD_CLIP)
         done = terminated | truncated
         if task.gamma and np.any(truncated):  # bootstrap time-limit truncations: V(final_obs)
             idx = np.flatnonzero(truncated)
@@ -328,6 +344,7 @@ def collect_rollout(
         ep_return=ep_return,
         ep_success=ep_success,
         ep_crashed=ep_crashed,
+        raw_rewards=raw_rewards,
     )
 
 

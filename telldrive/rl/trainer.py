@@ -89,6 +89,11 @@ class TrainState:
     #: With hindsight_every: the step of the last hindsight round, and the rounds so far.
     last_hindsight_step: int = 0
     hindsight_rounds: int = 0
+    #: With scale_rewards: the running count, mean and variance of the discounted return
+    #: (Stable-Baselines3's VecNormalize ret_rms, from its start values)
+    return_count: float = 1e-4
+    return_mean: float = 0.0
+    return_var: float = 1.0
 
     def as_dict(self) -> dict[str, Any]:
         return copy.deepcopy(self.__dict__)
@@ -503,6 +508,7 @@ class Trainer:
             guided=guided,
             guide_prob=guide_p,
             gamma=cfg.timeout_gamma,
+            reward_scale=self._reward_scale(),
         )
         labeller = TeacherLabeller(self._teacher, cfg.advice_deadline_s, self._perm)
         shard = rollouts.collect(self.policy, task, labeller.column)
@@ -529,6 +535,10 @@ class Trainer:
                 teacher_probs.reshape(-1, len(self.names))[idx],
                 teacher_probs.reshape(-1, len(self.names))[idx].argmax(-1),
             )
+        scale = task.reward_scale
+        if cfg.scale_rewards:
+            assert shard.raw_rewards is not None
+            self._update_return_stats(shard.raw_rewards, ro.dones)
         adv, returns = compute_gae(
             ro.rewards, ro.values, ro.dones, last_values, cfg.gamma, cfg.gae_lambda
         )
@@ -552,8 +562,31 @@ class Trainer:
             "lagrange_multiplier": st.multiplier,
             "clip_range": cfg.clip(st.global_step - steps),
             "learning_rate": cfg.lr(st.global_step - steps),
+            **({"reward_scale": scale} if cfg.scale_rewards else {}),
             **metrics,
         }
+
+    def _reward_scale(self) -> float:
+        """With scale_rewards, the std of the discounted return so far: rewards divided by it
+        give value targets of about unit scale (VecNormalize's norm_reward); else 1."""
+        if not self.cfg.scale_rewards:
+            return 1.0
+        return math.sqrt(self.state.return_var + 1e-8)
+
+    def _update_return_stats(self, rewards: np.ndarray, dones: np.ndarray) -> None:
+        """Add this rollout's discounted returns (per env, restarted after each episode's end
+        and at the rollout's start, where every env is reset) to the running statistics."""
+        st, gamma = self.state, self.cfg.gamma
+        ret = np.zeros(rewards.shape[1], np.float64)
+        seen = np.empty(rewards.shape, np.float64)
+        for t in range(rewards.shape[0]):
+            ret = ret * gamma + rewards[t]
+            seen[t] = ret
+            ret[dones[t] > 0] = 0.0
+        st.return_count, st.return_mean, st.return_var = combine_moments(
+            (st.return_count, st.return_mean, st.return_var),
+            (float(seen.size), float(seen.mean()), float(seen.var())),
+        )
 
     # -- teacher -------------------------------------------------------------------------
 
@@ -727,6 +760,20 @@ class Trainer:
             pointer = exc.pointer
             record["warning"] = str(exc)
         self._log({**record, "version": pointer.version, **score.as_dict()})
+
+
+def combine_moments(
+    a: tuple[float, float, float], b: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """(count, mean, variance) of two samples together, from each one's (Chan et al.'s
+    parallel update, as Stable-Baselines3's RunningMeanStd)."""
+    n_a, mean_a, var_a = a
+    n_b, mean_b, var_b = b
+    n = n_a + n_b
+    delta = mean_b - mean_a
+    mean = mean_a + delta * n_b / n
+    m2 = var_a * n_a + var_b * n_b + delta**2 * n_a * n_b / n
+    return n, mean, m2 / n
 
 
 def ppo_update(

@@ -205,3 +205,20 @@ def test_without_timeout_bootstrapping_a_truncation_ends_the_return() -> None:
     assert shard is not None
     np.testing.assert_array_equal(shard.rollout.rewards, np.ones((4, 2), np.float32))
     assert shard.rollout.dones[1].tolist() == [True, True] and shard.rollout.dones[3, 1]
+
+
+def test_scaled_rewards_are_divided_before_the_bootstrap_and_the_raw_ones_are_kept() -> None:
+    """``reward_scale`` (``scale_rewards``): r / scale + gamma V(final_obs), the value in its
+    own (scaled) units; the raw rewards and the logged returns are the env's."""
+    gamma, scale = 0.9, 4.0
+    task = RolloutTask(4, [0, 1], [7, 8], False, 0.0, gamma, reward_scale=scale)
+    shard = collect_rollout(_ValuePolicy(), _ScriptedEnvs(), task, 5)
+    assert shard is not None and shard.raw_rewards is not None
+    expected = np.full((4, 2), 1 / scale, np.float32)
+    expected[1, 0] = 1 / scale + gamma * 10 * 0.5
+    expected[3, 1] = 1 / scale + gamma * 10 * 2.0
+    np.testing.assert_allclose(shard.rollout.rewards, expected, rtol=1e-6)
+    np.testing.assert_array_equal(shard.raw_rewards, np.ones((4, 2), np.float32))
+    assert shard.ep_return[1, 0] == 2.0 and shard.ep_return[3, 1] == 2.0
+    halves = [task.part(0, 1), task.part(1, 2)]
+    assert all(t.reward_scale == scale for t in halves)

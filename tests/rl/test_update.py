@@ -3,6 +3,7 @@ policy toward the actions with positive advantage."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -143,3 +144,41 @@ def test_a_separate_critic_has_features_of_its_own_and_leaves_the_policy_as_it_s
     assert all(
         p.grad is not None and bool(p.grad.abs().sum() > 0) for p in separate.f_v.parameters()
     )
+
+
+def test_combined_moments_are_those_of_the_samples_together() -> None:
+    from telldrive.rl.trainer import combine_moments
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(2.0, 3.0, 50), rng.normal(-1.0, 0.5, 70)
+    n, mean, var = combine_moments((50.0, a.mean(), a.var()), (70.0, b.mean(), b.var()))
+    both = np.concatenate([a, b])
+    assert n == 120 and np.isclose(mean, both.mean()) and np.isclose(var, both.var())
+
+
+def test_scale_rewards_divides_by_the_running_std_of_the_discounted_return(
+    tmp_path: Path,
+) -> None:
+    """The first rollout learns from the env's rewards (the statistics start at variance 1);
+    each later one from rewards divided by the std of every discounted return seen before it,
+    and a resumed run goes on with the same statistics."""
+    cfg = TrainConfig(
+        scenario="merge", algo="v-ppo", steps=96, num_envs=2, rollout_steps=32, batch_size=32,
+        epochs=1, seed=0, scale_rewards=True, eval_every=10_000, env_config={"duration": 8},
+    )  # fmt: skip
+    trainer = Trainer(cfg, tmp_path / "run", progress=False)
+    trainer.train(max_iterations=2)
+    records = [
+        json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()
+    ]
+    scales = [r["reward_scale"] for r in records if r["type"] == "train"]
+    assert scales[0] == pytest.approx(1.0) and scales[1] != pytest.approx(1.0)
+    st = trainer.state
+    assert st.return_count == pytest.approx(64 + 1e-4)  # 2 rollouts x 2 envs x 16 steps
+    assert np.sqrt(st.return_var) != pytest.approx(scales[1])  # updated by the second rollout
+    resumed = Trainer.resume(tmp_path / "run", progress=False)
+    assert (resumed.state.return_count, resumed.state.return_var) == (
+        st.return_count,
+        st.return_var,
+    )
+    assert resumed._reward_scale() == pytest.approx(np.sqrt(st.return_var))
