@@ -69,6 +69,8 @@ class StudentPolicy(nn.Module):
         separate policy and value layers), so the teacher's KL and distillation terms, which
         shape h, do not shape the value's features."""
         super().__init__()
+        if critic not in ("shared", "separate"):
+            raise ValueError(f"critic: expected shared or separate, got {critic!r}")
         self.algo, self.obs_dim, self.n_actions = algo, obs_dim, n_actions
         self.f_s = mlp(obs_dim, hidden)
         if algo == "v-ppo":

@@ -354,6 +354,7 @@ class Trainer:
         from telldrive.schemas import MemoryCreate
 
         cfg, st, ro = self.cfg, self.state, shard.rollout
+        raw = ro.rewards if shard.raw_rewards is None else shard.raw_rewards
         cells = [(t, e) for t, col in enumerate(shard.scenes) for e, x in enumerate(col) if x]
         ends = [c for c in cells if ro.dones[c]]
         rest = [c for c in cells if not ro.dones[c]]
@@ -374,7 +375,7 @@ class Trainer:
                     scene_text=describe_scene(scene),
                     action=action,
                     reasoning=f"{action} in training" + (", then a crash" if crashed else ""),
-                    reward=float(ro.rewards[t, e]),
+                    reward=float(raw[t, e]),  # the env's: no scale, no timeout bootstrap
                     crashed=crashed,
                     omega=omega(tau, crashed, DEFAULT_BETA),
                     source="episode",

@@ -222,3 +222,10 @@ def test_scaled_rewards_are_divided_before_the_bootstrap_and_the_raw_ones_are_ke
     assert shard.ep_return[1, 0] == 2.0 and shard.ep_return[3, 1] == 2.0
     halves = [task.part(0, 1), task.part(1, 2)]
     assert all(t.reward_scale == scale for t in halves)
+
+
+def test_a_scaled_reward_is_clipped_to_ten() -> None:
+    task = RolloutTask(4, [0, 1], [7, 8], False, 0.0, 0.0, reward_scale=0.05)  # 1 / 0.05 = 20
+    shard = collect_rollout(_ValuePolicy(), _ScriptedEnvs(), task, 5)
+    assert shard is not None
+    np.testing.assert_array_equal(shard.rollout.rewards, np.full((4, 2), 10.0, np.float32))

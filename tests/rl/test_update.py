@@ -160,25 +160,49 @@ def test_scale_rewards_divides_by_the_running_std_of_the_discounted_return(
     tmp_path: Path,
 ) -> None:
     """The first rollout learns from the env's rewards (the statistics start at variance 1);
-    each later one from rewards divided by the std of every discounted return seen before it,
-    and a resumed run goes on with the same statistics."""
+    each later one from rewards divided by the std of every discounted return seen before it;
+    a resumed run goes on with the same statistics and gives the uninterrupted run's numbers."""
     cfg = TrainConfig(
         scenario="merge", algo="v-ppo", steps=96, num_envs=2, rollout_steps=32, batch_size=32,
         epochs=1, seed=0, scale_rewards=True, eval_every=10_000, env_config={"duration": 8},
     )  # fmt: skip
+
+    def train_records(run: Path) -> list[dict]:
+        lines = (run / "log.jsonl").read_text().splitlines()
+        drop = {"sps", "learn_share"}
+        return [
+            {k: v for k, v in r.items() if k not in drop}
+            for r in map(json.loads, lines)
+            if r["type"] == "train"
+        ]
+
+    part = Trainer(cfg, tmp_path / "part", progress=False)
+    part.train(max_iterations=1)
+    first_var = part.state.return_var
+    assert part.state.return_count == pytest.approx(32 + 1e-4)  # 2 envs x 16 steps
+    resumed = Trainer.resume(tmp_path / "part", progress=False)
+    assert (resumed.state.return_count, resumed.state.return_var) == (32 + 1e-4, first_var)
+    resumed.train()
+    full = Trainer(cfg, tmp_path / "full", progress=False)
+    full.train()
+    records = train_records(tmp_path / "full")
+    assert records == train_records(tmp_path / "part")
+    scales = [r["reward_scale"] for r in records]
+    assert len(scales) == 3 and scales[0] == pytest.approx(1.0)
+    assert scales[1] == pytest.approx(np.sqrt(first_var + 1e-8))
+    assert scales[2] != pytest.approx(scales[1])  # the second rollout's returns joined in
+
+
+def test_return_statistics_restart_the_return_at_each_episode_end(tmp_path: Path) -> None:
+    cfg = TrainConfig(scenario="merge", algo="v-ppo", steps=8, num_envs=2, rollout_steps=8,
+                      gamma=0.5, scale_rewards=True)  # fmt: skip
     trainer = Trainer(cfg, tmp_path / "run", progress=False)
-    trainer.train(max_iterations=2)
-    records = [
-        json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()
-    ]
-    scales = [r["reward_scale"] for r in records if r["type"] == "train"]
-    assert scales[0] == pytest.approx(1.0) and scales[1] != pytest.approx(1.0)
+    rewards = np.array([[1.0, 2.0], [1.0, 2.0], [1.0, 2.0]], np.float32)
+    dones = np.array([[0, 1], [0, 0], [1, 0]], np.float32)
+    trainer._update_return_stats(rewards, dones)
+    # env 0: 1, 1.5, 1.75; env 1: 2 (ends), 2, 3
+    seen = np.array([1.0, 1.5, 1.75, 2.0, 2.0, 3.0])
     st = trainer.state
-    assert st.return_count == pytest.approx(64 + 1e-4)  # 2 rollouts x 2 envs x 16 steps
-    assert np.sqrt(st.return_var) != pytest.approx(scales[1])  # updated by the second rollout
-    resumed = Trainer.resume(tmp_path / "run", progress=False)
-    assert (resumed.state.return_count, resumed.state.return_var) == (
-        st.return_count,
-        st.return_var,
-    )
-    assert resumed._reward_scale() == pytest.approx(np.sqrt(st.return_var))
+    assert st.return_count == pytest.approx(6 + 1e-4)
+    assert st.return_mean == pytest.approx(seen.mean() * 6 / (6 + 1e-4))
+    assert st.return_var == pytest.approx(seen.var(), rel=1e-3)
