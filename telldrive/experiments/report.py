@@ -201,17 +201,22 @@ def _pooled(got: list[dict[str, Any]], key: str) -> dict[str, Any] | None:
 
 
 def paired_diff(
-    ours: list[dict[str, Any]], other: list[dict[str, Any]], key: str
+    ours: list[dict[str, Any]], other: list[dict[str, Any]], key: str, once: bool = False
 ) -> tuple[float, tuple[float, float], int] | None:
     """Mean success difference (ours - other) over the same test episodes, with its 95%
-    interval: our seed s's episode k against the other's seed s's (a method with one cell, the
-    deterministic teacher, against each of ours); None without per-episode outcomes."""
+    interval: our seed s's episode k against the other's seed s's, on the seeds both have
+    finished (``once``: a method that runs one cell, the deterministic teacher, against each of
+    ours); None without per-episode outcomes or a common seed."""
+    if once and len(other) == 1:
+        other = other * len(ours)
+    elif all("seed" in r for r in [*ours, *other]):
+        theirs = {r["seed"]: r for r in other}
+        pairs = [(r, theirs[r["seed"]]) for r in ours if r["seed"] in theirs]
+        ours, other = [x for x, _ in pairs], [y for _, y in pairs]
     a = [r.get(key, {}).get("outcomes") for r in ours]
     b = [r.get(key, {}).get("outcomes") for r in other]
     if not a or not b or None in a or None in b:
         return None
-    if len(b) == 1:
-        b = b * len(a)
     if len(a) != len(b) or any(len(x) != len(y) for x, y in zip(a, b, strict=True)):
         return None
     from telldrive.teachers.loop import mean_ci95
@@ -257,8 +262,9 @@ def intervals_md(
         "traffic (`telldrive.experiments.config.HELDOUT_TRAFFIC`: denser, 30% abnormal-speed "
         "drivers; never trained on). "
         + (
-            "Paired: la-ppo minus the method on the same test episodes (seed s against seed s; "
-            "the deterministic teacher's one cell against each seed), mean and 95% interval; "
+            "Paired: la-ppo minus the method on the same test episodes (seed s against seed s, on "
+            "the seeds both have finished; the deterministic teacher's one cell against each "
+            "seed), mean and 95% interval; "
             "'above' / 'below' when the interval excludes zero."
             if ours
             else ""
@@ -294,9 +300,10 @@ def intervals_md(
                 if method == ours or not by[ours]:
                     row += ["", ""]
                 else:
+                    once = sum(c.scenario == scenario and c.method == method for c in plan) == 1
                     row += [
-                        _diff(paired_diff(by[ours], got, "final")),
-                        _diff(paired_diff(by[ours], got, "heldout")),
+                        _diff(paired_diff(by[ours], got, "final", once)),
+                        _diff(paired_diff(by[ours], got, "heldout", once)),
                     ]
             lines.append("| " + " | ".join(row) + " |")
             shown = ""

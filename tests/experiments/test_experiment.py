@@ -403,9 +403,15 @@ def test_paired_differences_match_episode_for_episode() -> None:
 
     ours = [{"final": {"outcomes": "ssct"}}, {"final": {"outcomes": "sstt"}}]
     teacher = [{"final": {"outcomes": "scss"}}]  # one deterministic cell against each seed
-    mean, (lo, hi), n = paired_diff(ours, teacher, "final")  # type: ignore[misc]
+    mean, (lo, hi), n = paired_diff(ours, teacher, "final", once=True)  # type: ignore[misc]
     # seed 0: 0, +1, -1, -1; seed 1: 0, +1, -1, -1
     assert n == 8 and mean == pytest.approx(-0.25) and lo < mean < hi
+    # a method with only its seed 0 finished is paired with our seed 0 alone, not each seed
+    seeded = [{**r, "seed": k} for k, r in enumerate(ours)]
+    partial = [{"seed": 0, "final": {"outcomes": "scss"}}]
+    mean, _, n = paired_diff(seeded, partial, "final")  # type: ignore[misc]
+    assert n == 4 and mean == pytest.approx(-0.25)
+    assert paired_diff(seeded, [{"seed": 2, "final": {"outcomes": "ssss"}}], "final") is None
     same = paired_diff(ours, ours, "final")
     assert same is not None and same[:2] == (0.0, (0.0, 0.0))
     assert paired_diff(ours, [{"final": {"success_rate": 1.0}}], "final") is None  # old cell
