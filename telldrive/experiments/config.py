@@ -110,6 +110,14 @@ class TeacherConfig(_Strict):
     timeout_s: float = Field(default=20.0, gt=0.0, description="per LLM attempt")
     max_retries: int = Field(default=2, ge=0)
     memory_url: str | None = Field(default=None, description="memory service for few-shots")
+    prompt_version: str | None = Field(
+        default=None,
+        description="template folder in telldrive/teachers/prompts (v1, small); default: the "
+        "engine's (TELLDRIVE_TEACHER_PROMPT_VERSION, else v1)",
+    )
+    max_tokens: int | None = Field(
+        default=None, ge=16, description="per LLM reply; default: the engine's (600)"
+    )
     check: bool = Field(default=True, description="reach base_url/models before any run")
 
     @field_validator("base_url", "memory_url")
@@ -482,6 +490,15 @@ def _check(cfg: ExperimentConfig) -> None:
             raise ExperimentConfigError("teacher.base_url", "required with backend openai")
         if not tc.model:
             raise ExperimentConfigError("teacher.model", "required with backend openai")
+    if tc.prompt_version is not None:
+        from telldrive.teachers.config import prompt_versions
+
+        known = prompt_versions()
+        if tc.prompt_version not in known:
+            raise ExperimentConfigError(
+                "teacher.prompt_version",
+                f"unknown prompt version {tc.prompt_version!r}; known: {', '.join(known)}",
+            )
     for method in cfg.methods:
         _check_method(cfg, method)
 

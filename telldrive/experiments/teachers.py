@@ -64,6 +64,14 @@ class LLMTeacher:
 
     def __init__(self, tc: TeacherConfig) -> None:
         key = api_key(tc)
+        chosen = {
+            name: value
+            for name, value in (
+                ("prompt_version", tc.prompt_version),
+                ("max_tokens", tc.max_tokens),
+            )
+            if value is not None
+        }
         # The other engine options as the teacher service would read them (TELLDRIVE_TEACHER_*).
         config = EngineConfig.from_env(
             backend="openai",
@@ -74,6 +82,7 @@ class LLMTeacher:
             timeout_s=tc.timeout_s,
             max_retries=tc.max_retries,
             memory_url=tc.memory_url,
+            **chosen,
         )
         self.sources: Counter[str] = Counter()
         self.fallbacks: Counter[str] = Counter()

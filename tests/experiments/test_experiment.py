@@ -13,14 +13,14 @@ import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import pytest
 import yaml
 from typer.testing import CliRunner
 
 from telldrive.cli import app
-from telldrive.experiments import ExperimentConfigError, cells, parse_config
+from telldrive.experiments import ExperimentConfigError, cells, load_config, parse_config
 from telldrive.experiments.methods import Stop, run_ours, run_teacher
 from telldrive.experiments.teachers import preflight
 from telldrive.testing import free_port
@@ -37,6 +37,14 @@ LOOP1 = {"teacher-only": {"loop_rounds": 1}}
 LOOP_FIELD = "overrides.teacher-only.loop_rounds"
 #: Short episodes: the grid tests spend their time in env steps.
 FAST_ENV = {"duration": 6}
+
+
+@pytest.mark.parametrize(
+    "path", sorted((Path(__file__).parents[2] / "experiments").glob("*.yaml")), ids=lambda p: p.name
+)
+def test_shipped_configs_validate(path: Path) -> None:
+    cfg = load_config(path)
+    assert cells(cfg), path
 
 
 @pytest.mark.parametrize(
@@ -70,6 +78,11 @@ FAST_ENV = {"duration": 6}
         ({"teacher": {"backend": "gpt"}}, "teacher.backend"),
         ({"teacher": {"backend": "openai", "model": "m"}}, "teacher.base_url"),
         ({"teacher": {**LLM, "base_url": "ftp://x"}}, "teacher.base_url"),
+        (
+            {"teacher": {**LLM, "base_url": "http://x", "prompt_version": "v9"}},
+            "teacher.prompt_version",
+        ),
+        ({"teacher": {**LLM, "base_url": "http://x", "max_tokens": 4}}, "teacher.max_tokens"),
         # test episodes training saw: la-ppo reflects on its curve episodes
         ({"methods": ["la-ppo"], "eval": {"curve_seed": 10_095}}, "eval.curve_seed"),
         (
@@ -178,6 +191,7 @@ def test_cli_rejects_before_running(change: dict[str, Any], field: str, tmp_path
 
 class _FakeLLM(BaseHTTPRequestHandler):
     chats = 0
+    bodies: ClassVar[list[dict[str, Any]]] = []
 
     def log_message(self, *args: Any) -> None:
         pass
@@ -194,7 +208,8 @@ class _FakeLLM(BaseHTTPRequestHandler):
         self._send({"object": "list", "data": [{"id": "fake"}]})
 
     def do_POST(self) -> None:
-        self.rfile.read(int(self.headers["Content-Length"]))
+        body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+        type(self).bodies.append(body)
         type(self).chats += 1
         reply = "Collision severity is low; keeping the speed is safe.\nDecision: slow_down"
         self._send({"choices": [{"message": {"role": "assistant", "content": reply}}]})
@@ -206,6 +221,7 @@ def fake_llm() -> Any:
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     _FakeLLM.chats = 0
+    _FakeLLM.bodies = []
     yield f"http://127.0.0.1:{server.server_address[1]}/v1"
     server.shutdown()
 
@@ -234,6 +250,16 @@ def test_llm_teacher_acts_alone_and_guides_la_ppo(fake_llm: str, tmp_path: Path)
     alone = run_teacher(tmp_path / "t", grid[-1].spec, lambda s, p: None, Stop())
     assert alone["teacher"] == "fake" and alone["final"]["episodes"] == 1
     assert alone["teacher_stats"]["sources"].get("llm", 0) > 0
+    # the engine's defaults: the v1 prompt (its chain of thought) and 600 tokens
+    assert {b["max_tokens"] for b in _FakeLLM.bodies} == {600}
+    assert "step by step" in _FakeLLM.bodies[0]["messages"][0]["content"].lower()
+    # the config's prompt version and reply length reach the LLM (the DiLu row's small model)
+    small = {**grid[-1].spec["teacher"], "prompt_version": "small", "max_tokens": 24}
+    _FakeLLM.bodies = []
+    run_teacher(tmp_path / "t2", {**grid[-1].spec, "teacher": small}, lambda s, p: None, Stop())
+    assert _FakeLLM.bodies and {b["max_tokens"] for b in _FakeLLM.bodies} == {24}
+    system = _FakeLLM.bodies[0]["messages"][0]["content"]
+    assert "Decision: <action>" in system and "step by step" not in system.lower()
     asked = _FakeLLM.chats
     assert asked >= alone["teacher_stats"]["sources"]["llm"]
     (tmp_path / "s").mkdir()
