@@ -98,6 +98,8 @@ class RolloutShard:
     teacher_probs: np.ndarray  # [T, E, A]
     ep_return: np.ndarray  # [T, E] return of the episode that ended at (t, e), else NaN
     ep_success: np.ndarray  # [T, E] its success (0/1), else NaN
+    #: [T, E] the env's rewards, before ``reward_scale`` and the timeout bootstrap
+    raw_rewards: np.ndarray
     #: [T, E] whether the episode that ended at (t, e) crashed (0/1), else NaN
     ep_crashed: np.ndarray | None = None
     #: Teacher requests and misses of a remote worker's step-wise labelling (the local backend
@@ -106,8 +108,6 @@ class RolloutShard:
     teacher_misses: int = 0
     #: Seconds the worker spent (set by remote workers; the bench reads them).
     timings: dict[str, float] = field(default_factory=dict)
-    #: [T, E] the env's rewards, before ``reward_scale`` and the timeout bootstrap
-    raw_rewards: np.ndarray | None = None
 
     @property
     def num_envs(self) -> int:
@@ -150,9 +150,7 @@ def merge_shards(shards: Sequence[RolloutShard]) -> RolloutShard:
         else cat(lambda s: s.ep_crashed),  # type: ignore[arg-type,return-value]
         teacher_requests=sum(s.teacher_requests for s in shards),
         teacher_misses=sum(s.teacher_misses for s in shards),
-        raw_rewards=None
-        if any(s.raw_rewards is None for s in shards)
-        else cat(lambda s: s.raw_rewards),  # type: ignore[arg-type,return-value]
+        raw_rewards=cat(lambda s: s.raw_rewards),
     )
 
 

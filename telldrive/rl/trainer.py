@@ -354,7 +354,7 @@ class Trainer:
         from telldrive.schemas import MemoryCreate
 
         cfg, st, ro = self.cfg, self.state, shard.rollout
-        raw = ro.rewards if shard.raw_rewards is None else shard.raw_rewards
+        raw = shard.raw_rewards
         cells = [(t, e) for t, col in enumerate(shard.scenes) for e, x in enumerate(col) if x]
         ends = [c for c in cells if ro.dones[c]]
         rest = [c for c in cells if not ro.dones[c]]
@@ -538,7 +538,6 @@ class Trainer:
             )
         scale = task.reward_scale
         if cfg.scale_rewards:
-            assert shard.raw_rewards is not None
             self._update_return_stats(shard.raw_rewards, ro.dones)
         adv, returns = compute_gae(
             ro.rewards, ro.values, ro.dones, last_values, cfg.gamma, cfg.gae_lambda
