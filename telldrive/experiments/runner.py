@@ -55,6 +55,16 @@ def _first_difference(old: Any, new: Any, path: str = "") -> str:
     return f"{path}: {json.dumps(old)} -> {json.dumps(new)}"
 
 
+def _set_fields(x: Any) -> Any:
+    """``x`` without its None-valued keys, at every depth: an optional field added to the
+    config later (None by default) does not make the cells recorded before it look foreign."""
+    if isinstance(x, dict):
+        return {k: _set_fields(v) for k, v in x.items() if v is not None}
+    if isinstance(x, list):
+        return [_set_fields(v) for v in x]
+    return x
+
+
 def plan(cfg: ExperimentConfig, out_root: Path) -> tuple[Path, list[Cell]]:
     """The experiment directory and its cells; refuses cells run with another config."""
     exp_dir = Path(out_root) / cfg.name
@@ -63,7 +73,7 @@ def plan(cfg: ExperimentConfig, out_root: Path) -> tuple[Path, list[Cell]]:
         path = cell_dir(exp_dir, c) / "cell.json"
         if path.exists():
             old = json.loads(path.read_text()).get("inputs")
-            if old != c.inputs:
+            if _set_fields(old) != _set_fields(c.inputs):
                 raise ExperimentConfigError(
                     "",
                     f"{path.parent} was run with another config "

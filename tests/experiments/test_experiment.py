@@ -22,6 +22,8 @@ from typer.testing import CliRunner
 from telldrive.cli import app
 from telldrive.experiments import ExperimentConfigError, cells, load_config, parse_config
 from telldrive.experiments.methods import Stop, run_ours, run_teacher
+from telldrive.experiments.report import cell_dir
+from telldrive.experiments.runner import plan
 from telldrive.experiments.teachers import preflight
 from telldrive.testing import free_port
 
@@ -184,6 +186,23 @@ def test_cli_rejects_before_running(change: dict[str, Any], field: str, tmp_path
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and f": {field}: " in lines[0], result.stderr
     assert not (tmp_path / "r").exists()  # nothing ran
+
+
+def test_cells_recorded_before_an_optional_field_still_count(tmp_path: Path) -> None:
+    """A finished cell whose recorded config lacks a field added since (None by default, as
+    the teacher's prompt_version) is the same cell; a changed value is refused."""
+    cfg = parse_config({**BASE, "methods": ["teacher-only"]})
+    exp_dir, grid = plan(cfg, tmp_path)
+    path = cell_dir(exp_dir, grid[0]) / "cell.json"
+    path.parent.mkdir(parents=True)
+    old = json.loads(json.dumps(grid[0].inputs))
+    del old["teacher"]["prompt_version"], old["teacher"]["max_tokens"]
+    path.write_text(json.dumps({"inputs": old}))
+    assert plan(cfg, tmp_path)[1] == grid
+    old["teacher"]["timeout_s"] = 5.0
+    path.write_text(json.dumps({"inputs": old}))
+    with pytest.raises(ExperimentConfigError, match=r"another config \(teacher.timeout_s: 5.0"):
+        plan(cfg, tmp_path)
 
 
 # -- the LLM teacher, against a fake OpenAI-compatible server -----------------------------------
