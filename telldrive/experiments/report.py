@@ -310,6 +310,80 @@ def intervals_md(
     return "\n".join(lines) + "\n"
 
 
+def steps_to(curves: list[list[dict[str, Any]]], level: float) -> int | None:
+    """The first learning-curve step at which the mean success over the seeds' curves (as
+    :func:`band` draws it) is at least ``level``; None if it never is."""
+    b = band(curves, "success_rate")
+    if b is None:
+        return None
+    grid, mean, _ = b
+    hit = np.flatnonzero(mean >= level - 1e-9)
+    return int(grid[hit[0]]) if hit.size else None
+
+
+def _steps(n: int | None, budget: int) -> str:
+    return f"{n:,}" if n is not None else f"not in {budget:,}"
+
+
+def speed_md(cfg: ExperimentConfig, plan: list[Cell], results: dict[str, dict[str, Any]]) -> str:
+    """Steps to 70% and 90% success of every trained method, and la-ppo's against v-ppo's (the
+    paper's claim: the teacher's guidance halves the steps; where v-ppo is at 70% at its
+    first point, the comparison is at 90%)."""
+    trained = [m for m in cfg.methods if m != "teacher-only"]
+    lines = [
+        "",
+        "## Steps to 70% and 90% success",
+        "",
+        "The first learning-curve point at which the mean success over the finished seeds "
+        f"reaches the level ({cfg.eval.curve_episodes} episodes per seed and point, on "
+        f"seeds {cfg.eval.curve_start}+k; the curve figures' mean). 'not in N': not within "
+        "the budget.",
+        "",
+        "| Scenario | Model | Seeds | Steps to 70% | Steps to 90% |",
+        "|---|---|---|---|---|",
+    ]
+    verdicts = []
+    for scenario in cfg.scenarios:
+        shown = scenario
+        found: dict[str, tuple[int | None, int | None, int | None]] = {}  # 70%, 90%, first
+        for method in trained:
+            curves = [
+                results[c.key].get("curve") or []
+                for c in plan
+                if c.scenario == scenario and c.method == method and c.key in results
+            ]
+            curves = [c for c in curves if c]
+            if not curves:
+                continue
+            at70, at90 = steps_to(curves, 0.7), steps_to(curves, 0.9)
+            b = band(curves, "success_rate")
+            first = int(b[0][0]) if b is not None else None
+            found[method] = (at70, at90, first)
+            lines.append(
+                f"| {shown} | {label(method, cfg)} | {len(curves)} | "
+                f"{_steps(at70, cfg.steps)} | {_steps(at90, cfg.steps)} |"
+            )
+            shown = ""
+        if "la-ppo" in found and "v-ppo" in found:
+            la, vp = found["la-ppo"], found["v-ppo"]
+            level, i = (90, 1) if vp[0] is not None and vp[0] == vp[2] else (70, 0)
+            ours, theirs = la[i], vp[i]
+            if ours is None:
+                verdict = f"not met: la-ppo does not reach {level}% in {cfg.steps:,} steps"
+            elif theirs is None:
+                verdict = f"met: v-ppo does not reach {level}% in {cfg.steps:,} steps"
+            else:
+                ratio = ours / theirs
+                verdict = (
+                    f"{'met' if ratio <= 0.5 else 'not met'}: la-ppo {ours:,} against "
+                    f"v-ppo {theirs:,} steps, {ratio:.2f}x"
+                )
+            verdicts.append(f"- {scenario}, steps to {level}% (target: at most half): {verdict}")
+    if verdicts:
+        lines += ["", *verdicts]
+    return "\n".join(lines) + "\n"
+
+
 def table_csv(path: Path, table: list[dict[str, Any]]) -> None:
     keys = list(table[0]) if table else []
     with path.open("w", newline="") as f:
@@ -430,6 +504,8 @@ def write_report(cfg: ExperimentConfig, exp_dir: Path, plan: list[Cell]) -> dict
     md = table_md(cfg, table)
     md += intervals_md(cfg, plan, results)
     trained = [m for m in cfg.methods if m != "teacher-only"]
+    if trained:
+        md += speed_md(cfg, plan, results)
     if trained:
         for scenario in cfg.scenarios:
             p = exp_dir / f"curves-{scenario}.png"

@@ -501,3 +501,36 @@ def test_the_report_gives_intervals_held_out_drops_and_la_ppo_paired_differences
     # the teacher's one cell against each seed: +1 once, 0 elsewhere: not significant
     assert "+12.5 [" in teacher and "n.s." in teacher
     assert "+0.0 [+0.0, +0.0] n.s." in teacher  # held-out: the same outcomes
+
+
+def test_the_report_gives_steps_to_70_and_90_and_la_ppo_against_v_ppo() -> None:
+    from telldrive.experiments.report import speed_md, steps_to
+
+    def curve(*rates: float) -> list[dict[str, Any]]:
+        return [{"step": 1600 * (k + 1), "success_rate": r} for k, r in enumerate(rates)]
+
+    # the mean of two seeds: 0.5, 0.7, 0.95 -> 70% at the second point, 90% at the third
+    two = [curve(0.4, 0.6, 1.0), curve(0.6, 0.8, 0.9)]
+    assert steps_to(two, 0.7) == 3200 and steps_to(two, 0.9) == 4800
+    assert steps_to(two, 0.99) is None and steps_to([[]], 0.7) is None
+
+    cfg = parse_config({**BASE, "methods": ["la-ppo", "v-ppo"], "seeds": [0, 1]})
+    plan = cells(cfg)
+    got = {"la-ppo": two, "v-ppo": [curve(0.2, 0.5, 0.6, 0.8)] * 2}
+    results = {c.key: {"curve": got[c.method][c.seed]} for c in plan}
+    md = speed_md(cfg, plan, results)
+    assert "| intersection | LA-PPO (ours) | 2 | 3,200 | 4,800 |" in md
+    assert "| V-PPO | 2 | 6,400 | not in 100 |" in md
+    assert (
+        "steps to 70% (target: at most half): met: la-ppo 3,200 against v-ppo 6,400 steps, 0.50x"
+        in md
+    )
+    # v-ppo at 70% from its first point: the comparison moves to 90%, which it never reaches
+    got["v-ppo"] = [curve(0.7, 0.8, 0.8, 0.8)] * 2
+    results = {c.key: {"curve": got[c.method][c.seed]} for c in plan}
+    assert "steps to 90% (target: at most half): met: v-ppo does not reach 90%" in speed_md(
+        cfg, plan, results
+    )
+    got["la-ppo"] = [curve(0.1, 0.1)] * 2
+    results = {c.key: {"curve": got[c.method][c.seed]} for c in plan}
+    assert "not met: la-ppo does not reach 90%" in speed_md(cfg, plan, results)
