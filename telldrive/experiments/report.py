@@ -344,7 +344,7 @@ def speed_md(cfg: ExperimentConfig, plan: list[Cell], results: dict[str, dict[st
     ]
     verdicts = []
     for scenario in cfg.scenarios:
-        shown = scenario
+        shown: str = scenario
         found: dict[str, tuple[int | None, int | None, int | None]] = {}  # 70%, 90%, first
         for method in trained:
             curves = [
