@@ -137,7 +137,11 @@ def _summary_line(exp_dir: Path, c: Cell) -> str:
     except (OSError, ValueError):
         return f"done {c.key}"
     f = r["final"]
-    resumed = f", resumed at step {r['resumed_from']}" if r.get("resumed_from") else ""
+    resumed = ""
+    if r.get("resumed_from"):
+        total = r.get("wall_s_total")
+        before = f" ({total:.0f} s with the earlier starts)" if total is not None else ""
+        resumed = f"{before}, resumed at step {r['resumed_from']}"
     return (
         f"done {c.key}: success {f['success_rate']:.0%}, reward {f['mean_return']:.2f}, "
         f"{r['wall_s']:.0f} s{resumed}"

@@ -10,6 +10,7 @@ process holds the cell, 1 failed (the traceback is in ``worker.log``).
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
@@ -39,20 +40,34 @@ def event(cell_dir: Path, name: str, **fields: Any) -> None:
 
 
 class Progress:
-    """Writes ``progress.json`` at most once a second (and on every phase change)."""
+    """Writes ``progress.json`` at most once a second (and on every phase change), with the
+    cell's wall time so far: this start's plus that of the starts before it, as their last
+    ``progress.json`` left it (so a worker killed outright loses at most a second of it)."""
 
     def __init__(self, cell_dir: Path, total: int) -> None:
         self.path = cell_dir / "progress.json"
         self.total = total
         self.last = 0.0
         self.phase = ""
+        self.step = 0
+        self.t0 = time.monotonic()
+        self.before = 0.0  #: wall seconds of the earlier starts
+        with contextlib.suppress(OSError, ValueError, AttributeError, TypeError):
+            self.before = float(json.loads(self.path.read_text()).get("wall_s", 0.0))
+
+    def wall_s(self) -> float:
+        return self.before + time.monotonic() - self.t0
 
     def __call__(self, step: int, phase: str) -> None:
         now = time.monotonic()
         if phase == self.phase and now - self.last < 1.0:
             return
-        self.last, self.phase = now, phase
-        atomic_write(self.path, json.dumps({"step": step, "total": self.total, "phase": phase}))
+        self.last, self.phase, self.step = now, phase, step
+        self.write()
+
+    def write(self) -> None:
+        record = {"step": self.step, "total": self.total, "phase": self.phase}
+        atomic_write(self.path, json.dumps({**record, "wall_s": round(self.wall_s(), 3)}))
 
 
 def run_cell(cell_dir: Path) -> int:
@@ -79,7 +94,8 @@ def run_cell(cell_dir: Path) -> int:
     try:
         result = RUNNERS[spec["method"]](cell_dir, spec, progress, stop)
     except Interrupted:
-        event(cell_dir, "interrupted")
+        progress.write()
+        event(cell_dir, "interrupted", wall_s=round(progress.wall_s(), 3))
         print(f"{cell_dir}: interrupted; the last checkpoint stands", file=sys.stderr)
         return INTERRUPTED
     except Exception as exc:
@@ -92,6 +108,8 @@ def run_cell(cell_dir: Path) -> int:
         scenario=spec["scenario"],
         seed=spec["seed"],
         wall_s=time.perf_counter() - t0,
+        # every start's together (the time between an interruption and the next start is not)
+        wall_s_total=progress.before + time.perf_counter() - t0,
         versions=versions(),
     )
     atomic_write(cell_dir / "result.json", json.dumps(result, indent=1))

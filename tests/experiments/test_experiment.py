@@ -418,8 +418,25 @@ def test_interrupted_cells_resume_from_their_checkpoints(tmp_path: Path) -> None
         assert res["resumed_from"] and res["resumed_from"] > 0, method
         steps = [p["step"] for p in res["curve"]]
         assert steps == sorted(set(steps)) and steps[-1] == 160, (method, steps)
-        assert [e["event"] for e in _events(c)] == ["start", "interrupted", "start", "done"]
-    assert "resumed at step" in result.stderr
+        events = _events(c)
+        assert [e["event"] for e in events] == ["start", "interrupted", "start", "done"]
+        # the cell's wall time counts both starts: the first up to its interruption
+        first = events[1]["time"] - events[0]["time"]
+        assert 0 < events[1]["wall_s"] <= first + 0.1
+        assert res["wall_s_total"] == pytest.approx(events[1]["wall_s"] + res["wall_s"], abs=0.5)
+    assert "resumed at step" in result.stderr and "s with the earlier starts)" in result.stderr
+
+
+def test_a_cell_killed_outright_keeps_its_wall_time_to_its_last_progress(tmp_path: Path) -> None:
+    from telldrive.experiments.worker import Progress
+
+    (tmp_path / "progress.json").write_text(json.dumps({"step": 800, "wall_s": 120.5}))
+    p = Progress(tmp_path, 1600)
+    p(900, "train")
+    got = json.loads((tmp_path / "progress.json").read_text())
+    assert got["step"] == 900 and 120.5 <= got["wall_s"] < 125
+    (tmp_path / "progress.json").write_text("{not json")  # a torn file: start from zero
+    assert Progress(tmp_path, 1600).before == 0.0
 
 
 @pytest.mark.slow
