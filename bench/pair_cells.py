@@ -88,6 +88,7 @@ def main() -> int:
             for p, q in zip(x, y, strict=True)
         ]
         mean, (lo, hi) = mean_ci95(d)
+        lo, hi = max(lo, -1.0), min(hi, 1.0)  # a difference of successes is within +-1
         print(
             f"| {m.name} | {len(theirs)} | {n} per seed | {rate(other)} | {rate([mine[:n]])} | "
             f"{100 * mean:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] |"

@@ -140,16 +140,26 @@ def table_md(cfg: ExperimentConfig, table: list[dict[str, Any]]) -> str:
     from telldrive.evaluation import DECISION_TIMING
 
     head = ["Scenario", "Model", "Seeds", *(h for _, h, _ in COLUMNS), "Held-out Success (%)"]
+    trained = any(m != "teacher-only" for m in cfg.methods)
+    budget = (
+        f"Budget: {cfg.steps} env steps per trained cell ({_envs_text(cfg)}); "
+        if trained
+        else "No trained cells: the teacher drives alone; "
+    )
+    rule_alone = "teacher-only" in cfg.methods and cfg.teacher.backend == "rule"
     lines = [
         f"# {cfg.name}: comparison of methods",
         "",
-        f"Budget: {cfg.steps} env steps per trained cell ({_envs_text(cfg)}); "
-        f"seeds {', '.join(map(str, cfg.seeds))}. Final evaluation: {cfg.eval.episodes} "
-        f"episodes (seeds {cfg.eval.seed}+k, the same for every method), greedy policy. "
-        "Cells: mean ± std over seeds. The teacher acting alone with the rule backend is "
-        "deterministic: one seed. Held-out: the same test seeds on each scenario's held-out "
-        "traffic (below). Time per decision (the paper's Consumption Time, there in "
-        f"seconds): {DECISION_TIMING}.",
+        f"{budget}seeds {', '.join(map(str, cfg.seeds))}. Final evaluation: "
+        f"{cfg.eval.episodes} episodes (seeds {cfg.eval.seed}+k, the same for every method), "
+        "greedy policy. Cells: mean ± std over seeds. "
+        + (
+            "The teacher acting alone with the rule backend is deterministic: one seed. "
+            if rule_alone
+            else ""
+        )
+        + "Held-out: the same test seeds on each scenario's held-out traffic (below). Time per "
+        f"decision (the paper's Consumption Time, there in seconds): {DECISION_TIMING}.",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),
@@ -243,6 +253,7 @@ def _diff(d: tuple[float, tuple[float, float], int] | None) -> str:
     if d is None:
         return "-"
     mean, (lo, hi), _ = d
+    lo, hi = max(lo, -1.0), min(hi, 1.0)  # a difference of successes is within +-1
     verdict = "above" if lo > 0 else "below" if hi < 0 else "n.s."
     return f"{100 * mean:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] {verdict}"
 

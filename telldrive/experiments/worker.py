@@ -87,6 +87,8 @@ def run_cell(cell_dir: Path) -> int:
 
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, on_signal)
+    # what runs is the code as this process imports it now, not the checkout's at the end
+    started_with = versions()
     total = int(spec["steps"]) if spec["method"] != "teacher-only" else 0
     progress = Progress(cell_dir, total)
     event(cell_dir, "start", method=spec["method"])
@@ -110,7 +112,7 @@ def run_cell(cell_dir: Path) -> int:
         wall_s=time.perf_counter() - t0,
         # every start's together (the time between an interruption and the next start is not)
         wall_s_total=progress.before + time.perf_counter() - t0,
-        versions=versions(),
+        versions=started_with,
     )
     atomic_write(cell_dir / "result.json", json.dumps(result, indent=1))
     event(cell_dir, "done", resumed_from=result.get("resumed_from"), steps=result.get("steps"))
