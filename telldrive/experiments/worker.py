@@ -53,7 +53,9 @@ class Progress:
         self.t0 = time.monotonic()
         self.before = 0.0  #: wall seconds of the earlier starts
         with contextlib.suppress(OSError, ValueError, AttributeError, TypeError):
-            self.before = float(json.loads(self.path.read_text()).get("wall_s", 0.0))
+            earlier = json.loads(self.path.read_text())
+            self.before = float(earlier.get("wall_s", 0.0))
+            self.step = int(earlier.get("step", 0))  # until this start reports its own
 
     def wall_s(self) -> float:
         return self.before + time.monotonic() - self.t0

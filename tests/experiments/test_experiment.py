@@ -432,6 +432,8 @@ def test_a_cell_killed_outright_keeps_its_wall_time_to_its_last_progress(tmp_pat
 
     (tmp_path / "progress.json").write_text(json.dumps({"step": 800, "wall_s": 120.5}))
     p = Progress(tmp_path, 1600)
+    p.write()  # interrupted before its first report: the step stays where it was
+    assert json.loads((tmp_path / "progress.json").read_text())["step"] == 800
     p(900, "train")
     got = json.loads((tmp_path / "progress.json").read_text())
     assert got["step"] == 900 and 120.5 <= got["wall_s"] < 125
