@@ -86,6 +86,7 @@ class LLMTeacher:
         )
         self.sources: Counter[str] = Counter()
         self.fallbacks: Counter[str] = Counter()
+        self.actions: Counter[str] = Counter()
         self._loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
         self._thread.start()
@@ -99,12 +100,17 @@ class LLMTeacher:
         advices = self._run(self.engine.advise(scenes))
         for a in advices:
             self.sources[a.source] += 1
+            self.actions[a.action] += 1
             if a.source == "fallback" and a.detail:
                 self.fallbacks[a.detail.split(":", 1)[0]] += 1
         return list(advices)
 
     def stats(self) -> dict[str, Any]:
-        return {"sources": dict(self.sources), "fallbacks": dict(self.fallbacks)}
+        return {
+            "sources": dict(self.sources),
+            "fallbacks": dict(self.fallbacks),
+            "actions": dict(self.actions),  # every advice's, the fallbacks' too
+        }
 
     def close(self) -> None:
         try:

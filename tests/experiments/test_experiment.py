@@ -269,6 +269,10 @@ def test_llm_teacher_acts_alone_and_guides_la_ppo(fake_llm: str, tmp_path: Path)
     alone = run_teacher(tmp_path / "t", grid[-1].spec, lambda s, p: None, Stop())
     assert alone["teacher"] == "fake" and alone["final"]["episodes"] == 1
     assert alone["teacher_stats"]["sources"].get("llm", 0) > 0
+    # the fake always answers slow_down: every advice the model gave is one
+    actions = alone["teacher_stats"]["actions"]
+    assert actions.get("slow_down", 0) >= alone["teacher_stats"]["sources"]["llm"]
+    assert sum(actions.values()) == sum(alone["teacher_stats"]["sources"].values())
     # the engine's defaults: the v1 prompt (its chain of thought) and 600 tokens
     assert {b["max_tokens"] for b in _FakeLLM.bodies} == {600}
     assert "step by step" in _FakeLLM.bodies[0]["messages"][0]["content"].lower()
