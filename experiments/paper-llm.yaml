@@ -6,8 +6,9 @@
 #   python bench/paper_grid.py run --config experiments/paper-llm.yaml \
 #       --dest bench/results/paper-grid-llm              # or: make bench-paper-llm
 #
-# A 135M-parameter model answers in a few seconds per decision on 2 cores (an intersection
-# episode asks it about 7 times, a highway episode about 18), so this row has fewer episodes
+# A 135M-parameter model answers in 2-3 s per decision on 2 cores (an intersection episode
+# asks it about 7 times, a merge episode about 14; 57 minutes for this file's 120 episodes,
+# bench/results/paper-table.md), so this row has fewer episodes
 # than the grid's 100: the first `eval.episodes` of the grid's test episodes, which
 # bench/results/paper-table.md pairs with every method's same episodes. With the small prompt
 # (no chain of thought, one line "Decision: <action>") and 24 tokens per reply; the v1 prompt's
