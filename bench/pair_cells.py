@@ -9,8 +9,9 @@ episodes in the full grid.
 method in it) or one method's. Both must have tested on the same seeds (``final.seed``); the
 pairs are the first n episodes, n the shorter of the two. Every seed of a method in ``--b`` is
 paired with ``--a``'s one seed (its test episodes are the same for every seed). Prints one
-Markdown table: each method's success on those episodes (95% Wilson interval) and the paired
-difference a - b with its 95% interval (normal approximation)."""
+Markdown table: each method's success on those episodes (95% Wilson interval; crash / timeout)
+and the paired difference a - b with its 95% interval (normal approximation), as the
+experiment's report writes them."""
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from telldrive.teachers.loop import mean_ci95, wilson  # noqa: E402
+from telldrive.experiments.report import _diff, _pooled, _rate, paired_diff  # noqa: E402
 
 
 def results(method_dir: Path) -> list[dict[str, Any]]:
@@ -41,11 +42,9 @@ def outcomes(runs: list[dict[str, Any]], key: str) -> list[tuple[int, str]]:
     return out
 
 
-def rate(letters: list[str]) -> str:
-    k = sum(x.count("s") for x in letters)
-    n = sum(len(x) for x in letters)
-    lo, hi = wilson(k, n)
-    return f"{100 * k / n:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] of {n}"
+def tests(letters: list[str], key: str) -> list[dict[str, Any]]:
+    """Outcome strings as the report's cells (no seed: paired in the order given)."""
+    return [{key: {"outcomes": x}} for x in letters]
 
 
 def main() -> int:
@@ -80,18 +79,11 @@ def main() -> int:
             )
             return 2
         n = min(len(mine), *(len(x) for _, x in theirs))
-        ours = [mine[:n]] * len(theirs)
-        other = [x[:n] for _, x in theirs]
-        d = [
-            float(p == "s") - float(q == "s")
-            for x, y in zip(ours, other, strict=True)
-            for p, q in zip(x, y, strict=True)
-        ]
-        mean, (lo, hi) = mean_ci95(d)
-        lo, hi = max(lo, -1.0), min(hi, 1.0)  # a difference of successes is within +-1
+        ours = tests([mine[:n]] * len(theirs), args.key)
+        other = tests([x[:n] for _, x in theirs], args.key)
         print(
-            f"| {m.name} | {len(theirs)} | {n} per seed | {rate(other)} | {rate([mine[:n]])} | "
-            f"{100 * mean:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}] |"
+            f"| {m.name} | {len(theirs)} | {n} per seed | {_rate(_pooled(other, args.key))} | "
+            f"{_rate(_pooled(ours[:1], args.key))} | {_diff(paired_diff(ours, other, args.key))} |"
         )
     return 0
 

@@ -324,7 +324,10 @@ def intervals_md(
 def steps_to(curves: list[list[dict[str, Any]]], level: float) -> int | None:
     """The first learning-curve step at which the mean success over the seeds' curves (as
     :func:`band` draws it) is at least ``level``; None if it never is."""
-    b = band(curves, "success_rate")
+    return _first_at(band(curves, "success_rate"), level)
+
+
+def _first_at(b: tuple[np.ndarray, ...] | None, level: float) -> int | None:
     if b is None:
         return None
     grid, mean, _ = b
@@ -366,8 +369,8 @@ def speed_md(cfg: ExperimentConfig, plan: list[Cell], results: dict[str, dict[st
             curves = [c for c in curves if c]
             if not curves:
                 continue
-            at70, at90 = steps_to(curves, 0.7), steps_to(curves, 0.9)
             b = band(curves, "success_rate")
+            at70, at90 = _first_at(b, 0.7), _first_at(b, 0.9)
             first = int(b[0][0]) if b is not None else None
             found[method] = (at70, at90, first)
             lines.append(
