@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test test-fast setup demo-setup system-deps debian-deps lint typecheck unit fuzz clean \
 	bench-teachers bench-teacher-loop bench-loop-cost bench-env bench-memory bench-teacher bench-train-wall \
-	bench-train bench-learning bench-learning-kinematics bench-distill bench-ceiling bench-paper bench-paper-llm llm-local \
+	bench-train bench-learning bench-learning-kinematics bench-distill bench-ceiling bench-paper bench-paper-quick bench-paper-llm llm-local \
 	bench-teacher-loop-line bench-rule-params bench-loop-training
 
 $(PY):
@@ -169,6 +169,12 @@ PAPER_JOBS ?= 1
 PAPER_METHODS ?=
 bench-paper: setup
 	$(PY) bench/paper_grid.py run --jobs $(PAPER_JOBS) $(if $(PAPER_METHODS),--methods $(PAPER_METHODS))
+
+# The grid reduced to about 20 minutes on 2 cores (experiments/paper-quick.yaml: one seed, 6400
+# steps), then its ranking of the methods against the full grid's, pair by pair.
+bench-paper-quick: setup
+	$(PY) -m telldrive.cli experiment experiments/paper-quick.yaml --jobs 2 --out results --no-progress
+	$(PY) bench/paper_rank.py --quick results/paper-quick
 
 # The grid's DiLu-like row (experiments/paper-llm.yaml): the LLM teacher alone on the local
 # model; start `make llm-local` first. Its cells are kept in bench/results/paper-grid-llm/.
