@@ -510,6 +510,55 @@ def teacher_student_png(
     return students
 
 
+def wall_md(cfg: ExperimentConfig, plan: list[Cell], results: dict[str, dict[str, Any]]) -> str:
+    """Each finished cell's wall time, per scenario and method, and the grid's in all."""
+    sim = cfg.env_config.get("simulation", "batched")
+    lines = [
+        "",
+        "## Wall time",
+        "",
+        "Each finished cell's wall time over all its starts (`wall_s_total`; a cell resumed "
+        "before that field existed counts its last start only, marked *), as the cells ran: "
+        "sharing the machine with the other cells and jobs of the time, pauses included. "
+        f"Simulation: `{sim}` for every method's training envs (the SB3 baselines on one env "
+        "each, `telldrive.experiments.sb3_envs`), unless an env config sets `simulation`.",
+        "",
+        "| Scenario | Model | Cells | Wall s per cell: mean (min-max) | Wall s in all |",
+        "|---|---|---|---|---|",
+    ]
+    total, n = 0.0, 0
+    for scenario in cfg.scenarios:
+        shown: str = scenario
+        for method in cfg.methods:
+            got = [
+                results[c.key]
+                for c in plan
+                if c.scenario == scenario and c.method == method and c.key in results
+            ]
+            walls, partial = [], False
+            for r in got:
+                w = r.get("wall_s_total", r.get("wall_s"))
+                if w is None:
+                    continue
+                partial |= "wall_s_total" not in r and bool(r.get("resumed_from"))
+                walls.append(float(w))
+            if not walls:
+                continue
+            mark = "*" if partial else ""
+            lines.append(
+                f"| {shown} | {label(method, cfg)} | {len(walls)} | "
+                f"{np.mean(walls):,.0f} ({min(walls):,.0f}-{max(walls):,.0f}){mark} | "
+                f"{sum(walls):,.0f}{mark} |"
+            )
+            shown = ""
+            total, n = total + sum(walls), n + len(walls)
+    lines += [
+        "",
+        f"In all: {total:,.0f} s over {n} finished cells ({total / 3600:.1f} h of cell time).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
 def write_report(cfg: ExperimentConfig, exp_dir: Path, plan: list[Cell]) -> dict[str, Path]:
     """table.md, table.csv, curves-<scenario>.png, teacher-vs-student.png from finished cells."""
     results = load_results(exp_dir, plan)
@@ -520,6 +569,8 @@ def write_report(cfg: ExperimentConfig, exp_dir: Path, plan: list[Cell]) -> dict
     trained = [m for m in cfg.methods if m != "teacher-only"]
     if trained:
         md += speed_md(cfg, plan, results)
+    if results:
+        md += wall_md(cfg, plan, results)
     if trained:
         for scenario in cfg.scenarios:
             p = exp_dir / f"curves-{scenario}.png"

@@ -557,3 +557,22 @@ def test_the_report_gives_steps_to_70_and_90_and_la_ppo_against_v_ppo() -> None:
     got["la-ppo"] = [curve(0.1, 0.1)] * 2
     results = {c.key: {"curve": got[c.method][c.seed]} for c in plan}
     assert "not met: la-ppo does not reach 90%" in speed_md(cfg, plan, results)
+
+
+def test_the_report_gives_each_cells_wall_time_and_the_grids() -> None:
+    from telldrive.experiments.report import wall_md
+
+    cfg = parse_config({**BASE, "methods": ["la-ppo", "dqn"], "seeds": [0, 1], "steps": 1000})
+    plan = cells(cfg)
+    walls = {
+        ("la-ppo", 0): {"wall_s": 10.0, "wall_s_total": 900.0},
+        ("la-ppo", 1): {"wall_s": 700.0},
+    }
+    # a cell resumed before wall_s_total existed counts its last start only: marked
+    walls[("dqn", 0)] = {"wall_s": 56.0, "resumed_from": 97_500}
+    results = {c.key: walls[c.method, c.seed] for c in plan if (c.method, c.seed) in walls}
+    md = wall_md(cfg, plan, results)
+    assert "| intersection | LA-PPO (ours) | 2 | 800 (700-900) | 1,600 |" in md
+    assert "| DQN | 1 | 56 (56-56)* | 56* |" in md
+    assert "In all: 1,656 s over 3 finished cells (0.5 h of cell time)." in md
+    assert "Simulation: `batched`" in md
