@@ -6,16 +6,18 @@ bench-paper-quick` (experiments/paper-quick.yaml) against the paper's grid
 
 Both folders hold an experiment's ``cells/<scenario>/<method>/seed<k>/result.json``; both must
 have tested on the same episodes (``final.seed``). For each scenario and each pair of methods
-finished in both, the full grid's paired difference of success (same test episodes, pooled
-over the seeds both methods finished (the teacher alone, one cell, against each seed), 95% interval as the experiment's report writes it) says
-which of the two is better where the interval excludes 0. The pair counts when it does: the
-reduced grid ranks it the same way if its own paired difference has the same sign. Pairs that
-the full grid cannot tell apart are listed, not counted: no grid can be asked to rank noise.
+finished in both, the full grid's paired difference of success says which of the two is
+better where its 95% interval excludes 0: the same test episodes, pooled over the seeds both
+methods finished (the teacher alone, one cell, against each seed), as the experiment's report
+writes it. The pair counts when it does: the reduced grid ranks it the same way if its own
+paired difference has the same sign. Pairs that the full grid cannot tell apart are listed,
+not counted: no grid can be asked to rank noise.
 
 Prints Markdown: per scenario, each method's success in both grids (ranked by the full grid),
 then every pair with both differences and the verdict, then one line per scenario and in all
-("ranked the same way: k of n pairs"). Exit status 0 (1 with ``--strict`` when a counted pair
-is ranked the other way; 2 when an input is missing).
+("ranked the same way: k of n pairs"; a tie in the reduced grid is not the same way). Exit
+status 0 (1 with ``--strict`` when a counted pair
+is not ranked the same way; 2 when an input is missing).
 """
 
 from __future__ import annotations
