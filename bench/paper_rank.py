@@ -16,8 +16,8 @@ not counted: no grid can be asked to rank noise.
 Prints Markdown: per scenario, each method's success in both grids (ranked by the full grid),
 then every pair with both differences and the verdict, then one line per scenario and in all
 ("ranked the same way: k of n pairs"; a tie in the reduced grid is not the same way). Exit
-status 0 (1 with ``--strict`` when a counted pair
-is not ranked the same way; 2 when an input is missing).
+status 0; 1 with ``--strict`` when a counted pair is not ranked the same way; 2 when an input
+is missing.
 """
 
 from __future__ import annotations
