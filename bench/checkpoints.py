@@ -10,9 +10,11 @@ seed for seed).
 
 Each (run, checkpoint, seed set) is evaluated once, greedily, batched (the same episodes as one
 by one), and its per-episode outcomes kept in ``<run>/test-<checkpoint>-<seed>-<n>.json``; a
-second invocation reuses them. The test seeds (``--seeds``: episode k of a set uses seed + k)
-must not overlap the run's evaluation, reflection-validation or selection seeds: the script
-refuses them.
+second invocation reuses them. With ``--sample-a SEED``, ``--a``'s policies draw each action
+from their distribution instead, from a generator seeded per test set (reproducible for the
+same batch size, which sets the order of the draws; ``...-<n>-sample<SEED>.json``). The test
+seeds (``--seeds``: episode k of a set uses seed + k) must not overlap the run's evaluation,
+reflection-validation or selection seeds: the script refuses them.
 """
 
 from __future__ import annotations
@@ -29,8 +31,13 @@ from telldrive.rl import load_checkpoint
 from telldrive.teachers.loop import Outcome, paired, wilson
 
 
-def outcomes(run: Path, name: str, seed: int, episodes: int) -> list[Outcome]:
-    cache = run / f"test-{name}-{seed}-{episodes}.json"
+def outcomes(
+    run: Path, name: str, seed: int, episodes: int, sample: int | None = None
+) -> list[Outcome]:
+    """``sample``: actions drawn from the policy's distribution, from a generator seeded with
+    ``sample + seed`` (None: greedy)."""
+    how = "" if sample is None else f"-sample{sample}"
+    cache = run / f"test-{name}-{seed}-{episodes}{how}.json"
     if cache.exists():
         return [Outcome(**o) for o in json.loads(cache.read_text())]
     policy, cfg, _, _, _ = load_checkpoint(run / "checkpoints" / name)
@@ -38,7 +45,13 @@ def outcomes(run: Path, name: str, seed: int, episodes: int) -> list[Outcome]:
     if (hit := cfg.seeds_overlapping(tests)) is not None:
         field, seen = hit
         raise SystemExit(f"--seeds {seed}: overlaps {run}'s {field} {seen.start}-{seen.stop - 1}")
-    chooser = policy_chooser(policy.eval())
+    if sample is None:
+        chooser = policy_chooser(policy.eval())
+    else:
+        import torch
+
+        gen = torch.Generator().manual_seed(sample + seed)
+        chooser = policy_chooser(policy.eval(), deterministic=False, generator=gen)
     run_ = run_episodes(cfg.scenario, chooser, episodes, seed, cfg.env_config, batch=MAX_BATCH)
     found = [Outcome(seed + k, r.success, r.crashed, r.steps) for k, r in enumerate(run_)]
     cache.write_text(json.dumps([o.__dict__ for o in found]))
@@ -51,6 +64,14 @@ def rate(found: list[Outcome]) -> str:
     crashes = sum(o.crashed for o in found) / n
     timeouts = sum(not o.success and not o.crashed for o in found) / n
     return f"{k / n:.1%} [{low:.1%}, {high:.1%}], {crashes:.0%} / {timeouts:.0%}"
+
+
+def _name(run: Path) -> str:
+    """The run's folder name; an experiment cell's run (``.../<method>/seed<k>/run``) by its
+    method and seed."""
+    if run.name == "run" and run.parent.name.startswith("seed"):
+        return f"{run.parent.parent.name}/{run.parent.name}"
+    return run.name
 
 
 def checkpoint(spec: str) -> tuple[Path, str]:
@@ -68,6 +89,13 @@ def main() -> int:
     ap.add_argument("--label-b", default="b")
     ap.add_argument("--seeds", default="999,50000", help="first seed of each test set")
     ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument(
+        "--sample-a",
+        type=int,
+        default=None,
+        metavar="SEED",
+        help="--a's policies draw their actions from their distribution (seeded); else greedy",
+    )
     ap.add_argument("--title", default="Checkpoints on test episodes")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
@@ -78,8 +106,14 @@ def main() -> int:
     a, b = args.label_a, args.label_b
     seeds = [int(s) for s in args.seeds.split(",")]
     lines = [f"# {args.title}", "", *header(), ""]
+    policies = (
+        "Greedy policies"
+        if args.sample_a is None
+        else f"{a}: actions sampled from the policy (generator seed {args.sample_a} + the test "
+        f"set's first seed); {b}: greedy policies"
+    )
     lines += [
-        f"Greedy policies, {args.episodes} episodes per checkpoint and test set (episode k: seed",
+        f"{policies}, {args.episodes} episodes per checkpoint and test set (episode k: seed",
         "+ k), batched. Success [95% Wilson interval], then crash / timeout rates. The difference",
         f"{a} - {b} is paired on the same episodes, with its 95% interval.",
         "",
@@ -90,14 +124,14 @@ def main() -> int:
         pool_a: list[Outcome] = []
         pool_b: list[Outcome] = []
         for (run_a, name_a), (run_b, name_b) in zip(side_a, side_b, strict=True):
-            oa = outcomes(run_a, name_a, seed, args.episodes)
+            oa = outcomes(run_a, name_a, seed, args.episodes, args.sample_a)
             ob = outcomes(run_b, name_b, seed, args.episodes)
             pool_a += oa
             pool_b += ob
             d, (low, high) = paired(oa, ob)
             diff = f"{d:+.1%} [{low:+.1%}, {high:+.1%}]"
             lines.append(
-                f"| {run_a.name}:{name_a} | {run_b.name}:{name_b} | {seed}+k | {rate(oa)} "
+                f"| {_name(run_a)}:{name_a} | {_name(run_b)}:{name_b} | {seed}+k | {rate(oa)} "
                 f"| {rate(ob)} | {diff} |"
             )
         d, (low, high) = paired(pool_a, pool_b)

@@ -142,9 +142,10 @@ def make_chooser(policy: str, seed: int, llm: Any = None) -> tuple[Chooser, dict
     raise ValueError(f"unknown policy {policy!r}; expected one of {', '.join(POLICIES)}")
 
 
-def policy_chooser(policy: Any, deterministic: bool = True) -> Chooser:
+def policy_chooser(policy: Any, deterministic: bool = True, generator: Any = None) -> Chooser:
     """A chooser for a student network (``StudentPolicy``): the greedy action, or one sampled
-    from its distribution."""
+    from its distribution (from ``generator``, a ``torch.Generator``, when given: reproducible
+    for the same order of calls)."""
     import torch
 
     def choose(env: Any, scene: Any, obs: Any) -> int:
@@ -152,7 +153,8 @@ def policy_chooser(policy: Any, deterministic: bool = True) -> Chooser:
             logits = policy(torch.as_tensor(obs, dtype=torch.float32)[None]).logits[0]
         if deterministic:
             return int(torch.argmax(logits))
-        return int(torch.distributions.Categorical(logits=logits).sample())
+        probs = torch.softmax(logits, dim=-1)
+        return int(torch.multinomial(probs, 1, generator=generator))
 
     return choose
 

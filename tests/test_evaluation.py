@@ -111,3 +111,30 @@ def test_a_config_the_batched_simulator_refuses_is_evaluated_one_by_one() -> Non
     assert [(r.steps, r.episode_return) for r in got] == [(r.steps, r.episode_return) for r in want]
     with pytest.raises(ValueError, match="batch must be at least 1, got 0"):
         list(run_episodes("merge", rule, 2, 5, {"duration": 4}, batch=0))
+
+
+def test_a_sampling_student_chooser_draws_from_its_generator_reproducibly() -> None:
+    import torch
+
+    from telldrive.evaluation import policy_chooser
+
+    class Policy(torch.nn.Module):
+        """Logits favouring action 2 (p = 0.4) over four others (0.15 each)."""
+
+        def forward(self, obs: torch.Tensor) -> Any:
+            logits = torch.log(torch.tensor([[0.15, 0.15, 0.4, 0.15, 0.15]]))
+            return type("Out", (), {"logits": logits.expand(obs.shape[0], -1)})()
+
+    obs = np.zeros((3, 4), dtype=np.float32)
+
+    def draws(seed: int) -> list[int]:
+        gen = torch.Generator().manual_seed(seed)
+        choose = policy_chooser(Policy(), deterministic=False, generator=gen)
+        return [choose(None, None, obs) for _ in range(200)]
+
+    first = draws(7)
+    assert first == draws(7)  # the same generator seed: the same actions
+    assert first != draws(8)
+    assert set(first) == {0, 1, 2, 3, 4}  # every action is drawn, not only the greedy one
+    assert 0.3 < first.count(2) / 200 < 0.5
+    assert policy_chooser(Policy())(None, None, obs) == 2  # greedy
