@@ -170,11 +170,13 @@ PAPER_METHODS ?=
 bench-paper: setup
 	$(PY) bench/paper_grid.py run --jobs $(PAPER_JOBS) $(if $(PAPER_METHODS),--methods $(PAPER_METHODS))
 
-# The grid reduced to about 20 minutes on 2 cores (experiments/paper-quick.yaml: one seed, 6400
-# steps), then its ranking of the methods against the full grid's, pair by pair.
+# The grid reduced to fit 20 minutes on 2 cores (experiments/paper-quick.yaml: one seed, 6400
+# steps), then its ranking of the methods against the full grid's, pair by pair, on default
+# and on held-out traffic.
 bench-paper-quick: setup
 	$(PY) -m telldrive.cli experiment experiments/paper-quick.yaml --jobs 2 --out results --no-progress
 	$(PY) bench/paper_rank.py --quick results/paper-quick
+	$(PY) bench/paper_rank.py --quick results/paper-quick --key heldout
 
 # The grid's DiLu-like row (experiments/paper-llm.yaml): the LLM teacher alone on the local
 # model; start `make llm-local` first. Its cells are kept in bench/results/paper-grid-llm/.

@@ -11,7 +11,10 @@ better where its 95% interval excludes 0: the same test episodes, pooled over th
 methods finished (the teacher alone, one cell, against each seed), as the experiment's report
 writes it. The pair counts when it does: the reduced grid ranks it the same way if its own
 paired difference has the same sign. Pairs that the full grid cannot tell apart are listed,
-not counted: no grid can be asked to rank noise.
+not counted: no grid can be asked to rank noise. The interval is the report's normal
+approximation over all paired episodes (the seeds' episodes taken as independent); with few
+discordant episodes it separates pairs that an exact sign test would not, so a pair the full
+grid separates by a hair deserves less weight than its count.
 
 Prints Markdown: per scenario, each method's success in both grids (ranked by the full grid),
 then every pair with both differences and the verdict, then one line per scenario and in all
@@ -60,19 +63,25 @@ def diff(
         return paired_diff(a, b, key, once=True)
     if len(a) == 1 and a[0].get("method") == "teacher-only":
         d = paired_diff(b, a, key, once=True)
-        return None if d is None else (-d[0], (-d[1][1], -d[1][0]), d[2])
+        return None if d is None else (0.0 - d[0], (0.0 - d[1][1], 0.0 - d[1][0]), d[2])
     return paired_diff(a, b, key)
 
 
 def verdict(full: tuple[float, tuple[float, float], int] | None, quick: Any) -> str:
-    if full is None or quick is None:
-        return "missing"
+    if full is None:
+        return "missing in the full grid"
     _, (lo, hi), _ = full
     if lo <= 0 <= hi:
         return "tied in the full grid (not counted)"
+    if quick is None:
+        return "**missing in the reduced grid**"
     if quick[0] == 0:
         return "**tied in the reduced grid**"
     return "same" if (quick[0] > 0) == (lo > 0) else "**reversed**"
+
+
+def _significant(d: tuple[float, tuple[float, float], int] | None) -> bool:
+    return d is not None and not d[1][0] <= 0 <= d[1][1]
 
 
 def _rel(p: Path) -> str:
@@ -90,15 +99,18 @@ def compare(quick: Path, full: Path, key: str = "final") -> tuple[str, int, int]
         "(paired differences in points, 95% interval).",
         "",
     ]
-    total = agree = 0
+    total = agree = sig_same = sig_reversed = lacking = 0
     for sc in SCENARIOS:
         qs, fs = q.get(sc, {}), f.get(sc, {})
         both = [m for m in fs if m in qs]
         if not both:
             continue
-        seeds = {m: {int(r.get("final", {}).get("seed", -1)) for r in fs[m] + qs[m]} for m in both}
-        if any(len(s) != 1 for s in seeds.values()):
-            raise ValueError(f"{sc}: the grids tested on different episodes ({seeds})")
+        seeds = {int((r.get(key) or {}).get("seed", -1)) for m in both for r in fs[m] + qs[m]}
+        seeds.discard(-1)
+        if len(seeds) > 1:
+            raise ValueError(
+                f"{sc}: the grids tested on different episodes (seeds {sorted(seeds)})"
+            )
         both.sort(key=lambda m: -(_pooled(fs[m], key) or {"success": 0})["success"])
         lines += [
             f"### {sc}",
@@ -112,17 +124,32 @@ def compare(quick: Path, full: Path, key: str = "final") -> tuple[str, int, int]
             for m in both
         ]
         lines += ["", "| pair (a - b) | full grid | reduced grid | ranking |", "|---|---|---|---|"]
-        n = k = 0
+        n = k = ks = rs = miss = 0
         for a, b in combinations(both, 2):
             df, dq = diff(fs[a], fs[b], key), diff(qs[a], qs[b], key)
             v = verdict(df, dq)
-            if v == "same" or v.startswith("**"):
+            if v == "**missing in the reduced grid**":
+                miss += 1
+            elif v == "same" or v.startswith("**"):
                 n += 1
                 k += v == "same"
+                ks += v == "same" and _significant(dq)
+                rs += v == "**reversed**" and _significant(dq)
             lines.append(f"| {a} - {b} | {_diff(df)} | {_diff(dq)} | {v} |")
-        lines += ["", f"{sc}: ranked the same way: {k} of {n} pairs the full grid separates.", ""]
+        more = f"; {miss} more it separates have no reduced-grid result" if miss else ""
+        lines += [
+            "",
+            f"{sc}: ranked the same way: {k} of {n} pairs the full grid separates ({ks} of "
+            f"them significantly in the reduced grid too; {rs} significantly reversed){more}.",
+            "",
+        ]
         total, agree = total + n, agree + k
-    lines.append(f"In all: ranked the same way: {agree} of {total} pairs.")
+        sig_same, sig_reversed, lacking = sig_same + ks, sig_reversed + rs, lacking + miss
+    more = f"; {lacking} more have no reduced-grid result" if lacking else ""
+    lines.append(
+        f"In all: ranked the same way: {agree} of {total} pairs ({sig_same} significantly in the "
+        f"reduced grid too; {sig_reversed} significantly reversed){more}."
+    )
     return "\n".join(lines) + "\n", total, agree
 
 
@@ -131,7 +158,9 @@ def main() -> int:
     ap.add_argument("--quick", type=Path, required=True, help="the reduced grid's folder")
     ap.add_argument("--full", type=Path, default=FULL, help="the full grid's folder")
     ap.add_argument("--key", choices=["final", "heldout"], default="final")
-    ap.add_argument("--strict", action="store_true", help="exit 1 if a pair is reversed")
+    ap.add_argument(
+        "--strict", action="store_true", help="exit 1 if a counted pair is not ranked the same way"
+    )
     args = ap.parse_args()
     for name, p in (("--quick", args.quick), ("--full", args.full)):
         if not list(p.glob("cells/*/*/seed*/result.json")):

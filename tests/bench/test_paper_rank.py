@@ -12,11 +12,15 @@ from pathlib import Path
 BENCH = Path(__file__).resolve().parents[2] / "bench"
 
 
-def _cell(root: Path, method: str, seed: int, outcomes: str, test_seed: int = 10_000) -> None:
+def _cell(
+    root: Path, method: str, seed: int, outcomes: str, test_seed: int = 10_000, heldout: bool = True
+) -> None:
     d = root / "cells" / "merge" / method / f"seed{seed}"
     d.mkdir(parents=True)
     final = {"seed": test_seed, "outcomes": outcomes}
-    result = {"final": final, "seed": seed, "method": method}
+    result: dict[str, object] = {"final": final, "seed": seed, "method": method}
+    if heldout:  # the same outcomes on held-out traffic
+        result["heldout"] = final
     (d / "result.json").write_text(json.dumps(result))
 
 
@@ -39,7 +43,7 @@ def test_pairs_the_full_grid_separates_are_counted_and_checked(tmp_path: Path) -
         _cell(full, "a2c", seed, "c" * (n // 2) + "s" * (n // 2))
     _cell(full, "teacher-only", 0, "s" * n)  # one cell, paired with each seed
     _cell(quick, "la-ppo", 0, "s" * (n // 2) + "c" * (n // 2))
-    _cell(quick, "dqn", 0, "s" * (n // 4) + "c" * (3 * n // 4))
+    _cell(quick, "dqn", 0, "s" * (n // 4) + "c" * (3 * n // 4), heldout=False)
     _cell(quick, "a2c", 0, "s" * n)
     _cell(quick, "teacher-only", 0, "s" * n)
 
@@ -55,11 +59,24 @@ def test_pairs_the_full_grid_separates_are_counted_and_checked(tmp_path: Path) -
     assert _row(out.stdout, "la-ppo - a2c")[3] == "**reversed**"
     # the teacher above a2c in the full grid, level with it in the reduced one
     assert _row(out.stdout, "teacher-only - a2c")[3] == "**tied in the reduced grid**"
-    assert _row(out.stdout, "teacher-only - dqn")[3] == "same"
+    teacher_dqn = _row(out.stdout, "teacher-only - dqn")
+    assert teacher_dqn[1].startswith("+50.0 [") and teacher_dqn[2].startswith("+75.0 [")
+    assert teacher_dqn[3] == "same"
     # teacher-only and la-ppo tie in the full grid (both all successes)
     assert "not counted" in _row(out.stdout, "la-ppo - teacher-only")[3]
-    assert "merge: ranked the same way: 2 of 4 pairs" in out.stdout
+    assert (
+        "merge: ranked the same way: 2 of 4 pairs the full grid separates (2 of them "
+        "significantly in the reduced grid too; 1 significantly reversed)." in out.stdout
+    )
     assert _run(quick, full, "--strict").returncode == 1
+
+    # held-out traffic: the reduced grid's dqn has no held-out test, so its two separated pairs
+    # are set apart instead of counted
+    held = _run(quick, full, "--key", "heldout")
+    assert held.returncode == 0, held.stderr
+    assert _row(held.stdout, "la-ppo - dqn")[3] == "**missing in the reduced grid**"
+    assert "merge: ranked the same way: 0 of 2 pairs" in held.stdout
+    assert "2 more it separates have no reduced-grid result" in held.stdout
 
     other = tmp_path / "other"
     _cell(other, "la-ppo", 0, "s" * n, test_seed=20_000)
