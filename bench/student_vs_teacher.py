@@ -1,0 +1,123 @@
+"""Where a student fails and its teacher does not: the same test episodes driven by the
+memory-less rule teacher and by each checkpoint, outcome against outcome, and in the student's
+timeouts that the teacher drives home, what the teacher would do in the states where the
+student stands waiting.
+
+    python bench/student_vs_teacher.py --runs R0,R1,R2 [--checkpoint last] [--scenario
+        intersection] [--episodes 100] [--seed 10000] --out bench/results/student-vs-teacher.md
+
+Each RUN is a training run's folder (``RUN/checkpoints/NAME``; an experiment cell's ``run``).
+Greedy policies, batched episodes (seed + k). A state counts as waiting when the ego vehicle
+is slower than 2 m/s and has not entered the junction (``distance_to_junction`` >= 0, or no
+junction); the teacher's advice there is asked of the same Scene the student saw.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from _report import header  # bench/ (the script's own folder)
+
+from telldrive.driving import action_index
+from telldrive.evaluation import MAX_BATCH, EpisodeTrace, policy_chooser, run_episodes
+from telldrive.rl import load_checkpoint
+from telldrive.schemas import Scene
+from telldrive.teachers.rule import RuleTeacher
+
+WAITING_SPEED = 2.0  # [m/s]
+
+
+def _letters(results: Any) -> str:
+    return "".join("s" if r.success else "c" if r.crashed else "t" for r in results)
+
+
+def _name(run: Path) -> str:
+    if run.name == "run" and run.parent.name.startswith("seed"):
+        return f"{run.parent.parent.name}/{run.parent.name}"
+    return run.name
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", required=True, help="training runs, comma-separated")
+    ap.add_argument("--checkpoint", default="last")
+    ap.add_argument("--scenario", default="intersection")
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=10_000)
+    ap.add_argument("--out", type=Path, required=True)
+    args = ap.parse_args()
+    teacher = RuleTeacher()
+
+    def teach(env: Any, scene: Scene, obs: Any) -> int:
+        return action_index(env, teacher.advise_one(scene).action)
+
+    ep, seed = args.episodes, args.seed
+    ours = _letters(run_episodes(args.scenario, teach, ep, seed, {}, batch=MAX_BATCH))
+    lines = [
+        f"# Where the student fails and its teacher does not ({args.scenario})",
+        "",
+        *header(),
+        "",
+        f"{ep} test episodes (seeds {seed}+k), greedy checkpoints `{args.checkpoint}`, the "
+        f"memory-less rule teacher: {ours.count('s')} successes, {ours.count('c')} crashes, "
+        f"{ours.count('t')} timeouts. Outcomes: s success, c crash, t timeout.",
+        "",
+        "| run | student success | student c / teacher s | student t / teacher s | "
+        "student s / teacher c or t |",
+        "|---|---|---|---|---|",
+    ]
+    waits: Counter[tuple[str, str]] = Counter()
+    for spec in args.runs.split(","):
+        run = Path(spec)
+        policy, cfg, _, _, _ = load_checkpoint(run / "checkpoints" / args.checkpoint)
+        traces: list[EpisodeTrace] = []
+        got = run_episodes(
+            args.scenario,
+            policy_chooser(policy.eval()),
+            ep,
+            seed,
+            cfg.env_config,
+            on_episode=traces.append,
+            batch=MAX_BATCH,
+        )
+        theirs = _letters(got)
+        by_seed = {t.seed: t for t in traces}
+        pairs = Counter(zip(theirs, ours, strict=True))
+        for k, (a, b) in enumerate(zip(theirs, ours, strict=True)):
+            if (a, b) != ("t", "s"):
+                continue
+            trace = by_seed[seed + k]
+            for scene, action in zip(trace.scenes, trace.actions, strict=True):
+                junction = scene.ego.distance_to_junction
+                if scene.ego.speed < WAITING_SPEED and (junction is None or junction >= 0):
+                    waits[(action, teacher.advise_one(scene).action)] += 1
+        beaten = pairs[("s", "c")] + pairs[("s", "t")]
+        lines.append(
+            f"| {_name(run)} | {theirs.count('s')} | {pairs[('c', 's')]} | {pairs[('t', 's')]} "
+            f"| {beaten} |"
+        )
+    total = sum(waits.values())
+    lines += [
+        "",
+        f"In the student's timeouts that the teacher drives home: {total} waiting states "
+        f"(slower than {WAITING_SPEED:g} m/s, not yet in the junction), by the student's "
+        "action and the teacher's advice on the same Scene:",
+        "",
+        "| student | teacher | states | share |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| {a} | {b} | {n} | {n / total:.0%} |" for (a, b), n in waits.most_common() if total
+    ]
+    text = "\n".join(lines) + "\n"
+    args.out.write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
