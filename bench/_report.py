@@ -75,3 +75,11 @@ def header(line_end: str = "") -> list[str]:
         f"Versions: {versions()}; commit {git_commit()}",
     ]
     return [line + line_end for line in lines]
+
+
+def write(path: Path, lines: list[str]) -> str:
+    """The report's lines as one Markdown file at ``path``, printed too; returns the text."""
+    text = "\n".join(lines) + "\n"
+    path.write_text(text)
+    print(text)
+    return text

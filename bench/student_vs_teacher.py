@@ -20,7 +20,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from _report import header  # bench/ (the script's own folder)
+from _report import header, write  # bench/ (the script's own folder)
 
 from telldrive.driving import action_index
 from telldrive.evaluation import MAX_BATCH, EpisodeTrace, policy_chooser, run_episodes
@@ -113,9 +113,7 @@ def main() -> int:
     lines += [
         f"| {a} | {b} | {n} | {n / total:.0%} |" for (a, b), n in waits.most_common() if total
     ]
-    text = "\n".join(lines) + "\n"
-    args.out.write_text(text)
-    print(text)
+    write(args.out, lines)
     return 0
 
 

@@ -31,7 +31,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from _report import header  # bench/ (the script's own folder)
+from _report import header, write  # bench/ (the script's own folder)
 
 from telldrive.driving import action_index
 from telldrive.evaluation import MAX_BATCH, run_episodes
@@ -149,9 +149,7 @@ def main() -> int:
         got = drive(variant, args.episodes, args.seed)
         d, (low, high) = paired(got, base)
         lines.append(f"| {variant} | {rate(got)} | {d:+.1%} [{low:+.1%}, {high:+.1%}] |")
-    text = "\n".join(lines) + "\n"
-    args.out.write_text(text)
-    print(text)
+    write(args.out, lines)
     return 0
 
 
