@@ -1,7 +1,7 @@
 """Where a student fails and its teacher does not: the same test episodes driven by the
 memory-less rule teacher and by each checkpoint, outcome against outcome, and in the student's
 timeouts that the teacher drives home, what the teacher would do in the states where the
-student stands waiting.
+student stands waiting, and in those where it approaches the junction.
 
     python bench/student_vs_teacher.py --runs R0,R1,R2 [--checkpoint last] [--scenario
         intersection] [--episodes 100] [--seed 10000] --out bench/results/student-vs-teacher.md
@@ -71,6 +71,7 @@ def main() -> int:
         "|---|---|---|---|---|",
     ]
     waits: Counter[tuple[str, str]] = Counter()
+    approach: Counter[tuple[str, str]] = Counter()
     for spec in args.runs.split(","):
         run = Path(spec)
         policy, cfg, _, _, _ = load_checkpoint(run / "checkpoints" / args.checkpoint)
@@ -93,8 +94,14 @@ def main() -> int:
             trace = by_seed[seed + k]
             for scene, action in zip(trace.scenes, trace.actions, strict=True):
                 junction = scene.ego.distance_to_junction
-                if scene.ego.speed < WAITING_SPEED and (junction is None or junction >= 0):
-                    waits[(action, teacher.advise_one(scene).action)] += 1
+                before = junction is None or junction >= 0
+                if not before:
+                    continue
+                pair = (action, teacher.advise_one(scene).action)
+                if scene.ego.speed < WAITING_SPEED:
+                    waits[pair] += 1
+                else:
+                    approach[pair] += 1
         beaten = pairs[("s", "c")] + pairs[("s", "t")]
         lines.append(
             f"| {_name(run)} | {theirs.count('s')} | {pairs[('c', 's')]} | {pairs[('t', 's')]} "
@@ -112,6 +119,18 @@ def main() -> int:
     ]
     lines += [
         f"| {a} | {b} | {n} | {n / total:.0%} |" for (a, b), n in waits.most_common() if total
+    ]
+    moving = sum(approach.values())
+    lines += [
+        "",
+        f"The same episodes' approach: {moving} states before the junction at {WAITING_SPEED:g} "
+        "m/s or more, by the student's action and the teacher's advice on the same Scene:",
+        "",
+        "| student | teacher | states | share |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| {a} | {b} | {n} | {n / moving:.0%} |" for (a, b), n in approach.most_common() if moving
     ]
     write(args.out, lines)
     return 0
