@@ -41,6 +41,20 @@ def _name(run: Path) -> str:
     return run.name
 
 
+def _actions_table(pairs: Counter[tuple[str, str]], title: str) -> list[str]:
+    """(student action, teacher advice) counts as a Markdown table under ``title`` ({n}: states)."""
+    n = sum(pairs.values())
+    rows = [f"| {a} | {b} | {k} | {k / n:.0%} |" for (a, b), k in pairs.most_common()]
+    return [
+        "",
+        title.format(n=n),
+        "",
+        "| student | teacher | states | share |",
+        "|---|---|---|---|",
+        *rows,
+    ]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", required=True, help="training runs, comma-separated")
@@ -107,31 +121,18 @@ def main() -> int:
             f"| {_name(run)} | {theirs.count('s')} | {pairs[('c', 's')]} | {pairs[('t', 's')]} "
             f"| {beaten} |"
         )
-    total = sum(waits.values())
-    lines += [
-        "",
-        f"In the student's timeouts that the teacher drives home: {total} waiting states "
-        f"(slower than {WAITING_SPEED:g} m/s, not yet in the junction), by the student's "
-        "action and the teacher's advice on the same Scene:",
-        "",
-        "| student | teacher | states | share |",
-        "|---|---|---|---|",
-    ]
-    lines += [
-        f"| {a} | {b} | {n} | {n / total:.0%} |" for (a, b), n in waits.most_common() if total
-    ]
-    moving = sum(approach.values())
-    lines += [
-        "",
-        f"The same episodes' approach: {moving} states before the junction at {WAITING_SPEED:g} "
-        "m/s or more, by the student's action and the teacher's advice on the same Scene:",
-        "",
-        "| student | teacher | states | share |",
-        "|---|---|---|---|",
-    ]
-    lines += [
-        f"| {a} | {b} | {n} | {n / moving:.0%} |" for (a, b), n in approach.most_common() if moving
-    ]
+    lines += _actions_table(
+        waits,
+        "In the student's timeouts that the teacher drives home: {n} waiting states (slower "
+        f"than {WAITING_SPEED:g} m/s, not yet in the junction), by the student's action and "
+        "the teacher's advice on the same Scene:",
+    )
+    lines += _actions_table(
+        approach,
+        "The same episodes' approach: {n} states before the junction at "
+        f"{WAITING_SPEED:g} m/s or more, by the student's action and the teacher's advice on "
+        "the same Scene:",
+    )
     write(args.out, lines)
     return 0
 
