@@ -83,3 +83,11 @@ def write(path: Path, lines: list[str]) -> str:
     path.write_text(text)
     print(text)
     return text
+
+
+def run_name(run: Path) -> str:
+    """A training run's name in a table: its folder's name, or an experiment cell's run
+    (``.../<method>/seed<k>/run``) by its method and seed."""
+    if run.name == "run" and run.parent.name.startswith("seed"):
+        return f"{run.parent.parent.name}/{run.parent.name}"
+    return run.name

@@ -12,9 +12,10 @@ Each (run, checkpoint, seed set) is evaluated once, greedily, batched (the same 
 by one), and its per-episode outcomes kept in ``<run>/test-<checkpoint>-<seed>-<n>.json``; a
 second invocation reuses them. With ``--sample-a SEED``, ``--a``'s policies draw each action
 from their distribution instead, from a generator seeded per test set (reproducible for the
-same batch size, which sets the order of the draws; ``...-<n>-sample<SEED>.json``). The test
-seeds (``--seeds``: episode k of a set uses seed + k) must not overlap the run's evaluation,
-reflection-validation or selection seeds: the script refuses them.
+same batch size, which sets the order of the draws and is part of the file's name:
+``...-<n>-sample<SEED>-batch<B>.json``). The test seeds (``--seeds``: episode k of a set uses
+seed + k) must not overlap the run's evaluation, reflection-validation or selection seeds: the
+script refuses them.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import json
 import sys
 from pathlib import Path
 
-from _report import header  # bench/ (the script's own folder)
+from _report import header, run_name  # bench/ (the script's own folder)
 
 from telldrive.evaluation import MAX_BATCH, policy_chooser, run_episodes
 from telldrive.rl import load_checkpoint
@@ -36,7 +37,7 @@ def outcomes(
 ) -> list[Outcome]:
     """``sample``: actions drawn from the policy's distribution, from a generator seeded with
     ``sample + seed`` (None: greedy)."""
-    how = "" if sample is None else f"-sample{sample}"
+    how = "" if sample is None else f"-sample{sample}-batch{MAX_BATCH}"
     cache = run / f"test-{name}-{seed}-{episodes}{how}.json"
     if cache.exists():
         return [Outcome(**o) for o in json.loads(cache.read_text())]
@@ -64,14 +65,6 @@ def rate(found: list[Outcome]) -> str:
     crashes = sum(o.crashed for o in found) / n
     timeouts = sum(not o.success and not o.crashed for o in found) / n
     return f"{k / n:.1%} [{low:.1%}, {high:.1%}], {crashes:.0%} / {timeouts:.0%}"
-
-
-def _name(run: Path) -> str:
-    """The run's folder name; an experiment cell's run (``.../<method>/seed<k>/run``) by its
-    method and seed."""
-    if run.name == "run" and run.parent.name.startswith("seed"):
-        return f"{run.parent.parent.name}/{run.parent.name}"
-    return run.name
 
 
 def checkpoint(spec: str) -> tuple[Path, str]:
@@ -131,8 +124,8 @@ def main() -> int:
             d, (low, high) = paired(oa, ob)
             diff = f"{d:+.1%} [{low:+.1%}, {high:+.1%}]"
             lines.append(
-                f"| {_name(run_a)}:{name_a} | {_name(run_b)}:{name_b} | {seed}+k | {rate(oa)} "
-                f"| {rate(ob)} | {diff} |"
+                f"| {run_name(run_a)}:{name_a} | {run_name(run_b)}:{name_b} | {seed}+k "
+                f"| {rate(oa)} | {rate(ob)} | {diff} |"
             )
         d, (low, high) = paired(pool_a, pool_b)
         lines.append(

@@ -20,7 +20,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from _report import header, write  # bench/ (the script's own folder)
+from _report import header, run_name, write  # bench/ (the script's own folder)
 
 from telldrive.driving import action_index
 from telldrive.evaluation import MAX_BATCH, EpisodeTrace, policy_chooser, run_episodes
@@ -33,12 +33,6 @@ WAITING_SPEED = 2.0  # [m/s]
 
 def _letters(results: Any) -> str:
     return "".join("s" if r.success else "c" if r.crashed else "t" for r in results)
-
-
-def _name(run: Path) -> str:
-    if run.name == "run" and run.parent.name.startswith("seed"):
-        return f"{run.parent.parent.name}/{run.parent.name}"
-    return run.name
 
 
 def _actions_table(pairs: Counter[tuple[str, str]], title: str) -> list[str]:
@@ -118,7 +112,7 @@ def main() -> int:
                     approach[pair] += 1
         beaten = pairs[("s", "c")] + pairs[("s", "t")]
         lines.append(
-            f"| {_name(run)} | {theirs.count('s')} | {pairs[('c', 's')]} | {pairs[('t', 's')]} "
+            f"| {run_name(run)} | {theirs.count('s')} | {pairs[('c', 's')]} | {pairs[('t', 's')]} "
             f"| {beaten} |"
         )
     lines += _actions_table(

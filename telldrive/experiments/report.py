@@ -276,7 +276,9 @@ def intervals_md(
             "Paired: la-ppo minus the method on the same test episodes (seed s against seed s, on "
             "the seeds both have finished; the deterministic teacher's one cell against each "
             "seed), mean and 95% interval; "
-            "'above' / 'below' when the interval excludes zero."
+            "'above' / 'below' when the interval excludes zero. The interval treats every "
+            "episode pair as independent (normal approximation): it measures how much the "
+            "difference could move on other test episodes, not on other training seeds."
             if ours
             else ""
         ),
