@@ -35,17 +35,51 @@ from _report import header  # bench/ (the script's own folder)
 
 from telldrive.driving import make_env
 from telldrive.driving.actions import action_names
+from telldrive.driving.vehicles import PROFILES, ProfiledIDMVehicle
 from telldrive.evaluation import make_chooser, run_episodes
 from telldrive.teachers.hindsight import Budget, search
 from telldrive.teachers.loop import wilson
 
 
+def scene_model(env: Any) -> None:
+    """Reduce a copy of the road to what a Scene carries of it (``telldrive.driving.scene``):
+    each other driver's position, lane, speed, heading, route (its destination) and driver
+    profile stay; what the Scene does not show is replaced by what a teacher could assume.
+    The desired speed becomes its profile's mean (the traffic config's mean speed times the
+    profile's factor; an abnormal driver, whose profile the Scene does not name: the standard
+    profile at its current speed, at least 1 m/s), the IDM exponent its mean (4), and a
+    yielding driver is no longer marked as one (the copy's road rules mark it again at their
+    next check if the conflict persists)."""
+    traffic = getattr(env.road, "traffic", None)
+    for v in env.road.vehicles:
+        if v is env.vehicle or not isinstance(v, ProfiledIDMVehicle):
+            continue
+        if getattr(v, "abnormal", False) or traffic is None:
+            p = PROFILES["standard"]
+            v.TIME_WANTED, v.COMFORT_ACC_MAX = p.time_wanted, p.comfort_acc_max
+            v.COMFORT_ACC_MIN, v.POLITENESS = p.comfort_acc_min, p.politeness
+            v.target_speed = max(float(v.speed), 1.0)
+        else:
+            v.target_speed = max(traffic.mean_speed * PROFILES[v.profile].speed_factor, 1.0)
+        v.DELTA = 4.0
+        if getattr(v, "is_yielding", False):
+            v.is_yielding = False
+            v.__dict__.pop("color", None)
+
+
 def lookahead(
-    scenario: str, seed: int, nodes: int, max_slack: int, horizon: int, config: dict[str, Any]
+    scenario: str,
+    seed: int,
+    nodes: int,
+    max_slack: int,
+    horizon: int,
+    config: dict[str, Any],
+    model_of: str = "exact",
 ) -> dict[str, Any]:
     """Drive the episode deciding by a search over the next ``horizon`` decisions on a copy of
     the present only: the copy spawns no new vehicles (the future traffic stays unknown); the
-    vehicles on the road keep their routes and driver models."""
+    vehicles on the road keep their routes and driver models (``model_of="exact"``), or only
+    what a Scene carries of them (``"scene"``: ``scene_model``)."""
     env = make_env(scenario, config)
     env.reset(seed=seed)
     names = action_names(env)
@@ -56,6 +90,8 @@ def lookahead(
     while not done:
         model = copy.deepcopy(env.unwrapped)
         model.config["spawn_probability"] = 0.0
+        if model_of == "scene":
+            scene_model(model)
         budget = Budget(nodes)
         plan = search(model, budget, max_slack, horizon=horizon)
         used += budget.used
@@ -128,6 +164,13 @@ def main(argv: list[str] | None = None) -> int:
         default=0,
         help="> 0: instead of the ceiling, drive each episode by a search over this many next "
         "decisions on a copy of the present without new vehicles (a model-predictive driver)",
+    )
+    ap.add_argument(
+        "--model",
+        choices=("exact", "scene"),
+        default="exact",
+        help="with --horizon: the copy's other drivers as they are (exact), or reduced to what "
+        "a Scene carries of them (scene: their desired speed and IDM exponent assumed)",
     )
     ap.add_argument(
         "--log",
@@ -217,7 +260,13 @@ def drive(args: argparse.Namespace, config: dict[str, Any], t0: float, argv: Any
     for k in range(len(found), args.episodes):
         found.append(
             lookahead(
-                args.scenario, args.seeds + k, args.nodes, args.max_slack, args.horizon, config
+                args.scenario,
+                args.seeds + k,
+                args.nodes,
+                args.max_slack,
+                args.horizon,
+                config,
+                args.model,
             )
         )
         keep(args.log, found[-1])
@@ -231,7 +280,14 @@ def drive(args: argparse.Namespace, config: dict[str, Any], t0: float, argv: Any
         "",
         f"Episodes: {n}; each decision searches the next {args.horizon} decisions (at most "
         f"{args.nodes} simulated, {args.max_slack} other than speed_up) on a copy of the present "
-        f"that spawns no new vehicles; wall time {time.perf_counter() - t0:.0f} s.",
+        "that spawns no new vehicles"
+        + (
+            ", its other drivers reduced to what a Scene carries of them (`scene_model`: "
+            "desired speeds and IDM exponents assumed, yielding marks cleared)"
+            if args.model == "scene"
+            else ""
+        )
+        + f"; wall time {time.perf_counter() - t0:.0f} s.",
         "",
         f"- **Success {ok}/{n}, {ok / n:.1%} [{lo:.1%}, {hi:.1%}]**, crashes {crashes / n:.0%}, "
         f"timeouts {(n - ok - crashes) / n:.0%}.",

@@ -16,7 +16,7 @@ from telldrive.driving import action_index, action_names, make_env, scene_from_e
 from telldrive.schemas import ActionName, Scene
 from telldrive.teachers import RandomPolicy, RuleTeacher
 
-POLICIES = ("rule", "random", "idm", "llm")
+POLICIES = ("rule", "random", "idm", "llm", "predictive")
 #: Policies whose decision depends on the state alone: evaluated batched (the same episodes).
 #: Not ``random`` (its draws follow the order of the calls) nor ``llm`` (its cache and its
 #: endpoint's latency).
@@ -133,6 +133,20 @@ def make_chooser(policy: str, seed: int, llm: Any = None) -> tuple[Chooser, dict
     if policy == "rule":
         teacher = RuleTeacher()
         return (lambda env, scene, obs: action_index(env, teacher.advise_one(scene).action)), {}
+    if policy == "predictive":
+        # The model-predictive teacher (telldrive.teachers.predictive), built at the first
+        # decision from the env's own config (the Scene does not carry the traffic's mean speed
+        # or the episode's duration); every episode of one evaluation shares that config.
+        from telldrive.teachers.predictive import PredictiveTeacher
+
+        held: list[PredictiveTeacher] = []
+
+        def predictive(env: Any, scene: Any, obs: Any) -> int:
+            if not held:
+                held.append(PredictiveTeacher(env_config=dict(env.unwrapped.config)))
+            return action_index(env, held[0].advise_one(scene).action)
+
+        return predictive, {}
     if policy == "random":
         rnd = RandomPolicy(seed)
         return (lambda env, scene, obs: action_index(env, rnd.choose(scene))), {}

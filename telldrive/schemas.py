@@ -25,7 +25,7 @@ ACTIONS: tuple[ActionName, ...] = ("slow_down", "cruise", "speed_up", "turn_left
 
 DangerLevel = Literal["none", "low", "medium", "high", "critical"]
 ConflictKind = Literal["crossing", "following", "behind"]
-AdviceSource = Literal["rule", "llm", "cache", "fallback"]
+AdviceSource = Literal["rule", "llm", "cache", "fallback", "predictive"]
 
 
 def _same_scenario(scene: Scene | None, scenario: str | None) -> None:

@@ -24,8 +24,10 @@ from telldrive.cli.common import (
 def eval_cmd(
     policy: str = typer.Option(
         "rule",
-        help="rule (expert teacher), random, idm (highway-env), or llm (an OpenAI-compatible "
-        "endpoint: --llm-base-url, --llm-model, key in $TELLDRIVE_LLM_API_KEY)",
+        help="rule (expert teacher), predictive (the Scene simulated forward; about 0.4 s a "
+        "decision on the intersection, the rule teacher elsewhere), random, idm (highway-env), "
+        "or llm (an OpenAI-compatible endpoint: --llm-base-url, --llm-model, key in "
+        "$TELLDRIVE_LLM_API_KEY)",
     ),
     llm_base_url: str | None = typer.Option(None, "--llm-base-url", help=LLM_URL_HELP),
     llm_model: str | None = typer.Option(None, "--llm-model", help=LLM_MODEL_HELP),

@@ -45,3 +45,24 @@ def test_the_model_predictive_driver_waits_where_speeding_up_crashes() -> None:
     ceiling = _ceiling()
     driven = ceiling.lookahead("intersection", 1000, 200, 3, 4, {})
     assert driven["success"] and not driven["crashed"] and driven["nodes"] > 0
+
+
+def test_the_scene_model_keeps_what_a_scene_shows_and_assumes_the_rest() -> None:
+    from telldrive.driving import make_env
+    from telldrive.driving.vehicles import PROFILES
+
+    ceiling = _ceiling()
+    env = make_env("intersection", {"simulation": "fast"})
+    env.reset(seed=1000)
+    base = env.unwrapped
+    before = [(v.position.copy(), v.speed, v.lane_index) for v in base.road.vehicles]
+    ceiling.scene_model(base)
+    mean = base.road.traffic.mean_speed
+    for v, (position, speed, lane) in zip(base.road.vehicles, before, strict=True):
+        assert (v.position == position).all() and v.speed == speed and v.lane_index == lane
+        if v is base.vehicle:
+            continue
+        assert not getattr(v, "is_yielding", False) and v.DELTA == 4.0
+        if not v.abnormal:
+            assert v.target_speed == max(mean * PROFILES[v.profile].speed_factor, 1.0)
+    env.close()
