@@ -2,7 +2,7 @@
 episode: success, crashes and timeouts, the paired difference, and the time per decision.
 
     python bench/predictive_teacher.py --sets 910000:200,999:100 --margins 0,1 \
-        --out bench/results/predictive-teacher.md
+        --heldout 910000:100 --out bench/results/predictive-teacher.md
 
 Each set SEED:N drives episodes seed SEED + k, k < N, with the rule teacher (memory-less,
 default parameters) and the predictive teacher at each ``--margins`` value (its ``margin_m``),
@@ -25,6 +25,7 @@ from _report import header, write  # bench/ (the script's own folder)
 
 from telldrive.driving import action_index
 from telldrive.evaluation import MAX_BATCH, run_episodes
+from telldrive.experiments.config import HELDOUT_TRAFFIC
 from telldrive.schemas import Scene
 from telldrive.teachers.loop import Outcome, paired, wilson
 from telldrive.teachers.predictive import (
@@ -38,17 +39,24 @@ from telldrive.teachers.rule import RuleTeacher
 
 
 def drive(
-    name: str, seed: int, episodes: int, cache: Path, margin: float = 0.0
+    name: str, seed: int, episodes: int, cache: Path, margin: float = 0.0, heldout: bool = False
 ) -> tuple[list[Outcome], list[float], float]:
     """Outcomes, per-decision latencies [ms] and wall time [s] of teacher ``name`` on seeds
-    seed + k (the predictive teacher with ``margin_m=margin``)."""
+    seed + k (the predictive teacher with ``margin_m=margin``), on the default traffic or the
+    paper grid's held-out traffic."""
     label = f"predictive-m{margin:g}" if name == "predictive" else name
-    path = cache / f"{label}-{seed}-{episodes}.json"
+    traffic = "-heldout" if heldout else ""
+    path = cache / f"{label}{traffic}-{seed}-{episodes}.json"
     if path.exists():
         got = json.loads(path.read_text())
         return [Outcome(**o) for o in got["outcomes"]], got["latency_ms"], got["wall_s"]
     t0 = time.perf_counter()
-    teacher: Any = PredictiveTeacher(margin_m=margin) if name == "predictive" else RuleTeacher()
+    config = HELDOUT_TRAFFIC["intersection"] if heldout else {}
+    teacher: Any = (
+        PredictiveTeacher(margin_m=margin, env_config=config)
+        if name == "predictive"
+        else RuleTeacher()
+    )
     latency: list[float] = []
 
     def choose(env: Any, scene: Scene, obs: Any) -> int:
@@ -59,7 +67,9 @@ def drive(
     batch = None if name == "predictive" else MAX_BATCH
     found = [
         Outcome(seed + k, r.success, r.crashed, r.steps)
-        for k, r in enumerate(run_episodes("intersection", choose, episodes, seed, {}, batch=batch))
+        for k, r in enumerate(
+            run_episodes("intersection", choose, episodes, seed, config, batch=batch)
+        )
     ]
     wall = time.perf_counter() - t0
     cache.mkdir(parents=True, exist_ok=True)
@@ -81,15 +91,27 @@ def main() -> int:
     ap.add_argument(
         "--margins", default=f"0,{MARGIN_M:g}", help="margin_m values [m], comma-separated"
     )
+    ap.add_argument(
+        "--heldout",
+        default="",
+        help="SEED:EPISODES,...: sets driven on the paper grid's held-out intersection traffic "
+        "(telldrive.experiments.config.HELDOUT_TRAFFIC) too",
+    )
     ap.add_argument("--cache", type=Path, default=Path("runs/predictive-teacher"))
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
-    try:
-        sets = [(int(a), int(b)) for a, b in (s.split(":") for s in args.sets.split(","))]
-    except ValueError:
-        ap.error(f"--sets: expected SEED:EPISODES,..., got {args.sets!r}")
-    if any(n < 1 for _, n in sets):
-        ap.error("--sets: every set needs at least 1 episode")
+
+    def seed_sets(text: str, flag: str) -> list[tuple[int, int]]:
+        try:
+            got = [(int(a), int(b)) for a, b in (x.split(":") for x in text.split(",") if x)]
+        except ValueError:
+            ap.error(f"{flag}: expected SEED:EPISODES,..., got {text!r}")
+        if any(n < 1 for _, n in got):
+            ap.error(f"{flag}: every set needs at least 1 episode")
+        return got
+
+    sets = [(seed, n, False) for seed, n in seed_sets(args.sets, "--sets")]
+    sets += [(seed, n, True) for seed, n in seed_sets(args.heldout, "--heldout")]
     try:
         margins = [float(m) for m in args.margins.split(",")]
     except ValueError:
@@ -118,14 +140,15 @@ def main() -> int:
     def ms(x: list[float]) -> str:
         return f"{statistics.fmean(x):.1f} (p95 {sorted(x)[int(0.95 * (len(x) - 1))]:.1f})"
 
-    for seed, n in sets:
-        rule, rule_ms, rule_wall = drive("rule", seed, n, args.cache)
-        lines.append(f"| {seed}+k | rule | {rate(rule)} | | {ms(rule_ms)} | {rule_wall:.0f} |")
+    for seed, n, heldout in sets:
+        where = f"{seed}+k" + (", held-out traffic" if heldout else "")
+        rule, rule_ms, rule_wall = drive("rule", seed, n, args.cache, heldout=heldout)
+        lines.append(f"| {where} | rule | {rate(rule)} | | {ms(rule_ms)} | {rule_wall:.0f} |")
         for margin in margins:
-            pred, pred_ms, wall = drive("predictive", seed, n, args.cache, margin)
+            pred, pred_ms, wall = drive("predictive", seed, n, args.cache, margin, heldout)
             d, (low, high) = paired(pred, rule)
             lines.append(
-                f"| {seed}+k | predictive, margin {margin:g} m | {rate(pred)} | "
+                f"| {where} | predictive, margin {margin:g} m | {rate(pred)} | "
                 f"{d:+.1%} [{low:+.1%}, {high:+.1%}] | {ms(pred_ms)} | {wall:.0f} |"
             )
     write(args.out, lines)
