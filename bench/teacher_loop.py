@@ -13,9 +13,15 @@ Seeds: reflection 100000 + round * episodes + k, validation 200000 + k, evaluati
 ``--eval-seed`` (300000) + k. ``--line-steps`` (default 1,2,3): the multiples of a constraint
 proposal's step that are validated (``telldrive.teachers.loop.line_search``); 1 is the loop as
 it was before 2026-12-22 (one step per proposal).
+``--teacher predictive`` puts the predictive teacher (``telldrive.teachers.predictive``) in
+the loop, with its own --runs and --out:
+
+    python bench/teacher_loop.py --teacher predictive --configs intersection --hindsight \
+        --runs runs/teacher-loop-predictive --out bench/results/teacher-loop-predictive.md
+
 Resumable: each config's loop state and per-round evaluations live in --runs/<config>/; a
-finished round is never run again. bench/results/teacher-loop.md and teacher-loop.json are
-written from them after every round.
+finished round is never run again. The report (--out, and its .json) is written from them after
+every round; a config whose rounds are not all done is reported as far as it got.
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ from telldrive.teachers.loop import (
     paired,
     wilson,
 )
+from telldrive.teachers.predictive import PredictiveTeacher
 from telldrive.teachers.rule import RuleTeacher
 
 EVAL_SEED = 300_000
@@ -62,14 +69,25 @@ def rates(outcomes: list[Outcome]) -> dict[str, Any]:
     return out
 
 
-def run_config(name: str, args: argparse.Namespace, log: Any) -> dict[str, Any]:
+def loop_off(teacher: str, env_config: dict[str, Any]) -> Any:
+    """The teacher with the loop off: its defaults, no memory."""
+    return PredictiveTeacher(env_config=env_config) if teacher == "predictive" else RuleTeacher()
+
+
+def run_config(
+    name: str, args: argparse.Namespace, log: Any, on_round: Any = None
+) -> dict[str, Any]:
+    """Run (or resume) one config's rounds; ``on_round(result)`` after each, with the result as
+    far as it got."""
     scenario, env_config = CONFIGS[name]
     root = Path(args.runs) / name
     root.mkdir(parents=True, exist_ok=True)
     evals_path = root / "evals.json"
     evals: dict[str, Any] = json.loads(evals_path.read_text()) if evals_path.exists() else {}
     seeds = range(args.eval_seed, args.eval_seed + args.eval)
-    setup = {"eval_seed": args.eval_seed, "line_steps": list(args.line_steps)}
+    setup: dict[str, Any] = {"eval_seed": args.eval_seed, "line_steps": list(args.line_steps)}
+    if args.teacher != "rule":  # a rule run's setup as it was before this option
+        setup["teacher"] = args.teacher
     setup_path = root / "setup.json"
     # a runs dir from before these options had the fixed evaluation seeds and one step
     legacy = {"eval_seed": EVAL_SEED, "line_steps": [1]} if evals_path.exists() else setup
@@ -85,7 +103,8 @@ def run_config(name: str, args: argparse.Namespace, log: Any) -> dict[str, Any]:
 
     if "off" not in evals:
         t0 = time.time()
-        evals["off"] = [asdict(o) for o in drive(RuleTeacher(), scenario, seeds, env_config)]
+        off_teacher = loop_off(args.teacher, env_config)
+        evals["off"] = [asdict(o) for o in drive(off_teacher, scenario, seeds, env_config)]
         evals["off_s"] = time.time() - t0
         save()
     off = [Outcome(**o) for o in evals["off"]]
@@ -96,8 +115,39 @@ def run_config(name: str, args: argparse.Namespace, log: Any) -> dict[str, Any]:
         validation_episodes=args.validation,
         hindsight=args.hindsight,
         line_steps=tuple(args.line_steps),
+        teacher=args.teacher,
     )
     loop = TeacherLoop(config, root / "loop")
+
+    def result() -> dict[str, Any]:
+        done = min(loop.state.rounds_done, args.rounds)
+        rounds = []
+        for r in range(done + 1):
+            outs = off if r == 0 else [Outcome(**o) for o in evals[f"round{r}"]["outcomes"]]
+            diff, ci = paired(outs, off)
+            row = {"round": r, **rates(outs), "vs_off": diff, "vs_off_ci95": ci}
+            if r:
+                row["seconds"] = evals[f"round{r}"]["seconds"]
+                row["params"] = evals[f"round{r}"]["params"]
+                row["reused"] = evals[f"round{r}"].get("reused", False)
+            rounds.append(row)
+        out = {
+            "config": name,
+            "scenario": scenario,
+            "env_config": env_config,
+            "teacher": args.teacher,
+            "rounds_planned": args.rounds,
+            "off": rates(off),
+            "rounds": rounds,
+            "lessons": [asdict(x) for x in loop.state.lessons],
+            "params": loop.state.params.model_dump(exclude_defaults=True),
+            "memory_records": loop.store.table_counts().get(scenario, 0),
+            "off_seconds": evals.get("off_s"),
+            "seconds": sum(evals[f"round{r}"]["seconds"] for r in range(1, done + 1)),
+        }
+        (root / "result.json").write_text(json.dumps(out, indent=1))
+        return out
+
     try:
         while loop.state.rounds_done < args.rounds:
             t0 = time.time()
@@ -122,35 +172,11 @@ def run_config(name: str, args: argparse.Namespace, log: Any) -> dict[str, Any]:
             log(
                 f"{name}: round {r + 1}: eval success {s['success']:.1%} ({time.time() - t0:.0f} s)"
             )
-        lessons = [asdict(x) for x in loop.state.lessons]
-        params = loop.state.params.model_dump(exclude_defaults=True)
-        counts = loop.store.table_counts()
+            if on_round is not None:
+                on_round(result())
+        return result()
     finally:
         loop.close()
-    rounds = []
-    for r in range(args.rounds + 1):
-        outs = off if r == 0 else [Outcome(**o) for o in evals[f"round{r}"]["outcomes"]]
-        diff, ci = paired(outs, off)
-        row = {"round": r, **rates(outs), "vs_off": diff, "vs_off_ci95": ci}
-        if r:
-            row["seconds"] = evals[f"round{r}"]["seconds"]
-            row["params"] = evals[f"round{r}"]["params"]
-            row["reused"] = evals[f"round{r}"].get("reused", False)
-        rounds.append(row)
-    result = {
-        "config": name,
-        "scenario": scenario,
-        "env_config": env_config,
-        "off": rates(off),
-        "rounds": rounds,
-        "lessons": lessons,
-        "params": params,
-        "memory_records": counts.get(scenario, 0),
-        "off_seconds": evals.get("off_s"),
-        "seconds": sum(evals[f"round{r}"]["seconds"] for r in range(1, args.rounds + 1)),
-    }
-    (root / "result.json").write_text(json.dumps(result, indent=1))
-    return result
 
 
 def pct(x: float) -> str:
@@ -164,11 +190,18 @@ def ci(c: tuple[float, float] | list[float], signed: bool = False) -> str:
 
 
 def report(results: list[dict[str, Any]], args: argparse.Namespace, wall: float) -> str:
+    who = (
+        "the predictive teacher (telldrive.teachers.predictive: it searches on the intersection, "
+        "and is the rule teacher elsewhere; its failures there propose predict_margin_m)"
+        if args.teacher == "predictive"
+        else "the rule teacher"
+    )
     lines = [
         "# The teacher's closed loop: memory, reflection and lessons over rounds",
         "",
         *header(),
-        "Simulation: fast",
+        f"Teacher: {who}",
+        "Simulation: fast" if args.teacher == "rule" else "Simulation: batched (the default)",
         "Reflection: "
         + (
             "hindsight (each failed session replayed to its point of no return; the verified "
@@ -183,7 +216,7 @@ def report(results: list[dict[str, Any]], args: argparse.Namespace, wall: float)
         f"Per round: {args.episodes} reflection sessions (new seeds each round), updates tried "
         f"on {args.validation} validation seeds, then {args.eval} evaluation seeds that are "
         "never reflected or validated on. Round 0 is the teacher before any reflection, which "
-        "is also the loop-off ablation at every round (the rule teacher is deterministic and "
+        "is also the loop-off ablation at every round (the teacher is deterministic and "
         "the ablation never updates). 'vs off': paired success difference with the ablation on "
         "the same evaluation seeds, 95% interval. Rates with 95% Wilson intervals. 'eval "
         "reused': the round kept no update (the teacher's parameters and memory records are "
@@ -197,18 +230,20 @@ def report(results: list[dict[str, Any]], args: argparse.Namespace, wall: float)
         last = res["rounds"][-1]
         lo, hi = last["vs_off_ci95"]
         significant = lo > 0
+        planned = res.get("rounds_planned", last["round"])
+        of = "" if last["round"] >= planned else f" of {planned} (in progress)"
         if res["config"] == "intersection":
             ok = last["success"] >= 0.88 and significant
             lines.append(
                 f"- intersection: closed loop {pct(last['success'])} after round "
-                f"{last['round']} (target >= 88%, significantly above the loop off at "
+                f"{last['round']}{of} (target >= 88%, significantly above the loop off at "
                 f"{pct(res['off']['success'])}: paired {100 * last['vs_off']:+.1f} "
                 f"{ci(last['vs_off_ci95'], True)}): {'met' if ok else 'NOT met'}"
             )
         else:
             ok = hi >= 0
             lines.append(
-                f"- {res['config']}: closed loop {pct(last['success'])} vs off "
+                f"- {res['config']}: closed loop {pct(last['success'])}{of} vs off "
                 f"{pct(res['off']['success'])}, paired {100 * last['vs_off']:+.1f} "
                 f"{ci(last['vs_off_ci95'], True)}: "
                 + (
@@ -279,6 +314,12 @@ def main() -> None:
         default=LINE_STEPS,
         help="multiples of a constraint proposal's step to validate (1: one step, as before)",
     )
+    ap.add_argument(
+        "--teacher",
+        choices=("rule", "predictive"),
+        default="rule",
+        help="the teacher in the loop (predictive: give it its own --runs and --out)",
+    )
     ap.add_argument("--runs", default="runs/teacher-loop")
     ap.add_argument("--out", default="bench/results/teacher-loop.md")
     args = ap.parse_args()
@@ -295,17 +336,21 @@ def main() -> None:
         print(s, flush=True)
 
     t0 = time.time()
-    for name in args.configs.split(","):
-        run_config(name, args, log)
-    # Every finished config under --runs, so that parallel invocations write one report.
-    results = [
-        json.loads(p.read_text())
-        for name in CONFIGS
-        if (p := Path(args.runs) / name / "result.json").exists()
-    ]
     out = Path(args.out)
-    out.write_text(report(results, args, time.time() - t0))
-    out.with_suffix(".json").write_text(json.dumps(results, indent=1))
+
+    def write(_: Any = None) -> None:
+        # Every config under --runs, so that parallel invocations write one report.
+        results = [
+            json.loads(p.read_text())
+            for name in CONFIGS
+            if (p := Path(args.runs) / name / "result.json").exists()
+        ]
+        out.write_text(report(results, args, time.time() - t0))
+        out.with_suffix(".json").write_text(json.dumps(results, indent=1))
+
+    for name in args.configs.split(","):
+        run_config(name, args, log, on_round=write)
+    write()
     print(out.read_text())
 
 

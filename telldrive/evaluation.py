@@ -134,19 +134,12 @@ def make_chooser(policy: str, seed: int, llm: Any = None) -> tuple[Chooser, dict
         teacher = RuleTeacher()
         return (lambda env, scene, obs: action_index(env, teacher.advise_one(scene).action)), {}
     if policy == "predictive":
-        # The model-predictive teacher (telldrive.teachers.predictive), built at the first
-        # decision from the env's own config (the Scene does not carry the traffic's mean speed
-        # or the episode's duration); every episode of one evaluation shares that config.
-        from telldrive.teachers.predictive import PredictiveTeacher
+        # The model-predictive teacher (telldrive.teachers.predictive), built from the env's
+        # own config (the Scene does not carry the traffic's mean speed or the episode's
+        # duration).
+        from telldrive.teachers.predictive import PredictiveByConfig
 
-        held: list[PredictiveTeacher] = []
-
-        def predictive(env: Any, scene: Any, obs: Any) -> int:
-            if not held:
-                held.append(PredictiveTeacher(env_config=dict(env.unwrapped.config)))
-            return action_index(env, held[0].advise_one(scene).action)
-
-        return predictive, {}
+        return PredictiveByConfig().chooser(), {}
     if policy == "random":
         rnd = RandomPolicy(seed)
         return (lambda env, scene, obs: action_index(env, rnd.choose(scene))), {}

@@ -11,4 +11,4 @@ SCENARIOS: tuple[ScenarioName, ...] = ("intersection", "merge", "highway")
 Algo = Literal["la-ppo", "a-ppo", "v-ppo"]
 #: rule: the in-process expert; remote: the teacher service over its Redis Streams queue; llm:
 #: an OpenAI-compatible endpoint, in-process (telldrive.teachers.llm).
-TeacherName = Literal["rule", "remote", "llm"]
+TeacherName = Literal["rule", "predictive", "remote", "llm"]

@@ -37,7 +37,9 @@ def train_cmd(
     algo: str = config_option("algo"),
     teacher: str = config_option(
         "teacher",
-        help="la-ppo teacher: rule (in-process), remote (the teacher service's queue) or llm "
+        help="la-ppo teacher: rule (in-process), predictive (in-process, simulates each Scene "
+        "forward: better advice, about 0.3 s per state on the intersection), remote (the "
+        "teacher service's queue) or llm "
         "(an OpenAI-compatible endpoint, in-process: --llm-base-url, --llm-model, key in "
         "$TELLDRIVE_LLM_API_KEY)",
     ),

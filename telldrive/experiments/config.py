@@ -98,8 +98,11 @@ class EvalConfig(_Strict):
 class TeacherConfig(_Strict):
     """The teacher: guides la-ppo and acts alone as ``teacher-only`` (DiLu-style)."""
 
-    backend: Literal["rule", "openai"] = Field(
-        default="rule", description="rule: the offline expert; openai: an OpenAI-compatible LLM"
+    backend: Literal["rule", "predictive", "openai"] = Field(
+        default="rule",
+        description="rule: the offline expert; predictive: the offline expert that simulates "
+        "each Scene forward (telldrive.teachers.predictive; about 0.3 s a decision on the "
+        "intersection, the rule teacher elsewhere); openai: an OpenAI-compatible LLM",
     )
     base_url: str | None = Field(default=None, description="e.g. http://127.0.0.1:11434/v1")
     model: str | None = Field(default=None, description="e.g. gpt-4o-mini")
@@ -129,7 +132,12 @@ class TeacherConfig(_Strict):
 
     @property
     def label(self) -> str:
-        return "rule" if self.backend == "rule" else str(self.model)
+        return self.backend if self.backend != "openai" else str(self.model)
+
+    @property
+    def offline(self) -> bool:
+        """An in-process expert (rule, predictive): deterministic, deciding from the state."""
+        return self.backend != "openai"
 
 
 # -- per-method hyperparameters (overrides.<method>) ---------------------------------------
@@ -309,12 +317,12 @@ class Cell:
 
 
 def cells(cfg: ExperimentConfig) -> list[Cell]:
-    """The grid in config order. The rule teacher is deterministic: one teacher-only cell."""
+    """The grid in config order. The offline teachers are deterministic: one teacher-only cell."""
     out: list[Cell] = []
     for scenario in cfg.scenarios:
         for method in cfg.methods:
             seeds = cfg.seeds
-            if method == "teacher-only" and cfg.teacher.backend == "rule":
+            if method == "teacher-only" and cfg.teacher.offline:
                 seeds = cfg.seeds[:1]
             for seed in seeds:
                 out.append(Cell(method, scenario, seed, cell_spec(cfg, method, scenario, seed)))
@@ -339,6 +347,9 @@ def train_config(
     """The TrainConfig of one of our cells (la-ppo, a-ppo, v-ppo)."""
     from telldrive.rl import TrainConfig
 
+    given = dict(cfg.overrides.get(method, {}))
+    if method == "la-ppo" and cfg.teacher.backend == "predictive":
+        given.setdefault("teacher", "predictive")
     return TrainConfig(
         scenario=scenario,
         algo=method,  # type: ignore[arg-type]
@@ -349,7 +360,7 @@ def train_config(
         eval_every=cfg.eval.every,
         eval_episodes=cfg.eval.curve_episodes,
         eval_seed=cfg.eval.curve_start,
-        **cfg.overrides.get(method, {}),
+        **given,
     )
 
 
@@ -583,9 +594,10 @@ def _check_method(cfg: ExperimentConfig, method: MethodName) -> None:
                 )
             if key not in TrainConfig.model_fields:
                 raise ExperimentConfigError(f"{field}.{key}", "unknown key")
-        if method == "la-ppo" and cfg.teacher.backend == "openai" and "teacher" in given:
+        if method == "la-ppo" and cfg.teacher.backend != "rule" and "teacher" in given:
             raise ExperimentConfigError(
-                f"{field}.teacher", "the experiment's teacher (backend openai) guides la-ppo"
+                f"{field}.teacher",
+                f"the experiment's teacher (backend {cfg.teacher.backend}) guides la-ppo",
             )
         try:
             tcfg = train_config(cfg, method, cfg.scenarios[0], cfg.seeds[0])

@@ -130,7 +130,7 @@ def run_ours(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop) -
     run = cell_dir / "run"
     teacher: Any = None
     extra: dict[str, Any] = {}
-    if "teacher" in spec and spec["teacher"]["backend"] != "rule":
+    if "teacher" in spec and spec["teacher"]["backend"] == "openai":
         teacher = make_teacher(TeacherConfig.model_validate(spec["teacher"]))
         extra["teacher"] = TeacherConfig.model_validate(spec["teacher"]).label
     elif cfg.algo == "la-ppo":
@@ -382,18 +382,24 @@ def run_teacher(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop
     loop: dict[str, Any] | None = None
     if params.get("loop_rounds"):
         teacher, loop = closed_loop_teacher(cell_dir, spec, params, report, stop)
+    elif tc.backend == "predictive":
+        from telldrive.teachers.predictive import PredictiveByConfig
+
+        teacher = PredictiveByConfig()  # the model of each test config
     else:
         teacher = make_teacher(tc)
 
     def choose(env: Any, scene: Any, obs: Any) -> int:
+        if tc.backend == "predictive":
+            return action_index(env, teacher.for_env(env).advise_one(scene).action)
         advice = teacher.advise([scene])[0]
         return action_index(env, advice.action if advice is not None else "cruise")
 
     try:
         report(0, "eval")
-        # the rule expert decides from the state alone (its memory is only read here); an
-        # LLM's cache and latency do not
-        batch = MAX_BATCH if tc.backend == "rule" else None
+        # the offline experts decide from the state alone (the rule teacher's memory is only
+        # read here); an LLM's cache and latency do not
+        batch = MAX_BATCH if tc.offline else None
         tests = final_tests(spec, choose, stop, f"teacher-{tc.label}", batch)
         stats = teacher.stats() if hasattr(teacher, "stats") else None
     finally:

@@ -146,7 +146,7 @@ def table_md(cfg: ExperimentConfig, table: list[dict[str, Any]]) -> str:
         if trained
         else "No trained cells: the teacher drives alone; "
     )
-    rule_alone = "teacher-only" in cfg.methods and cfg.teacher.backend == "rule"
+    rule_alone = "teacher-only" in cfg.methods and cfg.teacher.offline
     lines = [
         f"# {cfg.name}: comparison of methods",
         "",
@@ -154,7 +154,8 @@ def table_md(cfg: ExperimentConfig, table: list[dict[str, Any]]) -> str:
         f"{cfg.eval.episodes} episodes (seeds {cfg.eval.seed}+k, the same for every method), "
         "greedy policy. Cells: mean ± std over seeds. "
         + (
-            "The teacher acting alone with the rule backend is deterministic: one seed. "
+            f"The teacher acting alone with the {cfg.teacher.backend} backend is deterministic: "
+            "one seed. "
             if rule_alone
             else ""
         )

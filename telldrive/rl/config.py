@@ -20,8 +20,9 @@ class TrainConfig(BaseModel):
     algo: Algo = Field(default="la-ppo", description="la-ppo (ours), a-ppo, v-ppo")
     teacher: TeacherName = Field(
         default="rule",
-        description="teacher for la-ppo: rule (in-process expert), remote (the teacher "
-        "service's queue) or llm (an OpenAI-compatible endpoint, in-process)",
+        description="teacher for la-ppo: rule (in-process expert), predictive (in-process, "
+        "simulates each Scene forward; about 0.3 s per state on the intersection), remote (the "
+        "teacher service's queue) or llm (an OpenAI-compatible endpoint, in-process)",
     )
     llm_base_url: str | None = Field(
         default=None,
@@ -112,7 +113,13 @@ class TrainConfig(BaseModel):
     guide_prob: float = Field(
         default=0.0, ge=0, le=1, description="start probability of acting on the teacher's advice"
     )
-    advice_deadline_s: float = Field(default=30.0, gt=0, description="wait for a rollout's advice")
+    advice_deadline_s: float = Field(
+        default=30.0,
+        gt=0,
+        description="wait for a rollout's advice from a remote or llm teacher (the in-process "
+        "rule and predictive teachers are always waited for: a run does not depend on how fast "
+        "the machine is)",
+    )
     teacher_buffer: int = Field(default=20_000, ge=1, description="teacher-labelled states kept")
     # Evaluation and checkpoints
     eval_every: int = Field(default=500, ge=1, description="env steps between evaluations")
@@ -285,6 +292,12 @@ class TrainConfig(BaseModel):
     @property
     def iterations(self) -> int:
         return max(-(-self.steps // self.batch_steps), 1)
+
+    @property
+    def advice_deadline(self) -> float | None:
+        """How long a rollout's advice is waited for: ``advice_deadline_s`` for the teachers
+        across a network (remote, llm), None (always) for the in-process experts."""
+        return None if self.teacher in ("rule", "predictive") else self.advice_deadline_s
 
     @property
     def teacher_steps(self) -> int:

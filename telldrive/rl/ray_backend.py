@@ -106,7 +106,7 @@ class RolloutWorker:
         t0 = time.perf_counter()
         self.policy.load_state_dict(weights)
         t1 = time.perf_counter()
-        labeller = TeacherLabeller(self._teacher, self.cfg.advice_deadline_s, self.perm)
+        labeller = TeacherLabeller(self._teacher, self.cfg.advice_deadline, self.perm)
         label = labeller.column if task.guided and task.guide_prob > 0 else None
         shard = collect_rollout(self.policy, self.envs, task, self.n_actions, label)
         assert shard is not None

@@ -194,8 +194,13 @@ def sample(log_probs: np.ndarray, u: float) -> int:
     return int(min(np.searchsorted(cdf, u * cdf[-1], side="right"), len(cdf) - 1))
 
 
-def advise_within(teacher: Any, scenes: list[Scene], deadline_s: float) -> list[Advice | None]:
-    """The teacher's advice for a batch within the deadline; a missing answer is None."""
+def advise_within(
+    teacher: Any, scenes: list[Scene], deadline_s: float | None
+) -> list[Advice | None]:
+    """The teacher's advice for a batch within the deadline (None: however long it takes); a
+    missing answer is None."""
+    if deadline_s is None:
+        return list(teacher.advise(scenes))
     pool = cf.ThreadPoolExecutor(max_workers=1)
     try:
         fut = pool.submit(teacher.advise, scenes)
@@ -209,14 +214,17 @@ def advise_within(teacher: Any, scenes: list[Scene], deadline_s: float) -> list[
 
 class TeacherLabeller:
     """Teacher labels for the states of a rollout: each scene's advice as a probability vector
-    in env-action order (``perm`` maps the teacher's), asked within ``deadline_s``; a missing
-    answer is None (masked out). ``requests`` and ``misses`` count what was asked and missed.
+    in env-action order (``perm`` maps the teacher's), asked within ``deadline_s`` (None: waited
+    for); a missing answer is None (masked out). ``requests`` and ``misses`` count what was
+    asked and missed.
 
     ``column`` labels one step's scenes (step-wise guidance, ``--guide-prob``), ``rollout`` all
     the scenes of a rollout after it. ``teacher`` is called on first use (a Ray worker makes
     its own teacher only when it labels)."""
 
-    def __init__(self, teacher: Callable[[], Any], deadline_s: float, perm: Sequence[int]) -> None:
+    def __init__(
+        self, teacher: Callable[[], Any], deadline_s: float | None, perm: Sequence[int]
+    ) -> None:
         self._teacher = teacher
         self.deadline_s = deadline_s
         self.perm = list(perm)

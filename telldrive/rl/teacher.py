@@ -1,5 +1,6 @@
 """The teacher a run is guided by, from its config: the rule-based expert (the offline
-default), the teacher service's queue (``remote``) or an OpenAI-compatible LLM in-process."""
+default), the predictive expert (``telldrive.teachers.predictive``), the teacher service's
+queue (``remote``) or an OpenAI-compatible LLM in-process."""
 
 from __future__ import annotations
 
@@ -28,6 +29,11 @@ def make_teacher(cfg: TrainConfig) -> Teacher:
 
         # Answer within the trainer's own deadline; what misses it is masked out.
         return RemoteTeacher(cfg.teacher_redis_url, deadline_s=max(cfg.advice_deadline_s - 1, 0.5))
+    if cfg.teacher == "predictive":
+        from telldrive.rl.envs import train_env_config
+        from telldrive.teachers.predictive import PredictiveTeacher
+
+        return PredictiveTeacher(env_config=train_env_config(cfg))
     if cfg.teacher_params:
         from telldrive.teachers.params import RuleParams
 

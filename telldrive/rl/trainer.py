@@ -511,7 +511,7 @@ class Trainer:
             gamma=cfg.timeout_gamma,
             reward_scale=self._reward_scale(),
         )
-        labeller = TeacherLabeller(self._teacher, cfg.advice_deadline_s, self._perm)
+        labeller = TeacherLabeller(self._teacher, cfg.advice_deadline, self._perm)
         shard = rollouts.collect(self.policy, task, labeller.column)
         if shard is None:  # stopped mid-rollout
             return None

@@ -21,8 +21,11 @@ ENV_PREFIX = "TELLDRIVE_TEACHER_"
 class EngineConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    backend: Literal["rule", "openai"] = Field(
-        default="rule", description="rule: the offline expert; openai: an OpenAI-compatible LLM"
+    backend: Literal["rule", "predictive", "openai"] = Field(
+        default="rule",
+        description="rule: the offline expert; predictive: the offline expert that simulates "
+        "each Scene forward (telldrive.teachers.predictive: the intersection's scenes, about "
+        "0.3 s each, one at a time; the rule teacher elsewhere); openai: an OpenAI-compatible LLM",
     )
     prompt_version: str = Field(default="v1", description="template folder in teachers/prompts")
     # -- memory service (retrieval, lessons, reflection output) --------------------------
@@ -33,7 +36,8 @@ class EngineConfig(BaseModel):
     lessons_ttl_s: float = Field(default=5.0, ge=0.0, description="lesson cache lifetime [s]")
     rule_memory: bool = Field(
         default=True,
-        description="the rule backend learns from the memory service: similar past scenes "
+        description="the rule and predictive backends learn from the memory service: similar "
+        "past scenes "
         "(crashes, reflection's corrections) and the rule-parameter changes of constraint lessons",
     )
     retrieve_for_rule: bool = Field(

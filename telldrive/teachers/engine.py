@@ -1,6 +1,8 @@
 """The Decision Engine (Algorithm 1): risks, retrieval, prompt, CoT through a backend, decision.
 
-With the ``rule`` backend the expert teacher answers directly (the offline default). With
+With the ``rule`` backend the expert teacher answers directly (the offline default); with
+``predictive`` the model-predictive expert does (``telldrive.teachers.predictive``: its
+searches run one at a time in a worker thread, so the service keeps answering). With
 ``openai`` every scene goes: prompt (TTCP risks from the Scene, the 3 most similar memories as
 few-shots, the active lessons) -> cache -> LLM -> parser -> one repair request -> rule fallback.
 Whatever goes wrong, a scene ends with an Advice over its available actions.
@@ -67,6 +69,8 @@ class TeacherEngine:
         self.cache = AdviceCache(config.cache_size)
         self._lessons: dict[ScenarioName, _Lessons] = {}
         self._rules: dict[ScenarioName, tuple[Any, RuleTeacher]] = {}
+        self._predictive: dict[str, Any] = {}  # by the parameters' JSON
+        self._search_pool: Any = None
 
     @property
     def prompt_version(self) -> str:
@@ -179,9 +183,39 @@ class TeacherEngine:
 
     async def _advise_rule(self, scene: Scene) -> Advice:
         if self.memory is None or not self.config.rule_memory:
+            if self.config.backend == "predictive":
+                return await self._advise_predictive(scene, self.rule, None)
             return self.rule.advise_one(scene)
         hits, lessons = await asyncio.gather(self.recall(scene), self.lessons(scene.scenario))
-        return self.rule_for(scene.scenario, lessons).advise_one(scene, recalled=hits)
+        rule = self.rule_for(scene.scenario, lessons)
+        if self.config.backend == "predictive":
+            return await self._advise_predictive(scene, rule, hits)
+        return rule.advise_one(scene, recalled=hits)
+
+    async def _advise_predictive(
+        self, scene: Scene, rule: RuleTeacher, hits: list[SearchHit] | None
+    ) -> Advice:
+        """The predictive expert with the rule teacher's parameters and lessons (its margin is
+        ``predict_margin_m``) and the recalled scenes, in the engine's one search thread."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        from telldrive.teachers.predictive import PredictiveTeacher
+
+        key = rule.params.model_dump_json()
+        teacher = self._predictive.get(key)
+        if teacher is None or teacher.fallback is not rule:
+            # one model per parameter set; its templates are kept with it
+            teacher = PredictiveTeacher(fallback=rule, params=rule.params)
+            self._predictive[key] = teacher
+        if self._search_pool is None:
+            self._search_pool = ThreadPoolExecutor(1, thread_name_prefix="predictive")
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self._search_pool, teacher.advise_one, scene, hits)
+
+    def close(self) -> None:
+        """Stop the predictive backend's search thread, if it ever ran."""
+        if self._search_pool is not None:
+            self._search_pool.shutdown(wait=False, cancel_futures=True)
 
     async def _advise_llm(self, scene: Scene, llm: OpenAIBackend, t0: float) -> Advice:
         messages = await self.messages(scene)
@@ -258,9 +292,12 @@ async def open_engine(
     llm = OpenAIBackend(config, llm_transport, metrics) if config.backend == "openai" else None
     try:
         engine = TeacherEngine(config, metrics, memory, llm)
-        if llm is None:
-            engine.metrics.backend_ready.set(1)  # the rule teacher always answers
-        yield engine
+        try:
+            if llm is None:
+                engine.metrics.backend_ready.set(1)  # the offline experts always answer
+            yield engine
+        finally:
+            engine.close()
     finally:
         if llm is not None:
             await llm.aclose()

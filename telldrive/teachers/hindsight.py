@@ -42,6 +42,29 @@ class Budget:
         return self.used < self.nodes
 
 
+def copy_env(env: Any) -> Any:
+    """A deep copy of an unwrapped env for a search node, sharing what a step never changes.
+
+    Shared, not copied: the road network and its lanes (a vehicle's ``lane`` points into it),
+    the env's spec and spaces. Dropped: the batched simulator's per-road cache of the object
+    rows, which is keyed by the objects' ids and so never holds for a copy (it is rebuilt at
+    the copy's first step). The copy steps exactly as a full ``copy.deepcopy`` does; it takes
+    about half the time (``bench/results/predictive-teacher.md``)."""
+    road = env.road
+    net = road.network
+    memo: dict[int, Any] = {id(net): net}
+    for lane in net.lanes_list():
+        memo[id(lane)] = lane
+    for name in ("spec", "action_space", "observation_space"):
+        value = env.__dict__.get(name)
+        if value is not None:
+            memo[id(value)] = value
+    rows = road.__dict__.get("_batched_static")
+    if rows is not None:
+        memo[id(rows)] = None
+    return copy.deepcopy(env, memo)
+
+
 def _order(env: Any) -> list[int]:
     from telldrive.driving.actions import action_names
 
@@ -50,14 +73,20 @@ def _order(env: Any) -> list[int]:
 
 
 def _solve(
-    env: Any, order: list[int], slack: int, budget: Budget, horizon: int | None, depth: int = 0
+    env: Any,
+    order: list[int],
+    slack: int,
+    budget: Budget,
+    horizon: int | None,
+    depth: int = 0,
+    root: list[int] | None = None,
 ) -> list[int] | None:
-    for rank, action in enumerate(order):
+    for rank, action in enumerate(root if depth == 0 and root is not None else order):
         if rank > 0 and slack == 0:
             break
         if not budget.left:
             return None
-        child = copy.deepcopy(env)
+        child = copy_env(env)
         _, _, terminated, truncated, info = child.step(action)
         budget.used += 1
         if info.get("crashed"):
@@ -75,15 +104,21 @@ def _solve(
 
 
 def search(
-    env: Any, budget: Budget, max_slack: int = 8, horizon: int | None = None
+    env: Any,
+    budget: Budget,
+    max_slack: int = 8,
+    horizon: int | None = None,
+    root: Sequence[int] | None = None,
 ) -> list[int] | None:
     """Action indices that take ``env`` (an unwrapped env, left unchanged) to an arrival without
     a crash; None if none was found with at most ``max_slack`` decisions other than
     ``speed_up`` within the budget. With ``horizon``: a plan that gets through the next
-    ``horizon`` decisions (or to the episode's end) without a crash."""
+    ``horizon`` decisions (or to the episode's end) without a crash. ``root``: the first
+    decision's actions in the order tried (its first costs no slack); default the others'."""
     order = _order(env)
+    first = list(root) if root is not None else None
     for slack in range(max_slack + 1):
-        plan = _solve(env, order, slack, budget, horizon)
+        plan = _solve(env, order, slack, budget, horizon, root=first)
         if plan is not None or not budget.left:
             return plan
     return None
@@ -122,7 +157,7 @@ def point_of_no_return(
         states = []
         info: dict[str, Any] = {}
         for name in actions:
-            states.append(copy.deepcopy(base))
+            states.append(copy_env(base))
             _, _, terminated, truncated, info = base.step(action_index(env, name))
             if terminated or truncated:
                 break

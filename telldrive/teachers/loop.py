@@ -30,7 +30,7 @@ from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from telldrive.driving import action_index
 from telldrive.driving.risk import omega
@@ -53,6 +53,7 @@ STEPS: dict[str, float] = {
     "min_gap_m": 0.5,
     "headway_s": 0.25,
     "gap_accept": 0.1,
+    "predict_margin_m": 0.25,
 }
 #: Omega's defaults (the Reflective Evaluator's beta and delta, ``EngineConfig``).
 BETA, DELTA = 10.0, 1.0
@@ -161,14 +162,14 @@ def wilson(k: int, n: int) -> tuple[float, float]:
 
 
 def drive(
-    teacher: RuleTeacher,
+    teacher: Any,
     scenario: ScenarioName,
     seeds: Iterable[int],
     env_config: dict[str, Any] | None = None,
     traces: list[EpisodeTrace] | None = None,
 ) -> list[Outcome]:
-    """The teacher drives one episode per seed; ``traces`` receives them (in seed order) when
-    given.
+    """The teacher (rule or predictive: anything with ``advise_one``) drives one episode per
+    seed; ``traces`` receives them (in seed order) when given.
 
     The rule teacher decides from the scene alone (it reads its memory, never writes it), so
     the episodes are simulated as batches (``run_episodes_batched``: the same episodes and
@@ -390,6 +391,20 @@ def propose_constraint(trace: EpisodeTrace, params: RuleParams) -> tuple[str, in
     )
 
 
+def propose_margin(trace: EpisodeTrace) -> tuple[str, int, str] | None:
+    """Delta Constraint for a failed episode of the predictive teacher: a crash widens its
+    margin (the model let the ego vehicle pass too close), a timeout narrows it (the margin
+    kept it waiting); None for a success."""
+    if trace.success or not trace.scenes:
+        return None
+    i = len(trace.scenes) - 1
+    if trace.crashed:
+        why = f"{trace.actions[i]} at step {i} crashed although the model's plan was free"
+        return "predict_margin_m", +1, why
+    slow = sum(s.ego.speed <= 1.0 for s in trace.scenes)
+    return "predict_margin_m", -1, f"timed out; the ego vehicle stood for {slow} steps"
+
+
 def _bounds(param: str) -> tuple[float, float]:
     meta = RuleParams.model_fields[param].metadata
     lo = next(m.ge for m in meta if hasattr(m, "ge"))
@@ -484,6 +499,10 @@ class LoopConfig:
     #: The multiples of a proposal's step that are validated (``line_search``); ``(1,)``: one
     #: step per proposal, as before 2026-12-22
     line_steps: tuple[int, ...] = LINE_STEPS
+    #: The teacher in the loop: ``rule``, or ``predictive`` (``telldrive.teachers.predictive``,
+    #: which searches where it applies, the rule teacher elsewhere; its failures there propose
+    #: ``predict_margin_m``)
+    teacher: Literal["rule", "predictive"] = "rule"
 
 
 @dataclass(frozen=True)
@@ -518,20 +537,42 @@ class TeacherLoop:
     def close(self) -> None:
         self.store.close()
 
-    def teacher(self, params: RuleParams | None = None) -> RuleTeacher:
-        if not self.config.closed:
-            return RuleTeacher()
-        return RuleTeacher(
-            params=params or self.state.params,
-            memory=self.store,
-            lessons=self.state.kept_texts(),
+    @property
+    def searches(self) -> bool:
+        """Whether the loop's teacher decides by search in its scenario (the predictive one)."""
+        from telldrive.teachers.predictive import SCENARIOS
+
+        return self.config.teacher == "predictive" and self.config.scenario in SCENARIOS
+
+    def teacher(self, params: RuleParams | None = None) -> Any:
+        """The teacher as the loop stands (``params`` instead of its own: a trial); the loop
+        off: the same teacher with its defaults and no memory."""
+        closed = self.config.closed
+        rule = (
+            RuleTeacher(
+                params=params or self.state.params,
+                memory=self.store,
+                lessons=self.state.kept_texts(),
+            )
+            if closed
+            else RuleTeacher()
+        )
+        if self.config.teacher == "rule":
+            return rule
+        from telldrive.teachers.predictive import PredictiveTeacher
+
+        return PredictiveTeacher(
+            env_config=self.config.env_config,
+            fallback=rule,
+            params=rule.params,
+            memory=self.store if closed else None,
         )
 
     def _validation_seeds(self) -> range:
         c = self.config
         return range(c.validation_seed, c.validation_seed + c.validation_episodes)
 
-    def validate(self, teacher: RuleTeacher) -> list[Outcome]:
+    def validate(self, teacher: Any) -> list[Outcome]:
         return drive(
             teacher, self.config.scenario, self._validation_seeds(), self.config.env_config
         )
@@ -641,7 +682,8 @@ class TeacherLoop:
         proposals = [
             (*p, r * self.config.episodes + k)
             for k, tr in enumerate(traces)
-            if (p := propose_constraint(tr, st.params)) is not None
+            if (p := propose_margin(tr) if self.searches else propose_constraint(tr, st.params))
+            is not None
         ]
         rolled_back = [x.lesson for x in st.lessons if x.lesson and x.status == "rolled_back"]
         found = candidate_lessons(

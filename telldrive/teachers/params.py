@@ -1,8 +1,9 @@
-"""The rule teacher's tunable constraints, and the Delta Constraint lessons that set them.
+"""The offline experts' tunable constraints, and the Delta Constraint lessons that set them.
 
 ``RuleParams`` holds the numbers the rule teacher's traffic rules read: separations, gap
-acceptance, headways, the minimum TTCP to enter a conflict zone. Each is typed, bounded and has
-a default (the values the rule teacher was written with). A ``ParamLesson`` is one Delta
+acceptance, headways, the minimum TTCP to enter a conflict zone; and the one the predictive
+teacher reads (``predict_margin_m``, its margin around the ego vehicle). Each is typed, bounded
+and has a default (the values the teachers were written with). A ``ParamLesson`` is one Delta
 Constraint in machine-readable form: which parameter, its new value, the value it replaces, why
 and where it came from (scenario, reflection round, episode). It travels as the text of a
 ``constraint`` lesson in the Memory Repository, so a human, an LLM prompt and the rule teacher
@@ -87,6 +88,13 @@ class RuleParams(BaseModel):
         le=3.0,
         description="scale of the gaps a lane change needs ahead and behind in the target lane",
     )
+    predict_margin_m: float = Field(
+        default=1.0,
+        ge=0.0,
+        le=3.0,
+        description="the predictive teacher's margin: its model takes the ego vehicle this much "
+        "longer and wider [m] (telldrive.teachers.predictive; the rule teacher does not read it)",
+    )
 
     def changed(self, **values: float) -> RuleParams:
         """A copy with ``values`` set, validated (``InvalidLesson`` names a bad field)."""
@@ -98,6 +106,8 @@ class RuleParams(BaseModel):
 
 DEFAULT_PARAMS = RuleParams()
 PARAM_NAMES: tuple[str, ...] = tuple(RuleParams.model_fields)
+#: The parameters that only the predictive teacher reads.
+PREDICTIVE_PARAMS: tuple[str, ...] = ("predict_margin_m",)
 
 
 def _first_error(exc: ValidationError) -> str:

@@ -26,6 +26,13 @@ action of the first plan that gets through without a crash; where none is found 
 highway, where the rule teacher's lane logic does the work, this teacher is the rule teacher
 (``scenarios`` says where it searches).
 
+Memory (``memory``, as the rule teacher reads it): where a past scene as similar as
+``memory_similarity`` (cosine of ``scene_features``) holds an action that ended in a crash,
+the search does not take that action first; where hindsight verified an action there (or
+reflection corrected the action to it), the search tries that action first. The reasoning
+names the memory. ``params.predict_margin_m`` is the margin (a ``ParamLesson`` sets it); the
+other parameters are the rule teacher's, where it decides.
+
 It needs the scenario's config (its traffic mean speed, simulation frequency and duration):
 the Scene does not carry them, so it uses ``env_config`` (the scenario's defaults unless
 given). Measured: ``bench/results/predictive-teacher.md``.
@@ -33,7 +40,8 @@ given). Measured: ``bench/results/predictive-teacher.md``.
 
 from __future__ import annotations
 
-import copy
+import json
+import logging
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -42,23 +50,37 @@ import numpy as np
 from highway_env import utils as hw_utils
 
 from telldrive.driving.actions import action_names
+from telldrive.driving.scene import scene_features
 from telldrive.driving.vehicles import PROFILES, ProfiledIDMVehicle
-from telldrive.schemas import ACTIONS, ActionName, Advice, Scene
-from telldrive.teachers.hindsight import Budget, search
-from telldrive.teachers.rule import RuleTeacher
+from telldrive.schemas import ACTIONS, ActionName, Advice, Scene, SearchHit, SearchRequest
+from telldrive.teachers.hindsight import ORDER, Budget, copy_env, search
+from telldrive.teachers.params import DEFAULT_PARAMS, RuleParams
+from telldrive.teachers.rule import (
+    MEMORY_K,
+    MEMORY_SIMILARITY,
+    RuleTeacher,
+    SceneMemory,
+    UnadvisableScene,
+)
 
+log = logging.getLogger(__name__)
+
+#: where it searches by default (elsewhere it is the rule teacher)
+SCENARIOS: tuple[str, ...] = ("intersection",)
 HORIZON = 5  # decisions searched ahead
 NODES = 500  # simulated decisions per advice at most
 MAX_SLACK = 8  # decisions other than speed_up in a plan
 #: probability left to each action other than the chosen one
 OTHERS_P = 0.05
-#: the ego vehicle's margin in the model [m]: chosen on the intersection's seeds 920000+k
-#: (100 episodes: 86% at 0 m, 91% at 1 m, 82% at 2 m; bench/results/predictive-teacher.md)
-MARGIN_M = 1.0
+#: the ego vehicle's margin in the model [m] (``RuleParams.predict_margin_m``'s default):
+#: chosen on the intersection's seeds 920000+k (100 episodes: 86% at 0 m, 91% at 1 m, 82% at
+#: 2 m; bench/results/predictive-teacher.md)
+MARGIN_M = DEFAULT_PARAMS.predict_margin_m
 
 
-class UnmodelledScene(ValueError):
-    """A Scene the model cannot rebuild (a lane its road network does not have)."""
+class UnmodelledScene(UnadvisableScene):
+    """A Scene the model cannot rebuild (a lane its road network does not have): the teacher
+    service answers it with a 422."""
 
 
 def lane_index(name: str) -> tuple[str, str, int]:
@@ -82,24 +104,35 @@ class PredictiveTeacher:
         nodes: int = NODES,
         max_slack: int = MAX_SLACK,
         env_config: dict[str, Any] | None = None,
-        scenarios: Sequence[str] = ("intersection",),
+        scenarios: Sequence[str] = SCENARIOS,
         fallback: RuleTeacher | None = None,
-        margin_m: float = MARGIN_M,
+        margin_m: float | None = None,
+        params: RuleParams = DEFAULT_PARAMS,
+        memory: SceneMemory | None = None,
+        memory_similarity: float = MEMORY_SIMILARITY,
     ) -> None:
         """``margin_m``: the ego vehicle is taken this much longer and wider in the model [m],
         so that a plan must pass the other vehicles by that much more (a margin for what the
-        model gets wrong about them)."""
+        model gets wrong about them); default ``params.predict_margin_m``. ``fallback``: the
+        teacher where this one does not search (default: the rule teacher with ``params`` and
+        ``memory``). ``memory``: past scenes to learn from (module docstring)."""
         if horizon < 1 or nodes < 1 or max_slack < 0:
             raise ValueError("horizon and nodes must be >= 1, max_slack >= 0")
+        margin_m = params.predict_margin_m if margin_m is None else margin_m
         if not 0.0 <= margin_m <= 10.0:
             raise ValueError(f"margin_m must be in [0, 10] m, got {margin_m}")
         self.margin_m = margin_m
+        self.params = params
+        self.memory = memory
+        self.memory_similarity = memory_similarity
+        #: Memory searches that failed (the advice was then given without memory).
+        self.memory_errors = 0
         self.horizon = horizon
         self.nodes = nodes
         self.max_slack = max_slack
         self.env_config = dict(env_config or {})
         self.scenarios = tuple(scenarios)
-        self.fallback = fallback or RuleTeacher()
+        self.fallback = fallback or RuleTeacher(params=params, memory=memory)
         self._templates: dict[str, Any] = {}
         #: simulated decisions over all advice so far
         self.nodes_used = 0
@@ -107,14 +140,27 @@ class PredictiveTeacher:
     def advise(self, scenes: list[Scene]) -> list[Advice]:
         return [self.advise_one(s) for s in scenes]
 
-    def advise_one(self, scene: Scene) -> Advice:
+    def advise_one(self, scene: Scene, recalled: Sequence[SearchHit] | None = None) -> Advice:
+        """``recalled``: similar past scenes already looked up (the teacher service searches
+        its memory service asynchronously); otherwise ``memory`` is searched, when there is
+        one."""
         if scene.scenario not in self.scenarios:
-            return self.fallback.advise_one(scene)
+            return self.fallback.advise_one(scene, recalled=recalled)
         t0 = time.perf_counter()
         model = self.model(scene)
         names = action_names(model)
+        avoid, prefer, notes = self._recall(scene, recalled)
+        root = None
+        if avoid or prefer:
+            # at the top (lowest) set-point speed_up (slow_down) keeps it, as cruise does
+            def taken(a: ActionName) -> ActionName:
+                return a if a in scene.available_actions else "cruise"
+
+            first = [prefer] if prefer is not None else []
+            first += [a for a in ORDER if a in names and taken(a) not in avoid and a not in first]
+            root = [names.index(a) for a in first] or None
         budget = Budget(self.nodes)
-        plan = search(model, budget, self.max_slack, horizon=self.horizon)
+        plan = search(model, budget, self.max_slack, horizon=self.horizon, root=root)
         self.nodes_used += budget.used
         n = len(scene.vehicles)
         if plan:
@@ -141,6 +187,8 @@ class PredictiveTeacher:
             # cruise does the same
             action = "cruise" if "cruise" in scene.available_actions else scene.available_actions[0]
             found += f" ({searched} is not offered here; {action} keeps the set-point)"
+        if notes:
+            found += ". Memory of similar scenes: " + "; ".join(notes)
         reasoning = f"{found}; so {action}."
         others = [a for a in ACTIONS if a in scene.available_actions and a != action]
         probs = {a: 0.0 for a in ACTIONS}
@@ -156,27 +204,79 @@ class PredictiveTeacher:
             prompt_version=None,
         )
 
+    def _recall(
+        self, scene: Scene, recalled: Sequence[SearchHit] | None = None
+    ) -> tuple[list[ActionName], ActionName | None, list[str]]:
+        """From similar past scenes (``recalled``, or else searched in ``memory``): the actions
+        not to take first (they ended in a crash there), the action to try first (verified in
+        hindsight, or else corrected by reflection), and what the reasoning says of them."""
+        if recalled is not None:
+            hits: Sequence[SearchHit] = recalled
+        elif self.memory is None:
+            return [], None, []
+        else:
+            request = SearchRequest(
+                scenario=scene.scenario,
+                z=scene_features(scene).tolist(),
+                k=MEMORY_K,
+                min_similarity=self.memory_similarity,
+            )
+            try:
+                hits = self.memory.search(request).hits
+            except Exception as exc:  # any failure degrades to memory-less advice
+                self.memory_errors += 1
+                log.warning("memory search failed, advising without memory: %s", exc)
+                return [], None, []
+        avoid: list[ActionName] = []
+        verified: dict[str, tuple[ActionName, str]] = {}
+        notes: list[str] = []
+        for hit in hits:  # most similar first
+            m = hit.memory
+            where = f"memory #{m.id} (similarity {hit.similarity:.3f}"
+            where += f", episode {m.episode})" if m.episode is not None else ")"
+            if m.source in ("hindsight", "reflection"):
+                if m.source not in verified and m.action not in avoid:
+                    how = "replayed in hindsight, " if m.source == "hindsight" else "reflection "
+                    how += "still reached the exit" if m.source == "hindsight" else "corrected"
+                    verified[m.source] = (m.action, f"{where}: {how} with {m.action}")
+            elif m.crashed and m.action not in avoid and m.action in ORDER:
+                avoid.append(m.action)
+                notes.append(f"{where}: {m.action} there ended in a crash, not taken first")
+        pick = verified.get("hindsight") or verified.get("reflection")
+        prefer = None
+        if pick is not None and pick[0] not in avoid and pick[0] in ORDER:
+            prefer = pick[0]
+            notes.insert(0, f"{pick[1]}, tried first")
+        return avoid, prefer, notes
+
     # -- the model -----------------------------------------------------------------------
 
     def _template(self, scenario: str) -> Any:
-        """A reset env of the scenario with no traffic to come, its road to be replaced."""
+        """A reset env of the scenario with no traffic to come, its road to be replaced: the
+        batched simulator where it applies (the config's ``simulation``; the fast path where
+        the batched simulator does not reproduce the config), whose trajectories equal
+        stock highway-env's."""
         if scenario not in self._templates:
             from telldrive.driving import make_env
+            from telldrive.driving.batched import BatchedUnsupported
 
-            config = {
-                **self.env_config,
-                "spawn_probability": 0.0,
-                "ego_state": False,
-                "simulation": "fast",
-            }
+            config = {**self.env_config, "spawn_probability": 0.0, "ego_state": False}
+            if config.get("simulation", "batched") == "stock":
+                config["simulation"] = "fast"  # the same trajectories, faster
             env = make_env(scenario, config)
             env.reset(seed=0)
+            try:
+                copy_env(env.unwrapped).step(0)
+            except BatchedUnsupported:
+                # a config that the batched simulator does not reproduce: the fast path
+                env = make_env(scenario, {**config, "simulation": "fast"})
+                env.reset(seed=0)
             self._templates[scenario] = env.unwrapped
         return self._templates[scenario]
 
     def model(self, scene: Scene) -> Any:
         """An unwrapped env whose road holds the Scene's vehicles (module docstring)."""
-        base = copy.deepcopy(self._template(scene.scenario))
+        base = copy_env(self._template(scene.scenario))
         road = base.road
         net = road.network
         config = base.config
@@ -257,3 +357,29 @@ class PredictiveTeacher:
         if not lanes:
             raise UnmodelledScene(f"the road has no lane {start}>{end}")
         return start, end, min(lane_id, len(lanes) - 1)
+
+
+class PredictiveByConfig:
+    """Predictive teachers keyed by the config of the env they advise in: the Scene does not
+    carry the traffic's mean speed or the episode's duration, so an evaluation that drives
+    several configs (the test traffic and the held-out traffic) gets the model of each."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        self.kwargs = kwargs
+        self.teachers: dict[str, PredictiveTeacher] = {}
+
+    def for_env(self, env: Any) -> PredictiveTeacher:
+        config = dict(env.unwrapped.config)
+        key = json.dumps(config, sort_keys=True, default=str)
+        if key not in self.teachers:
+            self.teachers[key] = PredictiveTeacher(env_config=config, **self.kwargs)
+        return self.teachers[key]
+
+    def chooser(self) -> Any:
+        """An evaluation chooser (``telldrive.evaluation.Chooser``) that drives with it."""
+        from telldrive.driving import action_index
+
+        def choose(env: Any, scene: Scene, obs: Any) -> int:
+            return action_index(env, self.for_env(env).advise_one(scene).action)
+
+        return choose

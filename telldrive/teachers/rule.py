@@ -37,7 +37,7 @@ from telldrive.schemas import (
     SearchRequest,
     SearchResponse,
 )
-from telldrive.teachers.params import DEFAULT_PARAMS, PARAM_NAMES, RuleParams
+from telldrive.teachers.params import DEFAULT_PARAMS, PARAM_NAMES, PREDICTIVE_PARAMS, RuleParams
 
 log = logging.getLogger("telldrive.teacher.rule")
 
@@ -656,6 +656,8 @@ class RuleTeacher:
     def _changed_params(self) -> list[str]:
         out = []
         for name in PARAM_NAMES:
+            if name in PREDICTIVE_PARAMS:
+                continue  # not read by these rules
             value, default = getattr(self.params, name), getattr(DEFAULT_PARAMS, name)
             if value != default:
                 out.append(f"{name} = {value:g} (default {default:g})")

@@ -292,6 +292,38 @@ def test_llm_teacher_acts_alone_and_guides_la_ppo(fake_llm: str, tmp_path: Path)
     assert _FakeLLM.chats > asked
 
 
+def test_the_predictive_teacher_acts_alone_and_guides_la_ppo(tmp_path: Path) -> None:
+    """Backend predictive: deterministic (one teacher-only cell), la-ppo's trainer asks it, and
+    acting alone it models each test config (the test traffic, then the held-out one)."""
+    cfg = parse_config(
+        {
+            **BASE,
+            "methods": ["la-ppo", "teacher-only"],
+            "seeds": [0, 1],
+            "steps": 12,
+            "eval": {"episodes": 1, "curve_episodes": 1, "every": 12, "heldout_episodes": 1},
+            "env_config": {"duration": 4},
+            "teacher": {"backend": "predictive"},
+        }
+    )
+    grid = cells(cfg)
+    assert [c.key for c in grid][-1:] == ["intersection/teacher-only/seed0"]
+    assert grid[0].spec["train_config"]["teacher"] == "predictive"
+    alone = run_teacher(tmp_path / "t", grid[-1].spec, lambda s, p: None, Stop())
+    assert alone["teacher"] == "predictive" and alone["final"]["episodes"] == 1
+    assert alone["heldout"]["episodes"] == 1
+    for change, field in (
+        (
+            {"overrides": {"la-ppo": {"teacher": "rule"}}, "methods": ["la-ppo"]},
+            "overrides.la-ppo.teacher",
+        ),
+        ({"overrides": LOOP1}, LOOP_FIELD),
+    ):
+        with pytest.raises(ExperimentConfigError) as info:
+            parse_config({**BASE, **change, "teacher": {"backend": "predictive"}})
+        assert info.value.field == field
+
+
 # -- a tiny real grid through the CLI --------------------------------------------------------------
 
 

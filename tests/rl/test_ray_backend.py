@@ -90,7 +90,7 @@ def test_ray_workers_collect_the_local_rollout_with_step_wise_guidance() -> None
     task = RolloutTask(8, reset_seeds(1, 0, envs), sampler_seeds(1, 0, envs), True, 0.7, 0.99)
     local_envs = make_vector_env(cfg)
     try:
-        labeller = TeacherLabeller(trainer._teacher, cfg.advice_deadline_s, trainer._perm)
+        labeller = TeacherLabeller(trainer._teacher, cfg.advice_deadline, trainer._perm)
         local = collect_rollout(trainer.policy, local_envs, task, 5, labeller.column)
     finally:
         local_envs.close()

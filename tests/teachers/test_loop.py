@@ -176,3 +176,51 @@ def test_drive_batches_the_episodes_and_gets_those_of_one_by_one() -> None:
     assert [t.seed for t in batched_traces] == seeds
     assert [t.actions for t in batched_traces] == [t.actions for t in alone_traces]
     assert [t.rewards for t in batched_traces] == [t.rewards for t in alone_traces]
+
+
+def test_the_predictive_teachers_failures_propose_its_margin() -> None:
+    from telldrive.teachers.loop import propose_margin
+
+    scene = crossing_scene(20.0, 20.0)
+    param, sign, why = propose_margin(trace([scene], ["cruise"], crashed=True))  # type: ignore[misc]
+    assert (param, sign) == ("predict_margin_m", +1) and "crashed" in why
+    param, sign, why = propose_margin(trace([scene], ["slow_down"], crashed=False))  # type: ignore[misc]
+    assert (param, sign) == ("predict_margin_m", -1) and "timed out" in why
+
+
+def test_a_round_of_the_predictive_teachers_loop(tmp_path: Path) -> None:
+    """Seed 910040 is a crash of the predictive teacher, 910041 an arrival: the crash is
+    reflected on (memory, and a wider margin tried on the validation seeds), and the loop-off
+    teacher is the predictive one with its defaults and no memory."""
+    from telldrive.teachers.predictive import PredictiveTeacher
+
+    config = LoopConfig(
+        scenario="intersection",
+        episodes=2,
+        validation_episodes=2,
+        reflect_seed=910040,
+        validation_seed=910041,
+        memory_capacity=20,
+        teacher="predictive",
+        line_steps=(1,),
+    )
+    loop = TeacherLoop(config, tmp_path)
+    try:
+        teacher = loop.teacher()
+        assert isinstance(teacher, PredictiveTeacher) and teacher.memory is loop.store
+        summary = loop.run_round(log=lambda s: None)
+        assert summary["driven"]["crash"] == 1
+        kinds = [x.kind for x in loop.state.lessons]
+        assert "memory" in kinds and "constraint" in kinds, loop.state.lessons
+        constraint = next(x for x in loop.state.lessons if x.kind == "constraint")
+        assert "[param predict_margin_m = 1.25 (was 1)" in constraint.text
+    finally:
+        loop.close()
+    off = TeacherLoop(
+        LoopConfig(scenario="intersection", teacher="predictive", closed=False), tmp_path / "off"
+    )
+    try:
+        t = off.teacher()
+        assert isinstance(t, PredictiveTeacher) and t.memory is None and t.margin_m == 1.0
+    finally:
+        off.close()

@@ -107,3 +107,118 @@ def test_telldrive_eval_drives_with_it_on_the_evaluated_envs_config(tmp_path: An
     # 4 s are too short to arrive: the episode ends by the config's duration, without a crash
     assert report["policy"] == "predictive" and report["episodes"] == 1
     assert report["timeout_rate"] == 1.0 and report["crash_rate"] == 0.0
+
+
+def test_its_search_decides_the_same_on_the_batched_and_the_fast_simulation() -> None:
+    """The model runs on the batched simulator (and shares the road network between its copies,
+    ``copy_env``): the same plans, node for node, as on the fast path, whose trajectories equal
+    stock highway-env's."""
+    batched, fast = PredictiveTeacher(), PredictiveTeacher(env_config=FAST)
+    assert batched._template("intersection").road.__class__.__name__ == "FastRegulatedRoad"
+    for seed, steps in ((1001, 2), (1003, 4), (1005, 6)):
+        _, scene = _scene_after(seed, steps)
+        a, b = batched.advise_one(scene), fast.advise_one(scene)
+        assert (a.action, a.reasoning) == (b.action, b.reasoning), seed
+    assert batched.nodes_used == fast.nodes_used > 3
+
+
+def test_a_search_copy_steps_as_a_full_deep_copy_does() -> None:
+    import copy
+
+    from telldrive.teachers.hindsight import copy_env
+
+    env, _ = _scene_after(1002, 2)
+    env.reset(seed=1002)
+    base = env.unwrapped
+    base.step(action_index(env, "cruise"))  # the batched simulator's caches are filled
+    shared, full = copy_env(base), copy.deepcopy(base)
+    assert shared.road.network is base.road.network and full.road.network is not base.road.network
+    for name in ("speed_up", "cruise", "slow_down", "cruise"):
+        out_s, out_f = shared.step(action_index(env, name)), full.step(action_index(env, name))
+        assert out_s[1:4] == out_f[1:4] and np.array_equal(out_s[0], out_f[0])
+        pos_s = [v.position.tolist() for v in shared.road.vehicles]
+        assert pos_s == [v.position.tolist() for v in full.road.vehicles]
+    # the original did not move
+    assert [v.position.tolist() for v in base.road.vehicles] != pos_s
+
+
+def test_la_ppo_trains_on_its_labels(tmp_path: Any) -> None:
+    """``telldrive train --teacher predictive``: the guided states carry its advice (its
+    probabilities put OTHERS_P on every other offered action), all of them answered."""
+    import json
+
+    from telldrive.rl.config import TrainConfig
+    from telldrive.rl.trainer import Trainer
+    from telldrive.teachers.predictive import OTHERS_P
+
+    cfg = TrainConfig(
+        scenario="intersection",
+        algo="la-ppo",
+        teacher="predictive",
+        seed=5,
+        steps=30,
+        num_envs=1,
+        rollout_steps=15,
+        batch_size=15,
+        epochs=1,
+        eval_every=30,
+        eval_episodes=1,
+        teacher_fraction=1.0,
+        env_config={"duration": 6},
+    )
+    trainer = Trainer(cfg, tmp_path / "run", progress=False)
+    trainer.train()
+    assert isinstance(trainer.teacher, PredictiveTeacher) and trainer.teacher.nodes_used > 0
+    probs = trainer.teacher_data.probs[: trainer.teacher_data.size]
+    assert trainer.teacher_data.size == 30
+    for row in probs:  # the advised action, OTHERS_P on each other offered one, 0 elsewhere
+        rest = np.sort(row)[:-1]
+        assert np.allclose(rest[rest > 0], OTHERS_P) and row.max() > 0.8
+    log = [json.loads(x) for x in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert all(r["teacher_coverage"] == 1.0 for r in log if "teacher_coverage" in r)
+
+
+# -- memory and lessons (the closed loop) --------------------------------------------------
+
+
+def test_memory_of_a_crash_keeps_it_from_taking_that_action_first(tmp_path: Any) -> None:
+    from telldrive.memory import MemoryStore, StoreConfig
+    from tests.teachers.test_learning import record
+
+    _, scene = _scene_after(1000, 2)
+    first = PredictiveTeacher().advise_one(scene).action
+    store = MemoryStore(StoreConfig(db_path=str(tmp_path / "m.sqlite3"), capacity=20)).open()
+    try:
+        (written,) = store.add([record(scene, first, crashed=True)]).results
+        advice = PredictiveTeacher(memory=store).advise_one(scene)
+        assert advice.action != first
+        assert f"memory #{written.id} (similarity 1.000, episode 3)" in advice.reasoning
+        assert f"{first} there ended in a crash, not taken first" in advice.reasoning
+        assert "Rule:" in advice.reasoning  # the rule that decided is still stated
+        # a verified correction is tried first
+        store.add([record(scene, "slow_down", crashed=False, source="hindsight")])
+        advice = PredictiveTeacher(memory=store).advise_one(scene)
+        assert advice.action == "slow_down" and "replayed in hindsight" in advice.reasoning
+    finally:
+        store.close()
+
+
+def test_a_failing_memory_degrades_it_to_memoryless_advice_and_is_counted() -> None:
+    from tests.teachers.test_learning import BrokenMemory
+
+    _, scene = _scene_after(1000, 2)
+    teacher = PredictiveTeacher(memory=BrokenMemory())
+    assert teacher.advise_one(scene).action == PredictiveTeacher().advise_one(scene).action
+    assert teacher.memory_errors == 1
+
+
+def test_its_margin_is_a_bounded_lesson_parameter() -> None:
+    from telldrive.teachers.params import DEFAULT_PARAMS, InvalidLesson, ParamLesson
+
+    assert PredictiveTeacher().margin_m == DEFAULT_PARAMS.predict_margin_m == 1.0
+    wide = ParamLesson(
+        scenario="intersection", param="predict_margin_m", value=1.5, previous=1.0, reason="x"
+    ).apply(DEFAULT_PARAMS)
+    assert PredictiveTeacher(params=wide).margin_m == 1.5
+    with pytest.raises(InvalidLesson, match="predict_margin_m"):
+        DEFAULT_PARAMS.changed(predict_margin_m=9.0)

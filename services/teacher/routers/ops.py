@@ -97,7 +97,9 @@ async def report(request: Request, fresh: bool) -> TeacherHealth:
     if "redis" in seen:
         checks["redis"] = seen["redis"]
     ok_state = (
-        "advising with the rule teacher" if llm is None else f"advising with {s.openai_model}"
+        f"advising with the {s.backend} teacher"
+        if llm is None
+        else f"advising with {s.openai_model}"
     )
     return TeacherHealth.build(
         "teacher",
