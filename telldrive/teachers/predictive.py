@@ -41,7 +41,6 @@ given). Measured: ``bench/results/predictive-teacher.md``.
 from __future__ import annotations
 
 import json
-import logging
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -50,20 +49,17 @@ import numpy as np
 from highway_env import utils as hw_utils
 
 from telldrive.driving.actions import action_names
-from telldrive.driving.scene import scene_features
 from telldrive.driving.vehicles import PROFILES, ProfiledIDMVehicle
-from telldrive.schemas import ACTIONS, ActionName, Advice, Scene, SearchHit, SearchRequest
+from telldrive.schemas import ACTIONS, ActionName, Advice, Scene, SearchHit
 from telldrive.teachers.hindsight import ORDER, Budget, copy_env, search
 from telldrive.teachers.params import DEFAULT_PARAMS, RuleParams
 from telldrive.teachers.rule import (
-    MEMORY_K,
     MEMORY_SIMILARITY,
     RuleTeacher,
     SceneMemory,
     UnadvisableScene,
+    similar_scenes,
 )
-
-log = logging.getLogger(__name__)
 
 #: where it searches by default (elsewhere it is the rule teacher)
 SCENARIOS: tuple[str, ...] = ("intersection",)
@@ -211,22 +207,14 @@ class PredictiveTeacher:
         not to take first (they ended in a crash there), the action to try first (verified in
         hindsight, or else corrected by reflection), and what the reasoning says of them."""
         if recalled is not None:
-            hits: Sequence[SearchHit] = recalled
+            hits: Sequence[SearchHit] | None = recalled
         elif self.memory is None:
             return [], None, []
         else:
-            request = SearchRequest(
-                scenario=scene.scenario,
-                z=scene_features(scene).tolist(),
-                k=MEMORY_K,
-                min_similarity=self.memory_similarity,
-            )
-            try:
-                hits = self.memory.search(request).hits
-            except Exception as exc:  # any failure degrades to memory-less advice
-                self.memory_errors += 1
-                log.warning("memory search failed, advising without memory: %s", exc)
-                return [], None, []
+            hits = similar_scenes(self.memory, scene, self.memory_similarity)
+        if hits is None:
+            self.memory_errors += 1
+            return [], None, []
         avoid: list[ActionName] = []
         verified: dict[str, tuple[ActionName, str]] = {}
         notes: list[str] = []

@@ -94,6 +94,25 @@ class _Scored:
     memory: dict[str, str] = field(default_factory=dict)
 
 
+def similar_scenes(
+    memory: SceneMemory, scene: Scene, similarity: float = MEMORY_SIMILARITY
+) -> Sequence[SearchHit] | None:
+    """The ``MEMORY_K`` past scenes at least ``similarity`` similar to ``scene`` (cosine of
+    ``scene_features``), most similar first; None when the memory fails (logged: the teacher
+    then advises without memory)."""
+    request = SearchRequest(
+        scenario=scene.scenario,
+        z=scene_features(scene).tolist(),
+        k=MEMORY_K,
+        min_similarity=similarity,
+    )
+    try:
+        return memory.search(request).hits
+    except Exception as exc:  # any failure degrades to memory-less advice
+        log.warning("memory search failed, advising without memory: %s", exc)
+        return None
+
+
 class UnadvisableScene(ValueError):
     """A Scene that validates but that the rule teacher cannot reason over (a 422, not a 500)."""
 
@@ -557,17 +576,9 @@ class RuleTeacher:
         """Learn from similar past scenes: never repeat an action that ended badly there; weigh
         the action that reflection corrected it to."""
         assert self.memory is not None
-        request = SearchRequest(
-            scenario=scene.scenario,
-            z=scene_features(scene).tolist(),
-            k=MEMORY_K,
-            min_similarity=self.memory_similarity,
-        )
-        try:
-            hits = self.memory.search(request).hits
-        except Exception as exc:  # any failure degrades to memory-less advice
+        hits = similar_scenes(self.memory, scene, self.memory_similarity)
+        if hits is None:
             self.memory_errors += 1
-            log.warning("memory search failed, advising without memory: %s", exc)
             return
         self._learn(scored, hits)
 

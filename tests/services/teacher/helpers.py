@@ -171,3 +171,23 @@ def workers(settings: Any, n: int = 1) -> Iterator[WorkerThread]:
         yield w
     finally:
         w.stop()
+
+
+def remember_crash(memory_url: str, scene: Scene, action: str) -> None:
+    """Store in the memory service that ``action`` in ``scene`` was followed by a crash."""
+    from telldrive.driving.scene import scene_features
+
+    record = {
+        "scenario": scene.scenario,
+        "z": scene_features(scene).tolist(),
+        "scene_text": "the same scene",
+        "action": action,
+        "reasoning": f"{action} was followed by a crash",
+        "reward": 0.0,
+        "crashed": True,
+        "omega": 10.0,
+        "source": "episode",
+        "episode": 4,
+    }
+    r = httpx.post(f"{memory_url}/memories", json=record)
+    assert r.status_code in (200, 201), r.text

@@ -13,10 +13,9 @@ import httpx
 from services.teacher.app import create_app
 from services.teacher.settings import Settings
 from telldrive.driving import action_index, make_env, scene_from_env
-from telldrive.driving.scene import scene_features
 from telldrive.schemas import Advice, Scene
 from telldrive.teachers.predictive import PredictiveTeacher
-from tests.services.teacher.helpers import AppServer, get_metrics, metric, serve
+from tests.services.teacher.helpers import AppServer, get_metrics, metric, remember_crash, serve
 
 
 def _scene(scenario: str, seed: int, steps: int) -> Scene:
@@ -47,20 +46,7 @@ def test_the_predictive_backend_searches_learns_from_memory_and_says_so(
         assert advice.source == "predictive" and advice.action == usual
         assert "Rule:" in advice.reasoning
         # the same scene once crashed with that action: not taken first
-        record = {
-            "scenario": "intersection",
-            "z": scene_features(scene).tolist(),
-            "scene_text": "the same scene",
-            "action": usual,
-            "reasoning": f"{usual} was followed by a crash",
-            "reward": 0.0,
-            "crashed": True,
-            "omega": 10.0,
-            "source": "episode",
-            "episode": 4,
-        }
-        r = httpx.post(f"{memory_server.url}/memories", json=record)
-        assert r.status_code in (200, 201), r.text
+        remember_crash(memory_server.url, scene, usual)
         again = Advice.model_validate(_advise(teacher.url, scene).json()["advice"][0])
         assert again.action != usual and "ended in a crash, not taken first" in again.reasoning
         # merge is not searched: the rule teacher answers

@@ -9,11 +9,10 @@ from typing import Any
 
 import httpx
 
-from telldrive.driving.scene import scene_features
 from telldrive.schemas import Advice, Scene
 from telldrive.teachers import RuleTeacher
 from telldrive.teachers.params import ParamLesson
-from tests.services.teacher.helpers import AppServer, load_scene, metric
+from tests.services.teacher.helpers import AppServer, load_scene, metric, remember_crash
 from tests.teachers.test_learning import waiting_scene
 
 
@@ -28,20 +27,7 @@ def test_a_crash_stored_in_memory_is_not_repeated(
 ) -> None:
     scene = load_scene("highway")
     usual = RuleTeacher().advise_one(scene).action
-    record = {
-        "scenario": scene.scenario,
-        "z": scene_features(scene).tolist(),
-        "scene_text": "the same scene",
-        "action": usual,
-        "reasoning": f"{usual} was followed by a crash",
-        "reward": 0.0,
-        "crashed": True,
-        "omega": 10.0,
-        "source": "episode",
-        "episode": 4,
-    }
-    r = httpx.post(f"{memory_server.url}/memories", json=record)
-    assert r.status_code in (200, 201), r.text
+    remember_crash(memory_server.url, scene, usual)
     advice = advise(make_client(memory_url=memory_server.url), scene)
     assert advice.source == "rule" and advice.action != usual
     assert f"memory: {usual} is not repeated" in advice.reasoning
