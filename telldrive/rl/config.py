@@ -157,8 +157,9 @@ class TrainConfig(BaseModel):
     )
     teacher_params: dict[str, float] = Field(
         default_factory=dict,
-        description="la-ppo with the rule teacher: its starting parameters (RuleParams "
-        'fields, e.g. {"buffer_s": 0.0}; a teacher loop\'s learned setting); unset fields '
+        description="la-ppo with the rule or the predictive teacher: its starting parameters "
+        '(RuleParams fields, e.g. {"buffer_s": 0.0} or {"predict_margin_m": 0.5}; a teacher '
+        "loop's learned setting); unset fields "
         "keep their defaults, and in-process reflection's lessons change them from there",
     )
     reflect_validation_episodes: int = Field(
@@ -215,10 +216,10 @@ class TrainConfig(BaseModel):
                 f"Evaluator), not {self.algo}'s"
             )
         if self.teacher_params:
-            if self.algo != "la-ppo" or self.teacher != "rule":
+            if self.algo != "la-ppo" or self.teacher not in ("rule", "predictive"):
                 raise ValueError(
-                    "teacher_params: the rule teacher's parameters guide la-ppo with teacher "
-                    f"rule, not {self.algo} with teacher {self.teacher}"
+                    "teacher_params: the offline experts' parameters guide la-ppo with teacher "
+                    f"rule or predictive, not {self.algo} with teacher {self.teacher}"
                 )
             from telldrive.teachers.params import InvalidLesson, RuleParams
 

@@ -228,7 +228,8 @@ class LocalReflector:
 
     def reflect(self, step: int, teacher: Any) -> LocalReflection:
         """Reflect on what ``offer`` queued; memory records carry ``episode=step``."""
-        from telldrive.teachers.loop import propose_constraint, reflect_corrections
+        from telldrive.teachers.loop import propose_constraint, propose_margin, reflect_corrections
+        from telldrive.teachers.predictive import PredictiveTeacher
 
         out = LocalReflection(flagged=len(self._pending))
         for trace in self._pending:
@@ -243,7 +244,15 @@ class LocalReflector:
                 if advice is not None and advice.action != trace.actions[i]:
                     out.student_lessons += 1
                 elif teacher is not None and hasattr(teacher, "params"):
-                    proposal = propose_constraint(trace, teacher.params)
+                    searched = (
+                        isinstance(teacher, PredictiveTeacher)
+                        and trace.scenario in teacher.scenarios
+                    )
+                    proposal = (
+                        propose_margin(trace)
+                        if searched
+                        else propose_constraint(trace, teacher.params)
+                    )
                     if proposal is not None:
                         out.proposals.append(proposal)
         self._pending.clear()

@@ -31,9 +31,12 @@ def make_teacher(cfg: TrainConfig) -> Teacher:
         return RemoteTeacher(cfg.teacher_redis_url, deadline_s=max(cfg.advice_deadline_s - 1, 0.5))
     if cfg.teacher == "predictive":
         from telldrive.rl.envs import train_env_config
+        from telldrive.teachers.params import RuleParams
         from telldrive.teachers.predictive import PredictiveTeacher
 
-        return PredictiveTeacher(env_config=train_env_config(cfg))
+        return PredictiveTeacher(
+            env_config=train_env_config(cfg), params=RuleParams(**cfg.teacher_params)
+        )
     if cfg.teacher_params:
         from telldrive.teachers.params import RuleParams
 

@@ -336,13 +336,29 @@ class Trainer:
             StoreConfig(db_path=str(live), capacity=cfg.memory_capacity, synchronous="NORMAL")
         ).open()
         reflector = LocalReflector(store, RuleTeacher(), cfg.reflect_per_eval, cfg.reflect_delta)
-        if isinstance(self.teacher, RuleTeacher):
-            self.teacher = self._rule_teacher(store, RuleParams(**self.state.teacher_params))
+        if self._in_process_expert():
+            self.teacher = self._expert(store, RuleParams(**self.state.teacher_params))
         return reflector
 
-    def _rule_teacher(self, store: Any, params: RuleParams) -> RuleTeacher:
+    def _in_process_expert(self) -> bool:
+        """The run's teacher is an offline expert of its own (rule or predictive), which reads
+        the run's memory and lessons."""
+        from telldrive.teachers.predictive import PredictiveTeacher
+
+        return isinstance(self.teacher, (RuleTeacher, PredictiveTeacher))
+
+    def _expert(self, store: Any, params: RuleParams) -> Any:
+        """The run's offline expert with ``params``, the run's memory and its kept lessons."""
         texts = [x["text"] for x in self.state.lessons if x["status"] == "kept"]
-        return RuleTeacher(params=params, memory=store, lessons=texts)
+        rule = RuleTeacher(params=params, memory=store, lessons=texts)
+        if self.cfg.teacher != "predictive":
+            return rule
+        from telldrive.rl.envs import train_env_config
+        from telldrive.teachers.predictive import PredictiveTeacher
+
+        return PredictiveTeacher(
+            env_config=train_env_config(self.cfg), fallback=rule, params=params, memory=store
+        )
 
     def _remember(self, shard: Any) -> None:
         """New scenes of a guided rollout into the run's memory, with the action taken and its
@@ -390,7 +406,7 @@ class Trainer:
 
     def _reflect_locally(self, reflector: LocalReflector) -> None:
         cfg, st = self.cfg, self.state
-        teacher = self.teacher if isinstance(self.teacher, RuleTeacher) else None
+        teacher = self.teacher if self._in_process_expert() else None
         out = reflector.reflect(st.global_step, teacher)
         if out.corrections:  # Delta Policy: the corrected pairs join D_T
             obs = np.stack([np.asarray(o, np.float32).reshape(-1) for o, _ in out.corrections])
@@ -422,7 +438,7 @@ class Trainer:
             )
 
     def _try_lesson(
-        self, teacher: RuleTeacher, store: Any, proposals: list[tuple[str, int, str]]
+        self, teacher: Any, store: Any, proposals: list[tuple[str, int, str]]
     ) -> str | None:
         """The most voted proposal, kept when the teacher does better with it on the validation
         seeds (paired), rolled back otherwise; returns its status."""
@@ -446,7 +462,7 @@ class Trainer:
             cfg.reflect_validation_seed + cfg.reflect_validation_episodes,
         )
         before = drive(teacher, cfg.scenario, seeds, cfg.env_config)
-        candidate = self._rule_teacher(store, lesson.apply(teacher.params))
+        candidate = self._expert(store, lesson.apply(teacher.params))
         after = drive(candidate, cfg.scenario, seeds, cfg.env_config)
         diff, ci = paired(after, before)
         status = "kept" if diff > 0 else "rolled_back"
@@ -463,7 +479,7 @@ class Trainer:
         )
         if status == "kept":
             st.teacher_params = lesson.apply(teacher.params).model_dump(exclude_defaults=True)
-            self.teacher = self._rule_teacher(store, lesson.apply(teacher.params))
+            self.teacher = self._expert(store, lesson.apply(teacher.params))
         return status
 
     def _close_reflector(self) -> None:

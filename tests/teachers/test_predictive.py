@@ -169,6 +169,8 @@ def test_la_ppo_trains_on_its_labels(tmp_path: Any) -> None:
     trainer = Trainer(cfg, tmp_path / "run", progress=False)
     trainer.train()
     assert isinstance(trainer.teacher, PredictiveTeacher) and trainer.teacher.nodes_used > 0
+    # the in-process loop's teacher: the run's memory is what it recalls from
+    assert trainer.teacher.memory is not None
     probs = trainer.teacher_data.probs[: trainer.teacher_data.size]
     assert trainer.teacher_data.size == 30
     for row in probs:  # the advised action, OTHERS_P on each other offered one, 0 elsewhere

@@ -81,7 +81,7 @@ def status_of(client: TestClient, run_id: str, wanted: str) -> dict[str, Any]:
         ({"scenario": "merge", "teacher_params": {"buffer_s": 9.0}}, "teacher_params.buffer_s"),
         (
             {"scenario": "merge", "algo": "a-ppo", "teacher_params": {"buffer_s": 0.0}},
-            "teacher_params: the rule teacher's parameters guide la-ppo",
+            "teacher_params: the offline experts' parameters guide la-ppo",
         ),
         # the default batched simulation refuses what it does not reproduce, naming the key
         (
