@@ -1,15 +1,15 @@
 """The predictive teacher's time per decision: its search model as first written (a full deep
-copy of the env per search node, on the fast simulation) against today's (the batched
-simulator, and copies that share the road network: ``telldrive.teachers.hindsight.copy_env``),
-episode for episode in one run, with the decisions checked equal.
+copy of the env per search node, on the fast simulation), with copies that share the road
+network (``telldrive.teachers.hindsight.copy_env``), and today's (those copies on the batched
+simulator), episode for episode in one run, with the decisions checked equal.
 
     python bench/predictive_speed.py --seed 910000 --episodes 20 \
         --out bench/results/predictive-teacher-speed.md
 
-Each episode of the intersection (seed SEED + k) is driven twice, first by the teacher as
-first written, then by today's, on the same env; every decision's action and reasoning must be
-equal (the script stops otherwise), and each decision's latency is the teacher's own
-(``Advice.latency_ms``: building the model and searching it).
+Each episode of the intersection (seed SEED + k) is driven by each in turn, on the same env;
+every decision's action and reasoning must be equal (the script stops otherwise), and each
+decision's latency is the teacher's own (``Advice.latency_ms``: building the model and
+searching it).
 """
 
 from __future__ import annotations
@@ -56,6 +56,14 @@ def as_first_written(on: bool) -> None:
 COPY_ENV = hindsight.copy_env
 
 
+#: The search models compared: (name, full deep copies, the teacher's env config).
+MODELS: tuple[tuple[str, bool, dict[str, Any]], ...] = (
+    ("as first written: full deep copies, fast simulation", True, {"simulation": "fast"}),
+    ("copies that share the road network, fast simulation", False, {"simulation": "fast"}),
+    ("today: copies that share the road network, batched simulator", False, {}),
+)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seed", type=int, default=910000)
@@ -64,32 +72,35 @@ def main() -> int:
     args = ap.parse_args()
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
-    old_t, new_t = PredictiveTeacher(env_config={"simulation": "fast"}), PredictiveTeacher()
-    old_ms: list[float] = []
-    new_ms: list[float] = []
+    teachers = [PredictiveTeacher(env_config=config) for _, _, config in MODELS]
+    ms: list[list[float]] = [[] for _ in MODELS]
     t0 = time.perf_counter()
     for k in range(args.episodes):
-        as_first_written(True)
-        old, lat_old = episode(old_t, args.seed + k)
+        seen = None
+        for i, (_, full, _) in enumerate(MODELS):
+            as_first_written(full)
+            decisions, latency = episode(teachers[i], args.seed + k)
+            if seen is not None and decisions != seen:
+                print(
+                    f"seed {args.seed + k}: the decisions differ ({MODELS[i][0]})", file=sys.stderr
+                )
+                return 1
+            seen = decisions
+            ms[i] += latency
         as_first_written(False)
-        new, lat_new = episode(new_t, args.seed + k)
-        if old != new:
-            print(f"seed {args.seed + k}: the decisions differ", file=sys.stderr)
-            return 1
-        old_ms += lat_old
-        new_ms += lat_new
-        print(f"seed {args.seed + k}: {len(new)} decisions, equal", flush=True)
+        print(f"seed {args.seed + k}: {len(seen or [])} decisions, equal", flush=True)
     wall = time.perf_counter() - t0
-    if old_t.nodes_used != new_t.nodes_used:
+    if len({t.nodes_used for t in teachers}) != 1:
         print("the searches simulated different numbers of decisions", file=sys.stderr)
         return 1
+    assert teachers[-1]._template("intersection").config["simulation"] == "batched"
 
-    def row(name: str, ms: list[float]) -> str:
-        q = statistics.quantiles(ms, n=10)
-        total = sum(ms) / 1000
+    def row(name: str, lat: list[float]) -> str:
+        q = statistics.quantiles(lat, n=10)
         return (
-            f"| {name} | {statistics.mean(ms):.0f} | {statistics.median(ms):.0f} | "
-            f"{q[-1]:.0f} | {max(ms):.0f} | {total:.1f} |"
+            f"| {name} | {statistics.mean(lat):.0f} | {statistics.median(lat):.0f} | "
+            f"{q[-1]:.0f} | {max(lat):.0f} | {sum(lat) / 1000:.1f} | "
+            f"{sum(ms[0]) / sum(lat):.2f}x |"
         )
 
     lines = [
@@ -97,18 +108,16 @@ def main() -> int:
         "",
         *header(),
         "",
-        f"Intersection, seeds {args.seed} + k, {args.episodes} episodes, {len(new_ms)} "
-        f"decisions, {new_t.nodes_used} simulated decisions in each teacher's searches. Each "
-        "episode is driven by both teachers in turn, and their decisions (action and reasoning) "
-        "are equal at every step. Latency: the teacher's own per decision (building the model "
-        f"and searching it), ms. Wall time of the run: {wall:.0f} s.",
+        f"Intersection, seeds {args.seed} + k, {args.episodes} episodes, {len(ms[0])} "
+        f"decisions, {teachers[0].nodes_used} simulated decisions in each teacher's searches. "
+        "Each episode is driven by each search model in turn, and their decisions (action and "
+        "reasoning) are equal at every step. Latency: the teacher's own per decision (building "
+        f"the model and searching it), ms. Wall time of the run: {wall:.0f} s. Speed-up: the "
+        "first row's total over the row's, in the same run.",
         "",
-        "| search model | mean | median | 90th percentile | max | total (s) |",
-        "|---|---:|---:|---:|---:|---:|",
-        row("as first written: full deep copies, fast simulation", old_ms),
-        row("today: copies share the road network, batched simulator", new_ms),
-        "",
-        f"Ratio of the totals: {sum(old_ms) / sum(new_ms):.2f}x faster today.",
+        "| search model | mean | median | 90th percentile | max | total (s) | speed-up |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+        *(row(name, lat) for (name, _, _), lat in zip(MODELS, ms, strict=True)),
     ]
     print(write(args.out, lines))
     return 0

@@ -695,7 +695,7 @@ class RunRequest(BaseModel):
     teacher: TeacherName = _option(
         "teacher",
         description="la-ppo teacher: rule (in-process), predictive (in-process, the Scene "
-        "simulated forward; about 0.4 s per state on the intersection), remote (the teacher "
+        "simulated forward; about 0.3 s per state on the intersection), remote (the teacher "
         "service's queue, on the trainer's redis_url) or llm (an OpenAI-compatible endpoint, "
         "in the worker: llm_base_url, llm_model; the key from the service's environment, never "
         "the request)",

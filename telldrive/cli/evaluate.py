@@ -24,7 +24,7 @@ from telldrive.cli.common import (
 def eval_cmd(
     policy: str = typer.Option(
         "rule",
-        help="rule (expert teacher), predictive (the Scene simulated forward; about 0.4 s a "
+        help="rule (expert teacher), predictive (the Scene simulated forward; about 0.3 s a "
         "decision on the intersection, the rule teacher elsewhere), random, idm (highway-env), "
         "or llm (an OpenAI-compatible endpoint: --llm-base-url, --llm-model, key in "
         "$TELLDRIVE_LLM_API_KEY)",

@@ -38,7 +38,7 @@ def train_cmd(
     teacher: str = config_option(
         "teacher",
         help="la-ppo teacher: rule (in-process), predictive (in-process, simulates each Scene "
-        "forward: better advice, about 0.4 s per state on the intersection), remote (the "
+        "forward: better advice, about 0.3 s per state on the intersection), remote (the "
         "teacher service's queue) or llm "
         "(an OpenAI-compatible endpoint, in-process: --llm-base-url, --llm-model, key in "
         "$TELLDRIVE_LLM_API_KEY)",

@@ -101,7 +101,7 @@ class TeacherConfig(_Strict):
     backend: Literal["rule", "predictive", "openai"] = Field(
         default="rule",
         description="rule: the offline expert; predictive: the offline expert that simulates "
-        "each Scene forward (telldrive.teachers.predictive; about 0.4 s a decision on the "
+        "each Scene forward (telldrive.teachers.predictive; about 0.3 s a decision on the "
         "intersection, the rule teacher elsewhere); openai: an OpenAI-compatible LLM",
     )
     base_url: str | None = Field(default=None, description="e.g. http://127.0.0.1:11434/v1")

@@ -21,7 +21,7 @@ class TrainConfig(BaseModel):
     teacher: TeacherName = Field(
         default="rule",
         description="teacher for la-ppo: rule (in-process expert), predictive (in-process, "
-        "simulates each Scene forward; about 0.4 s per state on the intersection), remote (the "
+        "simulates each Scene forward; about 0.3 s per state on the intersection), remote (the "
         "teacher service's queue) or llm (an OpenAI-compatible endpoint, in-process)",
     )
     llm_base_url: str | None = Field(

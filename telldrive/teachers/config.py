@@ -25,7 +25,7 @@ class EngineConfig(BaseModel):
         default="rule",
         description="rule: the offline expert; predictive: the offline expert that simulates "
         "each Scene forward (telldrive.teachers.predictive: the intersection's scenes, about "
-        "0.4 s each, one at a time; the rule teacher elsewhere); openai: an OpenAI-compatible LLM",
+        "0.3 s each, one at a time; the rule teacher elsewhere); openai: an OpenAI-compatible LLM",
     )
     prompt_version: str = Field(default="v1", description="template folder in teachers/prompts")
     # -- memory service (retrieval, lessons, reflection output) --------------------------

@@ -249,8 +249,8 @@ class PredictiveTeacher:
             from telldrive.driving.batched import BatchedUnsupported
 
             config = {**self.env_config, "spawn_probability": 0.0, "ego_state": False}
-            if config.get("simulation", "batched") == "stock":
-                config["simulation"] = "fast"  # the same trajectories, faster
+            asked = config.get("simulation", "batched")
+            config["simulation"] = "fast" if asked == "stock" else asked  # the same trajectories
             env = make_env(scenario, config)
             env.reset(seed=0)
             try:

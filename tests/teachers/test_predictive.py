@@ -114,7 +114,8 @@ def test_its_search_decides_the_same_on_the_batched_and_the_fast_simulation() ->
     ``copy_env``): the same plans, node for node, as on the fast path, whose trajectories equal
     stock highway-env's."""
     batched, fast = PredictiveTeacher(), PredictiveTeacher(env_config=FAST)
-    assert batched._template("intersection").road.__class__.__name__ == "FastRegulatedRoad"
+    assert batched._template("intersection").config["simulation"] == "batched"
+    assert fast._template("intersection").config["simulation"] == "fast"
     for seed, steps in ((1001, 2), (1003, 4), (1005, 6)):
         _, scene = _scene_after(seed, steps)
         a, b = batched.advise_one(scene), fast.advise_one(scene)
@@ -122,12 +123,13 @@ def test_its_search_decides_the_same_on_the_batched_and_the_fast_simulation() ->
     assert batched.nodes_used == fast.nodes_used > 3
 
 
-def test_a_search_copy_steps_as_a_full_deep_copy_does() -> None:
+@pytest.mark.parametrize("simulation", ["fast", "batched"])
+def test_a_search_copy_steps_as_a_full_deep_copy_does(simulation: str) -> None:
     import copy
 
     from telldrive.teachers.hindsight import copy_env
 
-    env, _ = _scene_after(1002, 2)
+    env = make_env("intersection", {"simulation": simulation})
     env.reset(seed=1002)
     base = env.unwrapped
     base.step(action_index(env, "cruise"))  # the batched simulator's caches are filled
