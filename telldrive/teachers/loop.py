@@ -399,7 +399,7 @@ def propose_margin(trace: EpisodeTrace) -> tuple[str, int, str] | None:
         return None
     i = len(trace.scenes) - 1
     if trace.crashed:
-        why = f"{trace.actions[i]} at step {i} crashed although the model's plan was free"
+        why = f"{trace.actions[i]} at step {i} ended in a crash"
         return "predict_margin_m", +1, why
     slow = sum(s.ego.speed <= 1.0 for s in trace.scenes)
     return "predict_margin_m", -1, f"timed out; the ego vehicle stood for {slow} steps"

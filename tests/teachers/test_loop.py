@@ -183,7 +183,7 @@ def test_the_predictive_teachers_failures_propose_its_margin() -> None:
 
     scene = crossing_scene(20.0, 20.0)
     param, sign, why = propose_margin(trace([scene], ["cruise"], crashed=True))  # type: ignore[misc]
-    assert (param, sign) == ("predict_margin_m", +1) and "crashed" in why
+    assert (param, sign) == ("predict_margin_m", +1) and "ended in a crash" in why
     param, sign, why = propose_margin(trace([scene], ["slow_down"], crashed=False))  # type: ignore[misc]
     assert (param, sign) == ("predict_margin_m", -1) and "timed out" in why
 
