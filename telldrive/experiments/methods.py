@@ -376,6 +376,7 @@ def run_sb3(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop) ->
 def run_teacher(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop) -> dict[str, Any]:
     from telldrive.driving import action_index
     from telldrive.experiments.teachers import make_teacher
+    from telldrive.teachers.predictive import PredictiveByConfig
 
     tc = TeacherConfig.model_validate(spec["teacher"])
     params = spec.get("params") or {}
@@ -383,17 +384,15 @@ def run_teacher(cell_dir: Path, spec: dict[str, Any], report: Report, stop: Stop
     if params.get("loop_rounds"):
         teacher, loop = closed_loop_teacher(cell_dir, spec, params, report, stop)
     elif tc.backend == "predictive":
-        from telldrive.teachers.predictive import PredictiveByConfig
-
         teacher = PredictiveByConfig()  # the model of each test config
     else:
         teacher = make_teacher(tc)
 
-    def choose(env: Any, scene: Any, obs: Any) -> int:
-        if tc.backend == "predictive":
-            return action_index(env, teacher.for_env(env).advise_one(scene).action)
+    def ask(env: Any, scene: Any, obs: Any) -> int:
         advice = teacher.advise([scene])[0]
         return action_index(env, advice.action if advice is not None else "cruise")
+
+    choose = teacher.chooser() if isinstance(teacher, PredictiveByConfig) else ask
 
     try:
         report(0, "eval")

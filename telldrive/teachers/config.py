@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, SecretStr
+from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings
 
+from telldrive.names import ScenarioName
 from telldrive.settings import settings_config, token_field
 
 #: The teacher service's variables: ``TELLDRIVE_TEACHER_<FIELD>``.
@@ -26,6 +27,14 @@ class EngineConfig(BaseModel):
         description="rule: the offline expert; predictive: the offline expert that simulates "
         "each Scene forward (telldrive.teachers.predictive: the intersection's scenes, about "
         "0.3 s each, one at a time; the rule teacher elsewhere); openai: an OpenAI-compatible LLM",
+    )
+    env_config: dict[ScenarioName, dict[str, Any]] = Field(
+        default_factory=dict,
+        description="predictive backend: the env overrides of each scenario's traffic that it "
+        "advises in (JSON, e.g. {\"intersection\": {\"traffic\": {\"mean_speed\": 7.0, "
+        "\"speed_std\": 1.0}}}); its model takes the traffic's mean speed, simulation frequency "
+        "and duration from them, which a Scene does not carry; a scenario not named: its "
+        "defaults",
     )
     prompt_version: str = Field(default="v1", description="template folder in teachers/prompts")
     # -- memory service (retrieval, lessons, reflection output) --------------------------
@@ -72,6 +81,19 @@ class EngineConfig(BaseModel):
     beta: float = Field(default=10.0, gt=0.0, description="Omega's infraction weight")
     delta: float = Field(default=1.0, gt=0.0, description="flag when max Omega >= delta")
     reflect_window: int = Field(default=5, ge=1, description="steps up to the riskiest one")
+
+    @field_validator("env_config")
+    @classmethod
+    def _env_config(cls, value: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+        from telldrive.driving import check_config
+        from telldrive.driving.config import ConfigError
+
+        for scenario, overrides in value.items():
+            try:
+                check_config(scenario, overrides)
+            except ConfigError as exc:
+                raise ValueError(f"{scenario}: {exc}") from None
+        return value
 
     @classmethod
     def from_env(cls, **given: Any) -> EngineConfig:

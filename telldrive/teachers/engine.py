@@ -14,6 +14,7 @@ trainer or an experiment holds one in-process; ``open_engine`` builds it with it
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import time
 from collections.abc import AsyncIterator
@@ -45,6 +46,10 @@ from telldrive.teachers.rule import MEMORY_K, MEMORY_SIMILARITY, RuleTeacher
 
 log = logging.getLogger("telldrive.teacher")
 
+#: predictive models kept (one per scenario and rule-parameter set; the least recently used
+#: is dropped first): lessons change the parameters over a service's life
+PREDICTIVE_MODELS = 8
+
 
 @dataclass
 class _Lessons:
@@ -69,7 +74,7 @@ class TeacherEngine:
         self.cache = AdviceCache(config.cache_size)
         self._lessons: dict[ScenarioName, _Lessons] = {}
         self._rules: dict[ScenarioName, tuple[Any, RuleTeacher]] = {}
-        self._predictive: dict[str, Any] = {}  # by the parameters' JSON
+        self._predictive: dict[str, Any] = {}  # by scenario and parameters (JSON), LRU
         self._search_pool: Any = None
 
     @property
@@ -201,12 +206,18 @@ class TeacherEngine:
 
         from telldrive.teachers.predictive import PredictiveTeacher
 
-        key = rule.params.model_dump_json()
-        teacher = self._predictive.get(key)
+        key = json.dumps([scene.scenario, rule.params.model_dump(mode="json")], sort_keys=True)
+        teacher = self._predictive.pop(key, None)
         if teacher is None or teacher.fallback is not rule:
-            # one model per parameter set; its templates are kept with it
-            teacher = PredictiveTeacher(fallback=rule, params=rule.params)
-            self._predictive[key] = teacher
+            # one model per scenario and parameter set, in the traffic it advises in
+            teacher = PredictiveTeacher(
+                fallback=rule,
+                params=rule.params,
+                env_config=self.config.env_config.get(scene.scenario),
+            )
+        self._predictive[key] = teacher  # the most recently used last
+        while len(self._predictive) > PREDICTIVE_MODELS:
+            self._predictive.pop(next(iter(self._predictive)))
         if self._search_pool is None:
             self._search_pool = ThreadPoolExecutor(1, thread_name_prefix="predictive")
         loop = asyncio.get_running_loop()

@@ -1,7 +1,8 @@
 """The teacher service's predictive backend, over real HTTP (uvicorn, the memory service): the
 intersection's scenes are searched by the model-predictive expert, which learns from the
 memory service as the rule backend does; other scenarios get the rule teacher; a Scene the model
-cannot rebuild is a 422 naming the lane; /healthz and /metrics say which teacher answered."""
+cannot rebuild is a 422 naming the lane; /healthz and /metrics say which teacher answered;
+its model assumes the traffic that ``TELLDRIVE_TEACHER_ENV_CONFIG`` names."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ import json
 from typing import Any
 
 import httpx
+import pytest
+from pydantic import ValidationError
 
 from services.teacher.app import create_app
 from services.teacher.settings import Settings
@@ -65,3 +68,34 @@ def test_the_predictive_backend_searches_learns_from_memory_and_says_so(
         text = get_metrics(teacher.url)
         assert metric(text, "telldrive_teacher_advice_total", source="predictive") == 2
         assert metric(text, "telldrive_teacher_advice_total", source="rule") == 1
+
+
+def test_the_predictive_backend_models_the_traffic_it_is_told_it_advises_in(
+    monkeypatch: Any,
+) -> None:
+    # slower crossing traffic than the scenario's default (8 m/s): a Scene does not say so
+    slow = {"traffic": {"mean_speed": 4.0, "speed_std": 0.5}}
+    told = PredictiveTeacher(env_config=slow)
+    env = make_env("intersection", slow)
+    env.reset(seed=1000)
+    for _ in range(2):
+        env.step(action_index(env, told.advise_one(scene_from_env(env)).action))
+    scene = scene_from_env(env)
+    env.close()
+    expected = told.advise_one(scene).action
+    assert PredictiveTeacher().advise_one(scene).action != expected  # the default model differs
+    monkeypatch.setenv("TELLDRIVE_TEACHER_ENV_CONFIG", json.dumps({"intersection": slow}))
+    settings = Settings(backend="predictive")
+    with serve(create_app(settings)) as teacher:
+        reply = _advise(teacher.url, scene)
+        assert reply.status_code == 200, reply.text
+        assert Advice.model_validate(reply.json()["advice"][0]).action == expected
+
+
+def test_an_env_config_that_does_not_validate_is_refused_naming_it(monkeypatch: Any) -> None:
+    monkeypatch.setenv("TELLDRIVE_TEACHER_ENV_CONFIG", '{"intersection": {"trafic": {}}}')
+    with pytest.raises(ValidationError, match=r"env_config(.|\n)*intersection(.|\n)*trafic"):
+        Settings(backend="predictive")
+    monkeypatch.setenv("TELLDRIVE_TEACHER_ENV_CONFIG", '{"roundabout": {}}')
+    with pytest.raises(ValidationError, match="env_config"):
+        Settings(backend="predictive")
