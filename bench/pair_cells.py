@@ -8,7 +8,10 @@ episodes in the full grid.
 ``--a`` is one method's folder (its ``seed*/result.json``); ``--b`` a scenario's folder (each
 method in it) or one method's. Both must have tested on the same seeds (``final.seed``); the
 pairs are the first n episodes, n the shorter of the two. Every seed of a method in ``--b`` is
-paired with ``--a``'s one seed (its test episodes are the same for every seed). Prints one
+paired with ``--a``'s one seed (its test episodes are the same for every seed); where ``--a``
+has several seeds, a method of ``--b`` with as many is paired seed for seed (``seed0`` with
+``seed0``: two trained methods, each seed's test against the other's), and a method with one
+cell (the deterministic teacher) with each of them. Prints one
 Markdown table: each method's success on those episodes (95% Wilson interval; crash / timeout)
 and the paired difference a - b with its 95% interval (normal approximation), as the
 experiment's report writes them."""
@@ -54,13 +57,9 @@ def main() -> int:
     ap.add_argument("--key", choices=["final", "heldout"], default="final")
     args = ap.parse_args()
     a = outcomes(results(args.a), args.key)
-    if len(a) != 1:
-        print(
-            f"--a {args.a}: expected one finished seed with {args.key} outcomes, found {len(a)}",
-            file=sys.stderr,
-        )
+    if not a:
+        print(f"--a {args.a}: no finished seed with {args.key} outcomes", file=sys.stderr)
         return 2
-    seed_a, mine = a[0]
     methods = (
         [args.b]
         if list(args.b.glob("seed*"))
@@ -72,18 +71,30 @@ def main() -> int:
         theirs = outcomes(results(m), args.key)
         if not theirs:
             continue
-        if any(s != seed_a for s, _ in theirs):
+        if len(a) > 1 and len(theirs) == 1:
+            theirs = theirs * len(a)  # a deterministic method's one cell against each seed
+        if len(a) > 1 and len(theirs) != len(a):
             print(
-                f"{m}: tested on seed {theirs[0][0]}, --a on {seed_a}: not the same episodes",
+                f"{m}: {len(theirs)} finished seeds against --a's {len(a)}: "
+                "pairing seed for seed needs as many",
                 file=sys.stderr,
             )
             return 2
-        n = min(len(mine), *(len(x) for _, x in theirs))
-        ours = tests([mine[:n]] * len(theirs), args.key)
+        mine = a if len(a) > 1 else a * len(theirs)
+        if any(s != t for (s, _), (t, _) in zip(mine, theirs, strict=True)):
+            print(
+                f"{m}: tested on seed {theirs[0][0]}, --a on {mine[0][0]}: not the same episodes",
+                file=sys.stderr,
+            )
+            return 2
+        n = min(*(len(x) for _, x in mine), *(len(x) for _, x in theirs))
+        ours = tests([x[:n] for _, x in mine], args.key)
         other = tests([x[:n] for _, x in theirs], args.key)
+        shown = ours[:1] if len(a) == 1 else ours
+        seeds = len(results(m))
         print(
-            f"| {m.name} | {len(theirs)} | {n} per seed | {_rate(_pooled(other, args.key))} | "
-            f"{_rate(_pooled(ours[:1], args.key))} | {_diff(paired_diff(ours, other, args.key))} |"
+            f"| {m.name} | {seeds} | {n} per seed | {_rate(_pooled(other[:seeds], args.key))} | "
+            f"{_rate(_pooled(shown, args.key))} | {_diff(paired_diff(ours, other, args.key))} |"
         )
     return 0
 
