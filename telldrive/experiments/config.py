@@ -502,7 +502,7 @@ def _check(cfg: ExperimentConfig) -> None:
         if not tc.model:
             raise ExperimentConfigError("teacher.model", "required with backend openai")
     if tc.prompt_version is not None:
-        from telldrive.teachers.config import prompt_versions
+        from telldrive.names import prompt_versions
 
         known = prompt_versions()
         if tc.prompt_version not in known:

@@ -240,7 +240,7 @@ class TrainConfig(BaseModel):
                         f"{name}'s {seen.start}-{seen.stop - 1}"
                     )
         if self.llm_prompt is not None:
-            from telldrive.teachers.config import prompt_versions
+            from telldrive.names import prompt_versions
 
             if self.llm_prompt not in prompt_versions():
                 raise ValueError(

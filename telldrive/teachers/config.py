@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings
 
 from telldrive.names import ScenarioName
+from telldrive.names import prompt_versions as prompt_versions  # re-exported
 from telldrive.settings import settings_config, token_field
 
 #: The teacher service's variables: ``TELLDRIVE_TEACHER_<FIELD>``.
@@ -31,8 +32,8 @@ class EngineConfig(BaseModel):
     env_config: dict[ScenarioName, dict[str, Any]] = Field(
         default_factory=dict,
         description="predictive backend: the env overrides of each scenario's traffic that it "
-        "advises in (JSON, e.g. {\"intersection\": {\"traffic\": {\"mean_speed\": 7.0, "
-        "\"speed_std\": 1.0}}}); its model takes the traffic's mean speed, simulation frequency "
+        'advises in (JSON, e.g. {"intersection": {"traffic": {"mean_speed": 7.0, '
+        '"speed_std": 1.0}}}); its model takes the traffic\'s mean speed, simulation frequency '
         "and duration from them, which a Scene does not carry; a scenario not named: its "
         "defaults",
     )
@@ -118,11 +119,3 @@ def engine_config_of(settings: EngineConfig, api_token: SecretStr | None) -> Eng
     fields = {name: getattr(settings, name) for name in EngineConfig.model_fields}
     fields["memory_token"] = settings.memory_token or api_token
     return EngineConfig(**fields)
-
-
-def prompt_versions() -> list[str]:
-    """The prompt versions shipped in telldrive/teachers/prompts/ (each a folder with meta.json)."""
-    from importlib import resources
-
-    root = resources.files("telldrive.teachers") / "prompts"
-    return sorted(p.name for p in root.iterdir() if (p / "meta.json").is_file())
