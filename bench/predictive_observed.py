@@ -30,8 +30,9 @@ if str(ROOT) not in sys.path:
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _report import header, write  # noqa: E402
+from predictive_unknowns import episode  # noqa: E402
 
-from telldrive.driving import action_index, make_env, scene_from_env  # noqa: E402
+from telldrive.driving import make_env  # noqa: E402
 from telldrive.experiments.report import _diff, paired_diff  # noqa: E402
 from telldrive.schemas import Scene  # noqa: E402
 from telldrive.teachers.loop import wilson  # noqa: E402
@@ -64,15 +65,7 @@ class Observed(PredictiveTeacher):
 def drive(seed: int, weight: float, free_m: float) -> str:
     env = make_env("intersection", {})
     env.reset(seed=seed)
-    teacher = Observed(weight, free_m)
-    try:
-        while True:
-            action = teacher.advise_one(scene_from_env(env)).action
-            _, _, terminated, truncated, info = env.step(action_index(env, action))
-            if terminated or truncated:
-                return "S" if info.get("success") else "C" if info.get("crashed") else "T"
-    finally:
-        env.close()
+    return episode(env, Observed(weight, free_m))[0]
 
 
 def main() -> None:

@@ -88,6 +88,13 @@ def drive(seed: int, oracle: str | None) -> dict[str, Any]:
             return m
 
         teacher.model = model  # type: ignore[method-assign]
+    outcome, ms = episode(env, teacher)
+    return {"seed": seed, "oracle": oracle, "outcome": outcome, "ms": ms}
+
+
+def episode(env: Any, teacher: Any) -> tuple[str, float]:
+    """Drive the reset ``env`` to its end with ``teacher`` (then close it): the outcome (S
+    arrived, C crashed, T timed out) and the mean advice latency [ms]."""
     latencies = []
     try:
         while True:
@@ -96,12 +103,7 @@ def drive(seed: int, oracle: str | None) -> dict[str, Any]:
             _, _, terminated, truncated, info = env.step(action_index(env, advice.action))
             if terminated or truncated:
                 outcome = "S" if info.get("success") else "C" if info.get("crashed") else "T"
-                return {
-                    "seed": seed,
-                    "oracle": oracle,
-                    "outcome": outcome,
-                    "ms": float(np.mean(latencies)),
-                }
+                return outcome, float(np.mean(latencies))
     finally:
         env.close()
 
