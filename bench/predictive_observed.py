@@ -87,12 +87,14 @@ def main() -> None:
     t0 = time.time()
     seeds = range(args.seeds, args.seeds + args.episodes)
     runs: dict[float, str] = {}
+    driven = 0
     for w in weights:
         letters = []
         for s in seeds:
             key = (s, w, args.free_m)
             if key not in done:
                 done[key] = drive(s, w, args.free_m)
+                driven += 1
                 with args.log.open("a") as f:
                     f.write(json.dumps({"seed": s, "w": w, "free": args.free_m, "o": done[key]}))
                     f.write("\n")
@@ -124,7 +126,12 @@ def main() -> None:
             f"{x.count('C')} / {x.count('T')} | {'-' if w == 0 else _diff(diff)} | "
             f"{', '.join(differ) or '-'} |"
         )
-    lines += ["", f"Wall time of this invocation: {time.time() - t0:.0f} s (logged episodes: 0 s)."]
+    logged = len(weights) * len(seeds) - driven
+    lines += [
+        "",
+        f"Wall time of this invocation: {time.time() - t0:.0f} s for {driven} episodes driven; "
+        f"{logged} more read from `{args.log}`, driven earlier by the same code.",
+    ]
     if args.out:
         write(args.out, lines)
     else:
