@@ -1,8 +1,9 @@
 """The offline experts' tunable constraints, and the Delta Constraint lessons that set them.
 
 ``RuleParams`` holds the numbers the rule teacher's traffic rules read: separations, gap
-acceptance, headways, the minimum TTCP to enter a conflict zone; and the one the predictive
-teacher reads (``predict_margin_m``, its margin around the ego vehicle). Each is typed, bounded
+acceptance, headways, the minimum TTCP to enter a conflict zone; and the two the predictive
+teacher reads (``predict_margin_m``, its margin around the ego vehicle, and
+``predict_others_p``, how sure its advice's probabilities are). Each is typed, bounded
 and has a default (the values the teachers were written with). A ``ParamLesson`` is one Delta
 Constraint in machine-readable form: which parameter, its new value, the value it replaces, why
 and where it came from (scenario, reflection round, episode). It travels as the text of a
@@ -95,6 +96,14 @@ class RuleParams(BaseModel):
         description="the predictive teacher's margin: its model takes the ego vehicle this much "
         "longer and wider [m] (telldrive.teachers.predictive; the rule teacher does not read it)",
     )
+    predict_others_p: float = Field(
+        default=0.05,
+        ge=0.0,
+        le=0.3,
+        description="the probability the predictive teacher leaves to each offered action other "
+        "than its choice (its advice's probabilities: the target of la-ppo's KL term); the rule "
+        "teacher does not read it",
+    )
 
     def changed(self, **values: float) -> RuleParams:
         """A copy with ``values`` set, validated (``InvalidLesson`` names a bad field)."""
@@ -107,7 +116,7 @@ class RuleParams(BaseModel):
 DEFAULT_PARAMS = RuleParams()
 PARAM_NAMES: tuple[str, ...] = tuple(RuleParams.model_fields)
 #: The parameters that only the predictive teacher reads.
-PREDICTIVE_PARAMS: tuple[str, ...] = ("predict_margin_m",)
+PREDICTIVE_PARAMS: tuple[str, ...] = ("predict_margin_m", "predict_others_p")
 
 
 def _first_error(exc: ValidationError) -> str:

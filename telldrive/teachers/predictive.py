@@ -66,8 +66,9 @@ SCENARIOS: tuple[str, ...] = ("intersection",)
 HORIZON = 5  # decisions searched ahead
 NODES = 500  # simulated decisions per advice at most
 MAX_SLACK = 8  # decisions other than speed_up in a plan
-#: probability left to each action other than the chosen one
-OTHERS_P = 0.05
+#: probability left to each action other than the chosen one (``RuleParams.predict_others_p``'s
+#: default)
+OTHERS_P = DEFAULT_PARAMS.predict_others_p
 #: the ego vehicle's margin in the model [m] (``RuleParams.predict_margin_m``'s default):
 #: chosen on the intersection's seeds 920000+k (100 episodes: 86% at 0 m, 91% at 1 m, 82% at
 #: 2 m; bench/results/predictive-teacher.md)
@@ -189,8 +190,8 @@ class PredictiveTeacher:
         others = [a for a in ACTIONS if a in scene.available_actions and a != action]
         probs = {a: 0.0 for a in ACTIONS}
         for a in others:
-            probs[a] = OTHERS_P
-        probs[action] = 1.0 - OTHERS_P * len(others)
+            probs[a] = self.params.predict_others_p
+        probs[action] = 1.0 - self.params.predict_others_p * len(others)
         return Advice(
             action=action,
             probabilities=probs,

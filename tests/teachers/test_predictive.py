@@ -226,3 +226,29 @@ def test_its_margin_is_a_bounded_lesson_parameter() -> None:
     assert PredictiveTeacher(params=wide).margin_m == 1.5
     with pytest.raises(InvalidLesson, match="predict_margin_m"):
         DEFAULT_PARAMS.changed(predict_margin_m=9.0)
+
+
+def test_how_sure_its_advice_is_is_a_bounded_parameter_a_run_can_set() -> None:
+    """``teacher_params={"predict_others_p": p}``: the same choice, with p left to each other
+    offered action (the target of la-ppo's KL term); a value that would not leave the choice
+    the most likely is refused, naming the field."""
+    from telldrive.rl.config import TrainConfig
+    from telldrive.rl.teacher import make_teacher
+    from telldrive.teachers.params import DEFAULT_PARAMS, InvalidLesson
+
+    _, scene = _scene_after(1000, 2)
+    sure = PredictiveTeacher().advise_one(scene)
+    cfg = TrainConfig(
+        scenario="intersection", teacher="predictive", teacher_params={"predict_others_p": 0.2}
+    )
+    teacher = make_teacher(cfg)
+    assert isinstance(teacher, PredictiveTeacher)
+    soft = teacher.advise_one(scene)
+    assert soft.action == sure.action
+    others = [a for a in scene.available_actions if a != soft.action]
+    assert others and all(soft.probabilities[a] == pytest.approx(0.2) for a in others)
+    assert soft.probabilities[soft.action] == pytest.approx(1 - 0.2 * len(others))
+    assert all(sure.probabilities[a] == pytest.approx(0.05) for a in others)
+    assert sum(soft.probabilities.values()) == pytest.approx(1.0)
+    with pytest.raises(InvalidLesson, match="predict_others_p"):
+        DEFAULT_PARAMS.changed(predict_others_p=0.4)
