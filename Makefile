@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 .PHONY: demo test test-fast setup demo-setup system-deps debian-deps lint typecheck unit fuzz clean \
 	bench-teachers bench-teacher-loop bench-loop-cost bench-env bench-memory bench-teacher bench-train-wall \
 	bench-train bench-learning bench-learning-kinematics bench-distill bench-ceiling bench-paper bench-paper-quick bench-paper-llm llm-local \
-	bench-teacher-loop-line bench-rule-params bench-loop-training
+	bench-teacher-loop-line bench-teacher-loop-predictive bench-rule-params bench-loop-training
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -107,6 +107,15 @@ bench-teacher-loop: setup
 bench-teacher-loop-line: setup
 	$(PY) bench/teacher_loop.py --configs intersection --rounds 5 --episodes 100 --validation 100 \
 		--eval 200 --eval-seed 700000 --runs runs/teacher-loop-ls --out bench/results/teacher-loop-line.md
+
+# The predictive teacher in the loop, with hindsight: bench/results/teacher-loop-predictive.md.
+# Its state is kept at every round's end in bench/results/teacher-loop-predictive-state/ (commit
+# it): the loop, about 20-50 minutes a round, goes on from there on another machine.
+bench-teacher-loop-predictive: setup
+	$(PY) bench/teacher_loop.py --teacher predictive --configs intersection --hindsight \
+		--rounds 5 --episodes 100 --validation 100 --eval 200 --line-steps 1,2 \
+		--runs runs/teacher-loop-predictive --keep bench/results/teacher-loop-predictive-state \
+		--out bench/results/teacher-loop-predictive.md
 
 # How far the rule teacher's parameters alone go (coordinate search): bench/results/rule-params.md
 bench-rule-params: setup

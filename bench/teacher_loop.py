@@ -22,6 +22,14 @@ the loop, with its own --runs and --out:
 Resumable: each config's loop state and per-round evaluations live in --runs/<config>/; a
 finished round is never run again. The report (--out, and its .json) is written from them after
 every round; a config whose rounds are not all done is reported as far as it got.
+
+``--keep DIR`` (e.g. bench/results/teacher-loop-predictive) also writes, at the end of every
+round, a compact copy of each config's state to DIR/<config>/: the loop's state (parameters,
+versioned lessons, validation outcomes), its memory as JSON (``MemoryStore.dump``: every record
+with its id, vector, times and hit count) and the per-round evaluations. Commit it, and a loop
+goes on on another machine: a config that --runs does not hold is restored from DIR, and one
+that --runs holds as it was left mid-round (its memory no longer what DIR's round end recorded)
+is moved aside to <config>.interrupted-N and restored, so the round runs again from its start.
 """
 
 from __future__ import annotations
@@ -74,6 +82,73 @@ def loop_off(teacher: str, env_config: dict[str, Any]) -> Any:
     return PredictiveTeacher(env_config=env_config) if teacher == "predictive" else RuleTeacher()
 
 
+KEPT = ("setup.json", "evals.json", "loop_state.json", "memory.json", "fingerprint.txt")
+
+
+def keep(root: Path, loop: TeacherLoop | None, dest: Path) -> None:
+    """Write the compact copy of one config's state (``--keep``) to ``dest``, file by file
+    through a temporary name, the fingerprint last: a copy with a fingerprint is whole."""
+    dest.mkdir(parents=True, exist_ok=True)
+    (dest / "fingerprint.txt").unlink(missing_ok=True)
+    files = {"setup.json": (root / "setup.json").read_text()}
+    if (root / "evals.json").exists():
+        files["evals.json"] = (root / "evals.json").read_text()
+    if loop is not None:
+        files["loop_state.json"] = loop.state_path.read_text()
+        files["memory.json"] = json.dumps(loop.store.dump())
+    else:
+        for stale in ("loop_state.json", "memory.json"):
+            (dest / stale).unlink(missing_ok=True)
+    files["fingerprint.txt"] = "" if loop is None else loop.fingerprint()
+    for fname, text in files.items():
+        tmp = dest / f".{fname}.tmp"
+        tmp.write_text(text)
+        tmp.replace(dest / fname)
+
+
+def restore(root: Path, kept: Path, config: LoopConfig, log: Any) -> None:
+    """Bring --runs/<config> back from its compact copy ``kept`` when --runs does not hold it,
+    or holds it otherwise than at the kept round's end (left mid-round: its loop state or its
+    memory differ), moved aside first: nothing is deleted."""
+    if not (kept / "fingerprint.txt").exists():
+        return  # nothing kept yet, or a copy that was cut off before it was whole
+    state = kept / "loop_state.json"
+    there = (state.read_text() if state.exists() else None, (kept / "fingerprint.txt").read_text())
+    if (root / "setup.json").exists():
+        here: tuple[str | None, str] = (None, "")
+        if (live := root / "loop" / "loop_state.json").exists():
+            loop = TeacherLoop(config, root / "loop")
+            try:
+                here = (live.read_text(), loop.fingerprint())
+            finally:
+                loop.close()
+        if here == there:
+            return  # --runs is where the copy is: go on from it
+        n = 1
+        while (aside := root.with_name(f"{root.name}.interrupted-{n}")).exists():
+            n += 1
+        root.rename(aside)
+        log(f"{root}: not at the kept round end ({kept}); moved aside to {aside}")
+    (root / "loop").mkdir(parents=True, exist_ok=True)
+    for fname in ("setup.json", "evals.json"):
+        if (kept / fname).exists():
+            (root / fname).write_text((kept / fname).read_text())
+    if (kept / "loop_state.json").exists():
+        from telldrive.memory import MemoryStore, StoreConfig
+
+        store = MemoryStore(
+            StoreConfig(
+                db_path=str(root / "loop" / "memory.sqlite3"), capacity=config.memory_capacity
+            )
+        ).open()
+        try:
+            store.load_dump(json.loads((kept / "memory.json").read_text()))
+        finally:
+            store.close()
+        (root / "loop" / "loop_state.json").write_text((kept / "loop_state.json").read_text())
+    log(f"{root}: restored from {kept}")
+
+
 def run_config(
     name: str, args: argparse.Namespace, log: Any, on_round: Any = None
 ) -> dict[str, Any]:
@@ -81,6 +156,18 @@ def run_config(
     far as it got."""
     scenario, env_config = CONFIGS[name]
     root = Path(args.runs) / name
+    kept = Path(args.keep) / name if args.keep else None
+    config = LoopConfig(
+        scenario=scenario,  # type: ignore[arg-type]
+        env_config=env_config,
+        episodes=args.episodes,
+        validation_episodes=args.validation,
+        hindsight=args.hindsight,
+        line_steps=tuple(args.line_steps),
+        teacher=args.teacher,
+    )
+    if kept is not None:
+        restore(root, kept, config, log)
     root.mkdir(parents=True, exist_ok=True)
     evals_path = root / "evals.json"
     evals: dict[str, Any] = json.loads(evals_path.read_text()) if evals_path.exists() else {}
@@ -107,16 +194,9 @@ def run_config(
         evals["off"] = [asdict(o) for o in drive(off_teacher, scenario, seeds, env_config)]
         evals["off_s"] = time.time() - t0
         save()
+        if kept is not None and not (root / "loop" / "loop_state.json").exists():
+            keep(root, None, kept)
     off = [Outcome(**o) for o in evals["off"]]
-    config = LoopConfig(
-        scenario=scenario,  # type: ignore[arg-type]
-        env_config=env_config,
-        episodes=args.episodes,
-        validation_episodes=args.validation,
-        hindsight=args.hindsight,
-        line_steps=tuple(args.line_steps),
-        teacher=args.teacher,
-    )
     loop = TeacherLoop(config, root / "loop")
 
     def result() -> dict[str, Any]:
@@ -168,6 +248,8 @@ def run_config(
                 "params": loop.state.params.model_dump(exclude_defaults=True),
             }
             save()
+            if kept is not None:
+                keep(root, loop, kept)
             s = rates(outcomes)
             log(
                 f"{name}: round {r + 1}: eval success {s['success']:.1%} ({time.time() - t0:.0f} s)"
@@ -321,6 +403,12 @@ def main() -> None:
         help="the teacher in the loop (predictive: give it its own --runs and --out)",
     )
     ap.add_argument("--runs", default="runs/teacher-loop")
+    ap.add_argument(
+        "--keep",
+        default=None,
+        help="also write each config's compact state to KEEP/<config>/ after every round, and "
+        "restore from it what --runs lacks (commit it: the loop goes on on another machine)",
+    )
     ap.add_argument("--out", default="bench/results/teacher-loop.md")
     args = ap.parse_args()
     for name in args.configs.split(","):

@@ -6,6 +6,11 @@ service (``--url``, over HTTP, with the bearer token if one is set) or straight 
 service's SQLite file (``--db``, through the service's own store, so dedup, capacity and the
 generation counter behave exactly as on the server; a server running on the same file picks the
 records up at its next request).
+
+``export`` writes a store's every record (memories and lessons, with their ids, vectors, times
+and hit counts) to a JSON file, and ``import`` writes such a file into an empty store: an exact
+copy to move a memory to another machine, or to keep beside a run. Neither overwrites anything:
+``export`` refuses a file that exists, ``import`` a store that holds records.
 """
 
 from __future__ import annotations
@@ -20,7 +25,8 @@ from telldrive.cli.common import fail, parse_scenarios
 from telldrive.schemas import MAX_MEMORY_BATCH, MemoryCreate, MemoryWriteResponse
 
 memory_app = typer.Typer(
-    help="The teacher's Memory Repository: seed it from rule-teacher episodes.",
+    help="The teacher's Memory Repository: seed it from rule-teacher episodes, export it to a "
+    "JSON file, import one into an empty store.",
     no_args_is_help=True,
     add_completion=False,
 )
@@ -151,3 +157,65 @@ def seed_cmd(
         fail(f"memory service: {exc}")
     finally:
         close()
+
+
+def _open_db(db: str, must_exist: bool) -> Any:
+    from pathlib import Path
+
+    from telldrive.memory import MemoryStore, StoreConfig
+
+    if must_exist and not Path(db).is_file():
+        fail(f"--db: no such file: {db}")
+    try:
+        return MemoryStore(StoreConfig.from_env(db_path=db)).open()
+    except Exception as exc:  # not a SQLite file, an unreadable folder: one line
+        fail(f"--db: cannot open the memory store {db}: {exc}")
+
+
+@memory_app.command("export")
+def export_cmd(
+    db: str = typer.Option(..., "--db", help="SQLite file of the store"),
+    out: str = typer.Option(..., "--out", help="JSON file to write (must not exist)"),
+) -> None:
+    """Write every record of the store, exactly, to a JSON file."""
+    import json
+    from pathlib import Path
+
+    if Path(out).exists():
+        fail(f"--out: {out} exists; give a new file (nothing is overwritten)")
+    store = _open_db(db, must_exist=True)
+    try:
+        data = store.dump()
+    finally:
+        store.close()
+    tmp = Path(out).with_name(f".{Path(out).name}.tmp")
+    tmp.write_text(json.dumps(data))
+    tmp.replace(out)
+    typer.echo(f"{out}: {len(data['memories'])} memories, {len(data['lessons'])} lessons")
+
+
+@memory_app.command("import")
+def import_cmd(
+    source: str = typer.Argument(..., help="JSON file written by telldrive memory export"),
+    db: str = typer.Option(..., "--db", help="SQLite file of an empty store (created if absent)"),
+) -> None:
+    """Write an exported store into an empty one: the same ids, vectors, times and hit counts."""
+    import json
+    from pathlib import Path
+
+    from telldrive.memory import InvalidInput
+
+    try:
+        data = json.loads(Path(source).read_text())
+    except OSError as exc:
+        fail(f"source: cannot read {source}: {exc.strerror}")
+    except ValueError as exc:
+        fail(f"source: {source} is not JSON: {exc}")
+    store = _open_db(db, must_exist=False)
+    try:
+        n = store.load_dump(data)
+    except InvalidInput as exc:
+        fail(f"{source}: {exc}")
+    finally:
+        store.close()
+    typer.echo(f"{db}: {n} memories, {len(data.get('lessons', []))} lessons imported")

@@ -56,6 +56,11 @@ from telldrive.schemas import (
 
 log = logging.getLogger("telldrive.memory")
 
+#: ``MemoryStore.dump()``'s format tag.
+DUMP_FORMAT = "telldrive-memory/1"
+_MEMORY_COLUMNS = tuple(c.name for c in Memory.__table__.columns)
+_LESSON_COLUMNS = tuple(c.name for c in Lesson.__table__.columns)
+
 
 class InvalidInput(ValueError):
     """Input that validates as JSON but not against the store (a 422)."""
@@ -471,6 +476,62 @@ class MemoryStore:
             if rid in rows  # deleted since the index answered
         ]
         return SearchResponse(scenario=scenario, k=request.k, hits=hits)
+
+    # --- exact copies ----------------------------------------------------------------------------
+
+    def dump(self) -> dict[str, Any]:
+        """Every memory and lesson, every column (vectors as float lists, hit counts flushed
+        first), as JSON-ready data: a compact, exact copy of the store that ``load_dump`` writes
+        back into an empty one with the same ids, times and hit counts, so that retrieval and
+        eviction go on as they would have."""
+        self.flush_hits()
+        with Session(self.reader) as s, s.begin():
+            memories = s.execute(select(Memory).order_by(Memory.id)).scalars().all()
+            lessons = s.execute(select(Lesson).order_by(Lesson.id)).scalars().all()
+            out: dict[str, Any] = {"format": DUMP_FORMAT, "memories": [], "lessons": []}
+            for m in memories:
+                row = {c: getattr(m, c) for c in _MEMORY_COLUMNS}
+                row["z"] = np.frombuffer(m.z, dtype=np.float32).tolist()
+                out["memories"].append(row)
+            for les in lessons:
+                out["lessons"].append({c: getattr(les, c) for c in _LESSON_COLUMNS})
+        return out
+
+    def load_dump(self, data: dict[str, Any]) -> int:
+        """Write ``dump()``'s data into this store, which must hold no record (nothing stored
+        is overwritten); returns the number of memories written. ``InvalidInput`` names what
+        does not fit: another format, an unknown column, a vector of the wrong length."""
+        if not isinstance(data, dict) or data.get("format") != DUMP_FORMAT:
+            raise InvalidInput(f"format: expected {DUMP_FORMAT!r}, a MemoryStore.dump()")
+        memories, lessons = data.get("memories", []), data.get("lessons", [])
+        rows: list[Memory] = []
+        for i, row in enumerate(memories):
+            if set(row) != set(_MEMORY_COLUMNS):
+                raise InvalidInput(f"memories[{i}]: columns must be {', '.join(_MEMORY_COLUMNS)}")
+            if row["scenario"] not in self.dims:
+                raise InvalidInput(f"memories[{i}].scenario: unknown {row['scenario']!r}")
+            z = np.asarray(row["z"], dtype=np.float32)
+            if z.shape != (self.dims[row["scenario"]],):
+                raise InvalidInput(
+                    f"memories[{i}].z: expected {self.dims[row['scenario']]} values, got {z.size}"
+                )
+            rows.append(Memory(**{**row, "z": z.tobytes()}))
+        lesson_rows = []
+        for i, row in enumerate(lessons):
+            if set(row) != set(_LESSON_COLUMNS):
+                raise InvalidInput(f"lessons[{i}]: columns must be {', '.join(_LESSON_COLUMNS)}")
+            lesson_rows.append(Lesson(**row))
+        with self._write() as s:
+            held = s.execute(select(func.count()).select_from(Memory)).scalar_one()
+            held += s.execute(select(func.count()).select_from(Lesson)).scalar_one()
+            if held:
+                raise InvalidInput(
+                    f"{self.config.db_path} holds {held} records: load into an empty store"
+                )
+            s.add_all([*rows, *lesson_rows])
+        with self._lock:
+            self._generation = None  # the index is rebuilt from the table before its next use
+        return len(rows)
 
     # --- health -----------------------------------------------------------------------------------
 

@@ -102,3 +102,37 @@ def test_seed_needs_exactly_one_target() -> None:
     result = CliRunner().invoke(cli, ["memory", "seed", "--episodes", "1"])
     assert result.exit_code == 2
     assert "give exactly one of --url" in result.output
+
+
+def test_export_then_import_copies_a_store_exactly_and_overwrites_nothing(tmp_path: Path) -> None:
+    src, dst, out = tmp_path / "a.sqlite3", tmp_path / "b.sqlite3", tmp_path / "a.json"
+    seeded = CliRunner().invoke(
+        cli,
+        ["memory", "seed", "--scenario", "merge", "--episodes", "1", "--max-steps", "4",
+         "--stride", "1", "--db", str(src)],
+    )  # fmt: skip
+    assert seeded.exit_code == 0, seeded.output
+    done = CliRunner().invoke(cli, ["memory", "export", "--db", str(src), "--out", str(out)])
+    assert done.exit_code == 0, done.output
+    done = CliRunner().invoke(cli, ["memory", "import", str(out), "--db", str(dst)])
+    assert done.exit_code == 0 and "memories" in done.output, done.output
+    stores = [MemoryStore(StoreConfig(db_path=str(p))).open() for p in (src, dst)]
+    try:
+        a, b = (s.list_memories(None, 100, 0) for s in stores)
+        assert a.total >= 1 and a == b  # ids, vectors, times and hit counts
+    finally:
+        for s in stores:
+            s.close()
+    # nothing is overwritten: an existing export file, a store that holds records
+    for args, message in (
+        (["export", "--db", str(src), "--out", str(out)], "--out: "),
+        (["import", str(out), "--db", str(dst)], "load into an empty store"),
+        (["export", "--db", str(tmp_path / "none.sqlite3"), "--out", str(tmp_path / "n.json")],
+         "--db: no such file"),
+    ):  # fmt: skip
+        result = CliRunner().invoke(cli, ["memory", *args])
+        assert result.exit_code == 2 and message in result.output, result.output
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"memories": []}')
+    result = CliRunner().invoke(cli, ["memory", "import", str(bad), "--db", str(tmp_path / "c")])
+    assert result.exit_code == 2 and "format: expected" in result.output, result.output
