@@ -1,10 +1,13 @@
 """Where a student fails and its teacher does not: the same test episodes driven by the
-memory-less rule teacher and by each checkpoint, outcome against outcome, and in the student's
-timeouts that the teacher drives home, what the teacher would do in the states where the
-student stands waiting, and in those where it approaches the junction.
+memory-less teacher (``--teacher``: rule, or predictive) and by each checkpoint, outcome against
+outcome; in the student's timeouts that the teacher drives home, what the teacher would do in
+the states where the student stands waiting, and in those where it approaches the junction; in
+the student's crashes that the teacher avoids, what the teacher would do in the student's last
+decisions before the crash.
 
     python bench/student_vs_teacher.py --runs R0,R1,R2 [--checkpoint last] [--scenario
-        intersection] [--episodes 100] [--seed 10000] --out bench/results/student-vs-teacher.md
+        intersection] [--episodes 100] [--seed 10000] [--teacher rule] \
+        --out bench/results/student-vs-teacher.md
 
 Each RUN is a training run's folder (``RUN/checkpoints/NAME``; an experiment cell's ``run``).
 Greedy policies, batched episodes (seed + k). A state counts as waiting when the ego vehicle
@@ -29,6 +32,7 @@ from telldrive.schemas import Scene
 from telldrive.teachers.rule import RuleTeacher
 
 WAITING_SPEED = 2.0  # [m/s]
+CRASH_WINDOW = 5  # the student's last decisions before a crash that are compared
 
 
 def _letters(results: Any) -> str:
@@ -56,9 +60,15 @@ def main() -> int:
     ap.add_argument("--scenario", default="intersection")
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--seed", type=int, default=10_000)
+    ap.add_argument("--teacher", choices=("rule", "predictive"), default="rule")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
-    teacher = RuleTeacher()
+    if args.teacher == "rule":
+        teacher: Any = RuleTeacher()
+    else:
+        from telldrive.teachers.predictive import PredictiveTeacher
+
+        teacher = PredictiveTeacher(env_config={})  # the test episodes' config: the default
 
     def teach(env: Any, scene: Scene, obs: Any) -> int:
         return action_index(env, teacher.advise_one(scene).action)
@@ -71,7 +81,8 @@ def main() -> int:
         *header(),
         "",
         f"{ep} test episodes (seeds {seed}+k), greedy checkpoints `{args.checkpoint}`, the "
-        f"memory-less rule teacher: {ours.count('s')} successes, {ours.count('c')} crashes, "
+        f"memory-less {args.teacher} teacher: {ours.count('s')} successes, {ours.count('c')} "
+        "crashes, "
         f"{ours.count('t')} timeouts. Outcomes: s success, c crash, t timeout.",
         "",
         "| run | student success | student c / teacher s | student t / teacher s | "
@@ -80,6 +91,7 @@ def main() -> int:
     ]
     waits: Counter[tuple[str, str]] = Counter()
     approach: Counter[tuple[str, str]] = Counter()
+    before_crash: Counter[tuple[str, str]] = Counter()
     for spec in args.runs.split(","):
         run = Path(spec)
         policy, cfg, _, _, _ = load_checkpoint(run / "checkpoints" / args.checkpoint)
@@ -97,6 +109,11 @@ def main() -> int:
         by_seed = {t.seed: t for t in traces}
         pairs = Counter(zip(theirs, ours, strict=True))
         for k, (a, b) in enumerate(zip(theirs, ours, strict=True)):
+            if (a, b) == ("c", "s"):
+                trace = by_seed[seed + k]
+                last = list(zip(trace.scenes, trace.actions, strict=True))[-CRASH_WINDOW:]
+                for scene, action in last:
+                    before_crash[(action, teacher.advise_one(scene).action)] += 1
             if (a, b) != ("t", "s"):
                 continue
             trace = by_seed[seed + k]
@@ -126,6 +143,12 @@ def main() -> int:
         "The same episodes' approach: {n} states before the junction at "
         f"{WAITING_SPEED:g} m/s or more, by the student's action and the teacher's advice on "
         "the same Scene:",
+    )
+    lines += _actions_table(
+        before_crash,
+        "In the student's crashes that the teacher avoids: {n} states, the student's last "
+        f"{CRASH_WINDOW} decisions before each crash, by the student's action and the teacher's "
+        "advice on the same Scene:",
     )
     write(args.out, lines)
     return 0
