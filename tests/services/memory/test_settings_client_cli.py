@@ -75,15 +75,21 @@ def test_async_client_round_trip(make_settings: Any) -> None:
     asyncio.run(main())
 
 
-@pytest.mark.slow
-def test_seed_fills_an_empty_store_from_rule_teacher_episodes(tmp_path: Path) -> None:
-    db = tmp_path / "seed.sqlite3"
+def _seed_merge(db: Path, steps: int) -> Any:
+    """``telldrive memory seed --db db``: one merge episode cut after ``steps`` decisions."""
     result = CliRunner().invoke(
         cli,
-        ["memory", "seed", "--scenario", "merge", "--episodes", "1", "--max-steps", "3",
+        ["memory", "seed", "--scenario", "merge", "--episodes", "1", "--max-steps", str(steps),
          "--stride", "1", "--db", str(db)],
     )  # fmt: skip
     assert result.exit_code == 0, result.output
+    return result
+
+
+@pytest.mark.slow
+def test_seed_fills_an_empty_store_from_rule_teacher_episodes(tmp_path: Path) -> None:
+    db = tmp_path / "seed.sqlite3"
+    result = _seed_merge(db, 3)
     assert "merge: 1 episodes, 3 records sent" in result.output
     store = MemoryStore(StoreConfig(db_path=str(db))).open()
     try:
@@ -106,12 +112,7 @@ def test_seed_needs_exactly_one_target() -> None:
 
 def test_export_then_import_copies_a_store_exactly_and_overwrites_nothing(tmp_path: Path) -> None:
     src, dst, out = tmp_path / "a.sqlite3", tmp_path / "b.sqlite3", tmp_path / "a.json"
-    seeded = CliRunner().invoke(
-        cli,
-        ["memory", "seed", "--scenario", "merge", "--episodes", "1", "--max-steps", "4",
-         "--stride", "1", "--db", str(src)],
-    )  # fmt: skip
-    assert seeded.exit_code == 0, seeded.output
+    _seed_merge(src, 4)
     done = CliRunner().invoke(cli, ["memory", "export", "--db", str(src), "--out", str(out)])
     assert done.exit_code == 0, done.output
     done = CliRunner().invoke(cli, ["memory", "import", str(out), "--db", str(dst)])
