@@ -110,7 +110,7 @@ bench-teacher-loop-line: setup
 
 # The predictive teacher in the loop, with hindsight: bench/results/teacher-loop-predictive.md.
 # Its state is kept at every round's end in bench/results/teacher-loop-predictive-state/ (commit
-# it): the loop, about 20-50 minutes a round, goes on from there on another machine.
+# it): the loop, 20-55 minutes a round here, goes on from there on another machine.
 bench-teacher-loop-predictive: setup
 	$(PY) bench/teacher_loop.py --teacher predictive --configs intersection --hindsight \
 		--rounds 5 --episodes 100 --validation 100 --eval 200 --line-steps 1,2 \

@@ -211,10 +211,15 @@ def import_cmd(
         fail(f"source: cannot read {source}: {exc.strerror}")
     except ValueError as exc:
         fail(f"source: {source} is not JSON: {exc}")
+    created = not Path(db).exists()
     store = _open_db(db, must_exist=False)
     try:
         n = store.load_dump(data)
     except InvalidInput as exc:
+        store.close()
+        if created:  # the empty file this command made; nothing of the user's
+            for suffix in ("", "-wal", "-shm", "-journal"):
+                Path(db + suffix).unlink(missing_ok=True)
         fail(f"{source}: {exc}")
     finally:
         store.close()

@@ -99,10 +99,11 @@ class RuleParams(BaseModel):
     predict_others_p: float = Field(
         default=0.05,
         ge=0.0,
-        le=0.3,
+        le=0.2,
         description="the probability the predictive teacher leaves to each offered action other "
-        "than its choice (its advice's probabilities: the target of la-ppo's KL term); the rule "
-        "teacher does not read it",
+        "than its choice (its advice's probabilities: the target of la-ppo's KL term); at most "
+        "0.2, so that with all five actions offered its choice is never less likely than "
+        "another; the rule teacher does not read it",
     )
 
     def changed(self, **values: float) -> RuleParams:

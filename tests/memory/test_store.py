@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -9,7 +11,7 @@ import pytest
 from sqlalchemy import event
 
 from telldrive.memory import InvalidInput, MemoryStore, NotFound
-from telldrive.schemas import MemoryCreate, SearchRequest
+from telldrive.schemas import LessonCreate, MemoryCreate, SearchRequest
 
 from .conftest import DIM, random_z
 
@@ -165,14 +167,12 @@ def test_deleting_an_unknown_id_neither_writes_nor_rebuilds(open_store: Any, rng
     assert store.rebuilds == rebuilds  # status() found the index current
 
 
-def test_a_dump_loads_into_an_empty_store_as_the_same_store(open_store: Any, rng: Any) -> None:
+def test_a_dump_loads_into_an_empty_store_as_the_same_store(
+    open_store: Any, rng: Any, tmp_path: Path
+) -> None:
     """``dump()`` then ``load_dump()`` elsewhere (another machine's run dir): the same records,
     ids, vectors, hit counts and lessons, so retrieval and eviction go on alike; a store that
     holds records refuses it, and a bad dump is refused naming what is wrong."""
-    import json
-
-    from telldrive.schemas import LessonCreate
-
     src = open_store(capacity=3)
     zs = [random_z(rng) for _ in range(4)]
     ids = [r.id for r in src.add([mc(z, reward=float(i)) for i, z in enumerate(zs[:3])]).results]
@@ -181,28 +181,24 @@ def test_a_dump_loads_into_an_empty_store_as_the_same_store(open_store: Any, rng
     search(src, zs[1], k=1)  # a hit that eviction will read
     src.add_lesson(LessonCreate(scenario="intersection", kind="constraint", text="wait less"))
     data = json.loads(json.dumps(src.dump()))  # through JSON, as a file carries it
-
-    import tempfile
-
-    with tempfile.TemporaryDirectory() as d:
-        dst = open_store(db_path=f"{d}/copy.sqlite3", capacity=3)
-        assert dst.load_dump(data) == 3
-        assert dst.list_memories(None, 10, 0) == src.list_memories(None, 10, 0)
-        assert dst.lessons(None, None) == src.lessons(None, None)
-        # the next write evicts the same record on both: of the ones never hit, the least
-        # recently used (restored times and hit counts decide, not the load's)
-        new = random_z(rng)
-        assert dst.add([mc(new)]).evicted == src.add([mc(new)]).evicted == [ids[2]]
-        for z in [*zs[1:], new]:
-            assert search(dst, z) == search(src, z)
-        # nothing stored is overwritten
-        with pytest.raises(InvalidInput, match="load into an empty store"):
-            dst.load_dump(data)
-        empty = open_store(db_path=f"{d}/empty.sqlite3")
-        with pytest.raises(InvalidInput, match="format"):
-            empty.load_dump({"memories": []})
-        bad = json.loads(json.dumps(data))
-        bad["memories"][0]["z"] = [0.0, 1.0]
-        with pytest.raises(InvalidInput, match=r"memories\[0\]\.z"):
-            empty.load_dump(bad)
-        assert empty.table_counts()["intersection"] == 0
+    dst = open_store(db_path=str(tmp_path / "copy.sqlite3"), capacity=3)
+    assert dst.load_dump(data) == 3
+    assert dst.list_memories(None, 10, 0) == src.list_memories(None, 10, 0)
+    assert dst.lessons(None, None) == src.lessons(None, None)
+    # the next write evicts the same record on both: of the ones never hit, the least
+    # recently used (restored times and hit counts decide, not the load's)
+    new = random_z(rng)
+    assert dst.add([mc(new)]).evicted == src.add([mc(new)]).evicted == [ids[2]]
+    for z in [*zs[1:], new]:
+        assert search(dst, z) == search(src, z)
+    # nothing stored is overwritten
+    with pytest.raises(InvalidInput, match="load into an empty store"):
+        dst.load_dump(data)
+    empty = open_store(db_path=str(tmp_path / "empty.sqlite3"))
+    with pytest.raises(InvalidInput, match="format"):
+        empty.load_dump({"memories": []})
+    bad = json.loads(json.dumps(data))
+    bad["memories"][0]["z"] = [0.0, 1.0]
+    with pytest.raises(InvalidInput, match=r"memories\[0\]\.z"):
+        empty.load_dump(bad)
+    assert empty.table_counts()["intersection"] == 0

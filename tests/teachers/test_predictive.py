@@ -251,4 +251,4 @@ def test_how_sure_its_advice_is_is_a_bounded_parameter_a_run_can_set() -> None:
     assert all(sure.probabilities[a] == pytest.approx(0.05) for a in others)
     assert sum(soft.probabilities.values()) == pytest.approx(1.0)
     with pytest.raises(InvalidLesson, match="predict_others_p"):
-        DEFAULT_PARAMS.changed(predict_others_p=0.4)
+        DEFAULT_PARAMS.changed(predict_others_p=0.25)  # 4 others: the choice would get 0.0

@@ -137,3 +137,4 @@ def test_export_then_import_copies_a_store_exactly_and_overwrites_nothing(tmp_pa
     bad.write_text('{"memories": []}')
     result = CliRunner().invoke(cli, ["memory", "import", str(bad), "--db", str(tmp_path / "c")])
     assert result.exit_code == 2 and "format: expected" in result.output, result.output
+    assert not (tmp_path / "c").exists()  # a refused import leaves no store behind
