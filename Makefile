@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 .PHONY: demo test test-fast setup demo-setup system-deps debian-deps lint typecheck unit fuzz clean \
 	bench-teachers bench-teacher-loop bench-loop-cost bench-env bench-memory bench-teacher bench-train-wall \
 	bench-train bench-learning bench-learning-kinematics bench-distill bench-ceiling bench-paper bench-paper-quick bench-paper-llm llm-local \
-	bench-teacher-loop-line bench-teacher-loop-predictive bench-rule-params bench-loop-training
+	bench-teacher-loop-line bench-teacher-loop-predictive bench-rule-params bench-loop-training bench-dagger
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -156,6 +156,21 @@ bench-learning-kinematics: setup
 
 # How much of the intersection can be driven at all (perfect foresight), and a model-predictive
 # driver that sees only the present: bench/results/intersection-ceiling.md (resumable: --log)
+# Imitation alone: DAgger on the student's own states, the rule and the predictive teacher
+# (bench/results/dagger.md; resumable from runs/dagger)
+bench-dagger: setup
+	for s in 0 1 2; do for t in rule predictive; do \
+		$(PY) bench/dagger.py --teacher $$t --fit-seed $$s --iterations 8 --episodes 50 \
+			--dir runs/dagger --log bench/results/dagger/$$t/seed$$s/result.json || exit 1; \
+	done; done
+	for s in 0 1 2; do \
+		$(PY) bench/dagger.py --teacher rule --fit-seed $$s --iterations 8 --episodes 50 \
+			--env-config '{"observation": {"vehicles_count": 2}}' \
+			--dir runs/dagger --log bench/results/dagger/rule-vc2/seed$$s/result.json || exit 1; \
+	done
+	$(PY) bench/dagger_table.py bench/results/dagger/rule bench/results/dagger/rule-vc2 \
+		bench/results/dagger/predictive
+
 bench-ceiling: setup
 	$(PY) bench/ceiling.py --scenario intersection --seeds 999 --episodes 100 \
 		--log bench/results/ceiling/intersection-999.jsonl

@@ -86,7 +86,9 @@ BOUNDS: dict[str, tuple[float, float, bool]] = {
     "screen_width": (1, 10000, True),
     "screen_height": (1, 10000, True),
     "scaling": (0.01, 1000, False),
-    "observation.vehicles_count": (1, 100, True),
+    # At least 2: highway-env's Road.close_objects_to reads a count of 0 other vehicles as
+    # "every one", so with 1 the observation grows with the traffic, outside its declared space.
+    "observation.vehicles_count": (2, 100, True),
 }
 
 

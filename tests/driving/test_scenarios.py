@@ -155,6 +155,8 @@ def test_observation_shape_and_normalization() -> None:
         ({"duration": -3}, "'duration' must be in [1, 3600]"),
         ({"duration": 2.5}, "'duration' must be a whole number"),
         ({"observation": {"vehicles_count": 0}}, "'observation.vehicles_count' must be in"),
+        # highway-env would observe every vehicle (a count of 0 others means all of them)
+        ({"observation": {"vehicles_count": 1}}, "'observation.vehicles_count' must be in [2,"),
         ({"simulation": "gpu"}, "'simulation' must be 'fast' or 'stock'"),
         ({"spawn_probability": 2}, "'spawn_probability' must be in [0, 1]"),
         ({"reward_speed_range": [9, 7]}, "'reward_speed_range' must be a non-empty, increasing"),
