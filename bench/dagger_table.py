@@ -36,8 +36,10 @@ def table(folder: Path) -> list[str]:
     teacher = runs[0]["setup"]["teacher"]
     depth = min(len(r["iterations"]) for r in runs)
     seeds = ", ".join(str(r["seed"]) for r in runs)
+    observed = runs[0]["setup"].get("env_config")
+    shown = f", observation `{json.dumps(observed)}`" if observed else ", the default observation"
     lines = [
-        f"### {teacher} teacher: {len(runs)} seeds ({seeds})",
+        f"### {teacher} teacher: {len(runs)} seeds ({seeds}){shown}",
         "",
         "| iteration | driven by | labelled states (mean) | student's own actions = labels "
         "| test success, each seed | pooled test: success, crash / timeout | pooled held out |",

@@ -74,3 +74,26 @@ def test_refuses_seeds_that_overlap_the_test_and_another_setup(tmp_path: Path) -
     assert dagger.main(_argv(tmp_path / "a", tmp_path / "a.json", 0)) == 0
     with pytest.raises(SystemExit):  # the same --dir with other settings: not mixed
         dagger.main([*_argv(tmp_path / "a", tmp_path / "a.json", 1), "--epochs", "3"])
+
+
+def test_lappo_from_imitator_starts_from_the_dagger_student(tmp_path: Path) -> None:
+    """bench/lappo_from_imitator.py refits the DAgger run's last student (its tests are the
+    run's), trains la-ppo from it, writes a cell-format result, and never overwrites a run."""
+    dagger = _dagger()
+    assert dagger.main(_argv(tmp_path / "d", tmp_path / "d.json", 1)) == 0
+    spec = importlib.util.spec_from_file_location("bench_lfi", BENCH / "lappo_from_imitator.py")
+    assert spec is not None and spec.loader is not None
+    lfi = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(lfi)
+    run = next((tmp_path / "d").iterdir())
+    argv = ["--dagger-run", str(run), "--seed", "0", "--steps", "1600"]
+    log = tmp_path / "r.json"
+    assert lfi.main([*argv, "--out", str(tmp_path / "run"), "--log", str(log)]) == 0
+    got = json.loads(log.read_text())
+    last = json.loads((tmp_path / "d.json").read_text())["iterations"][-1]
+    assert got["imitator"]["final"]["outcomes"] == last["final"]["outcomes"]
+    assert got["imitator"]["heldout"]["outcomes"] == last["heldout"]["outcomes"]
+    assert len(got["final"]["outcomes"]) == 3 and got["final"]["seed"] == 10_000
+    assert (tmp_path / "run" / "checkpoints" / "last").is_dir()
+    with pytest.raises(SystemExit):  # the run exists: refused, not overwritten
+        lfi.main([*argv, "--out", str(tmp_path / "run"), "--log", str(log)])
