@@ -10,9 +10,10 @@ and epochs, so it is the run's last student). la-ppo then trains as the experime
 ``experiments/lappo-rule-vc2-3e4.yaml`` do (16 envs, curve points every 1600 steps on 5 episodes
 of seeds 10100+k, the rule teacher for the first 10% of the steps, in-process reflection), with
 the DAgger run's observation, from the imitator's weights: f_S, f_T, the fusion, pi and
-pi_hat_T as fitted, the value and Q_hat_T heads as initialised. The last policy is tested on
-the cells' 100 test episodes (seeds 10000+k) and on the held-out traffic; ``--log`` is written
-as a cell's ``result.json``, for ``bench/pair_cells.py``, with the imitator's own tests beside.
+pi_hat_T as fitted, the value and Q_hat_T heads as initialised (``--steps 100000 --eval-every
+500``: as ``experiments/lappo-rule-vc2-1e5.yaml``). The last policy is tested on the cells' 100
+test episodes (seeds 10000+k) and on the held-out traffic; ``--log`` is written as a cell's
+``result.json``, for ``bench/pair_cells.py``, with the imitator's own tests beside.
 """
 
 from __future__ import annotations
@@ -38,6 +39,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dagger-run", type=Path, required=True, help="a bench/dagger.py run")
     ap.add_argument("--seed", type=int, required=True, help="the training run's seed")
     ap.add_argument("--steps", type=int, default=30_000)
+    ap.add_argument(
+        "--eval-every",
+        type=int,
+        default=1600,
+        help="env steps between curve points (the in-process reflection reflects on them): "
+        "1600 as experiments/lappo-rule-vc2-3e4.yaml, 500 as lappo-rule-vc2-1e5.yaml",
+    )
     ap.add_argument("--out", type=Path, required=True, help="the training run (must not exist)")
     ap.add_argument("--log", type=Path, required=True, help="the cell-format result (JSON)")
     args = ap.parse_args(argv)
@@ -55,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         seed=args.seed,
         num_envs=16,
         env_config=observed,
-        eval_every=1600,
+        eval_every=args.eval_every,
         eval_episodes=5,
         eval_seed=10_100,
     )
