@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import random
 import shutil
 import signal
 import socket
@@ -158,13 +159,33 @@ def free_port_block(prefer_defaults: bool = False) -> tuple[int, int]:
     n = len(SERVICES)
     if prefer_defaults and all(_port_free(p) for p in (*ports().values(), REDIS_PORT)):
         return BASE_PORT, REDIS_PORT
+    # Below the kernel's ephemeral range: a port found free there can be taken by any outgoing
+    # connection (a Redis or HTTP client's) before the service binds it, seconds later.
+    low, _high = _ephemeral_range()
+    rng = random.Random()
     for _ in range(200):
-        with socket.socket() as s:
-            s.bind((HOST, 0))
-            base = int(s.getsockname()[1])
+        if low - n - 1 > UNPRIVILEGED:
+            base = rng.randrange(UNPRIVILEGED, low - n - 1)
+        else:  # no room below it: a port the kernel hands out
+            with socket.socket() as s:
+                s.bind((HOST, 0))
+                base = int(s.getsockname()[1])
         if base + n < 65536 and all(_port_free(p) for p in range(base, base + n + 1)):
             return base, base + n  # the services, then redis
     raise RuntimeError("no block of free ports")
+
+
+#: The lowest port ``free_port_block`` picks from (well above the registered services' usual ports).
+UNPRIVILEGED = 20_000
+
+
+def _ephemeral_range() -> tuple[int, int]:
+    """The kernel's range of ports for outgoing connections (Linux; elsewhere IANA's)."""
+    try:
+        low, high = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(low), int(high)
+    except (OSError, ValueError):
+        return 49152, 65535
 
 
 def _tail(path: Path, lines: int = 5) -> str:

@@ -85,7 +85,8 @@ class Up:
     def ready(self) -> bool:
         if self.proc.poll() is not None:
             raise AssertionError(f"telldrive up exited:\n{self.log.read_text()}")
-        return "ready" in self.log.read_text()
+        # the line itself: "ready" alone is in "address already in use" too
+        return "ready; Ctrl-C stops everything" in self.log.read_text()
 
     def close(self) -> None:
         """After a failure: SIGTERM (up stops its children), then SIGKILL for all that remain."""
