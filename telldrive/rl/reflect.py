@@ -249,7 +249,7 @@ class LocalReflector:
                         and trace.scenario in teacher.scenarios
                     )
                     proposal = (
-                        propose_margin(trace)
+                        propose_margin(trace, teacher)
                         if searched
                         else propose_constraint(trace, teacher.params)
                     )

@@ -73,7 +73,7 @@ def _order(env: Any) -> list[int]:
 
 
 def _solve(
-    env: Any,
+    envs: list[Any],
     order: list[int],
     slack: int,
     budget: Budget,
@@ -86,18 +86,26 @@ def _solve(
             break
         if not budget.left:
             return None
-        child = copy_env(env)
-        _, _, terminated, truncated, info = child.step(action)
+        children, crashed, ended, arrived = [], False, False, True
+        for env in envs:
+            child = copy_env(env)
+            _, _, terminated, truncated, info = child.step(action)
+            children.append(child)
+            if info.get("crashed"):
+                crashed = True
+                break
+            ended = ended or terminated or truncated
+            arrived = arrived and bool(info.get("success"))
         budget.used += 1
-        if info.get("crashed"):
+        if crashed:
             continue
-        if terminated or truncated:
-            if info.get("success") or horizon is not None:
+        if ended:
+            if arrived or horizon is not None:
                 return [action]
             continue
         if horizon is not None and depth + 1 >= horizon:
             return [action]  # survived the horizon
-        rest = _solve(child, order, slack - (rank > 0), budget, horizon, depth + 1)
+        rest = _solve(children, order, slack - (rank > 0), budget, horizon, depth + 1)
         if rest is not None:
             return [action, *rest]
     return None
@@ -114,11 +122,19 @@ def search(
     a crash; None if none was found with at most ``max_slack`` decisions other than
     ``speed_up`` within the budget. With ``horizon``: a plan that gets through the next
     ``horizon`` decisions (or to the episode's end) without a crash. ``root``: the first
-    decision's actions in the order tried (its first costs no slack); default the others'."""
-    order = _order(env)
+    decision's actions in the order tried (its first costs no slack); default the others'.
+
+    ``env`` may also be a list of envs (variants of one state: a model's alternatives for what
+    it does not know): a plan must then get through every one of them (a crash in any is a
+    crash; with no horizon, an arrival must arrive in all). A decision counts once against the
+    budget however many variants it steps."""
+    envs = list(env) if isinstance(env, list | tuple) else [env]
+    if not envs:
+        raise ValueError("search needs at least one env")
+    order = _order(envs[0])
     first = list(root) if root is not None else None
     for slack in range(max_slack + 1):
-        plan = _solve(env, order, slack, budget, horizon, root=first)
+        plan = _solve(envs, order, slack, budget, horizon, root=first)
         if plan is not None or not budget.left:
             return plan
     return None

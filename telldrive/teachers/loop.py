@@ -54,6 +54,7 @@ STEPS: dict[str, float] = {
     "headway_s": 0.25,
     "gap_accept": 0.1,
     "predict_margin_m": 0.25,
+    "predict_speed_spread": 0.5,
 }
 #: Omega's defaults (the Reflective Evaluator's beta and delta, ``EngineConfig``).
 BETA, DELTA = 10.0, 1.0
@@ -391,18 +392,64 @@ def propose_constraint(trace: EpisodeTrace, params: RuleParams) -> tuple[str, in
     )
 
 
-def propose_margin(trace: EpisodeTrace) -> tuple[str, int, str] | None:
-    """Delta Constraint for a failed episode of the predictive teacher: a crash widens its
-    margin (the model let the ego vehicle pass too close), a timeout narrows it (the margin
-    kept it waiting); None for a success."""
+def propose_margin(trace: EpisodeTrace, teacher: Any = None) -> tuple[str, int, str] | None:
+    """Delta Constraint for a failed episode of the predictive teacher; None for a success.
+
+    A crash: where ``teacher`` (the predictive teacher that drove) is given and the last action
+    its model let through, in the steps before the crash, would not have got through the same
+    model with the other drivers' desired speeds one ``predict_speed_spread`` step higher and
+    lower (``speeds_explain``), the model's doubt about those speeds grows; otherwise its
+    margin widens (the model let the ego vehicle pass too close). A timeout lessens the doubt
+    where there is any (it kept the ego vehicle waiting), or else narrows the margin."""
     if trace.success or not trace.scenes:
         return None
     i = len(trace.scenes) - 1
+    params = getattr(teacher, "params", DEFAULT_PARAMS)
     if trace.crashed:
         why = f"{trace.actions[i]} at step {i} ended in a crash"
+        if teacher is not None and (found := speeds_explain(trace, teacher)) is not None:
+            j, spread = found
+            why += (
+                f"; {trace.actions[j]} at step {j} got through the model of that scene as "
+                f"assumed, not with the other drivers' desired speeds {spread:g} m/s off"
+            )
+            return "predict_speed_spread", +1, why
         return "predict_margin_m", +1, why
     slow = sum(s.ego.speed <= 1.0 for s in trace.scenes)
+    if params.predict_speed_spread > 0:
+        why = f"timed out; the ego vehicle stood for {slow} steps while doubting speeds"
+        return "predict_speed_spread", -1, why
     return "predict_margin_m", -1, f"timed out; the ego vehicle stood for {slow} steps"
+
+
+def speeds_explain(trace: EpisodeTrace, teacher: Any) -> tuple[int, float] | None:
+    """Where the predictive teacher's doubt about desired speeds would have refused what
+    ``trace`` did before its crash: the latest of the last ``WINDOW`` steps whose action got
+    through the teacher's model of that step's scene as assumed, but not through the same
+    model with every other driver's desired speed the next ``predict_speed_spread`` step
+    (above the teacher's) higher and lower; (that step, that spread), or None where there is
+    none (or the spread is at its bound)."""
+    from telldrive.driving.actions import action_names
+    from telldrive.teachers.hindsight import Budget, search
+
+    old = teacher.params.predict_speed_spread
+    spread = step_value("predict_speed_spread", old, +1)
+    if spread == old or trace.scenario not in teacher.scenarios:
+        return None
+    h, slack = teacher.horizon, teacher.max_slack
+    for i in range(len(trace.scenes) - 1, max(len(trace.scenes) - 1 - WINDOW, -1), -1):
+        model = teacher.model(trace.scenes[i])
+        names = action_names(model)
+        if trace.actions[i] not in names:
+            continue
+        root = [names.index(trace.actions[i])]
+        if search(model, Budget(teacher.nodes), slack, horizon=h, root=root) is None:
+            continue  # the model as assumed saw no way through either: decided earlier
+        variants = [teacher._shifted(model, d) for d in (spread, -spread)]
+        if search(variants, Budget(teacher.nodes), slack, horizon=h, root=root) is None:
+            return i, spread
+        return None  # the latest step the model let through: the doubt would not have helped
+    return None
 
 
 def _bounds(param: str) -> tuple[float, float]:
@@ -679,10 +726,15 @@ class TeacherLoop:
 
     def _constraint_update(self, rnd: _Round) -> None:
         st, traces, r = self.state, rnd.traces, rnd.index
+        teacher = self.teacher()  # the teacher that drove the round, for the diagnosis
         proposals = [
             (*p, r * self.config.episodes + k)
             for k, tr in enumerate(traces)
-            if (p := propose_margin(tr) if self.searches else propose_constraint(tr, st.params))
+            if (
+                p := propose_margin(tr, teacher)
+                if self.searches
+                else propose_constraint(tr, st.params)
+            )
             is not None
         ]
         rolled_back = [x.lesson for x in st.lessons if x.lesson and x.status == "rolled_back"]

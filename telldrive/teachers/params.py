@@ -96,6 +96,15 @@ class RuleParams(BaseModel):
         description="the predictive teacher's margin: its model takes the ego vehicle this much "
         "longer and wider [m] (telldrive.teachers.predictive; the rule teacher does not read it)",
     )
+    predict_speed_spread: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=3.0,
+        description="the predictive teacher's doubt about the other drivers' desired speeds "
+        "[m/s]: with it above 0 a plan must also get through the model with every other "
+        "driver's desired speed this much higher and this much lower (three models instead of "
+        "one; telldrive.teachers.predictive; the rule teacher does not read it)",
+    )
     predict_others_p: float = Field(
         default=0.05,
         ge=0.0,
@@ -117,7 +126,11 @@ class RuleParams(BaseModel):
 DEFAULT_PARAMS = RuleParams()
 PARAM_NAMES: tuple[str, ...] = tuple(RuleParams.model_fields)
 #: The parameters that only the predictive teacher reads.
-PREDICTIVE_PARAMS: tuple[str, ...] = ("predict_margin_m", "predict_others_p")
+PREDICTIVE_PARAMS: tuple[str, ...] = (
+    "predict_margin_m",
+    "predict_others_p",
+    "predict_speed_spread",
+)
 
 
 def _first_error(exc: ValidationError) -> str:

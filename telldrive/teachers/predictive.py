@@ -157,14 +157,22 @@ class PredictiveTeacher:
             first += [a for a in ORDER if a in names and taken(a) not in avoid and a not in first]
             root = [names.index(a) for a in first] or None
         budget = Budget(self.nodes)
-        plan = search(model, budget, self.max_slack, horizon=self.horizon, root=root)
+        spread = self.params.predict_speed_spread
+        models = [model, *(self._shifted(model, d) for d in (spread, -spread))] if spread else model
+        plan = search(models, budget, self.max_slack, horizon=self.horizon, root=root)
         self.nodes_used += budget.used
         n = len(scene.vehicles)
+        profiles = "their driver profiles"
+        if spread:
+            profiles += (
+                f", their desired speeds as assumed and {spread:g} m/s above and below "
+                "(a plan must get through all three)"
+            )
         if plan:
             searched: ActionName = names[plan[0]]
             steps = ", ".join(names[a] for a in plan)
             found = (
-                f"Simulated the {n} vehicles of the scene forward with their driver profiles "
+                f"Simulated the {n} vehicles of the scene forward with {profiles} "
                 f"({budget.used} simulated decisions): the plan {steps} gets through the next "
                 f"{len(plan)} s without a collision, with the fewest decisions that are not "
                 "speed_up. Rule: take the first action of the fastest plan that the simulation "
@@ -173,7 +181,7 @@ class PredictiveTeacher:
         else:
             searched = "slow_down"
             found = (
-                f"Simulated the {n} vehicles of the scene forward with their driver profiles "
+                f"Simulated the {n} vehicles of the scene forward with {profiles} "
                 f"({budget.used} simulated decisions): no plan within the search gets through "
                 f"the next {self.horizon} s without a collision. Rule: when no plan is safe, "
                 "lose speed"
@@ -338,6 +346,17 @@ class PredictiveTeacher:
             # RegulatedRoad checks its rules every few steps, counted from the reset's warm-up
             road.steps = round((scene.time + 3.0) * config["simulation_frequency"])
         return base
+
+    @staticmethod
+    def _shifted(model: Any, delta: float) -> Any:
+        """A copy of ``model`` with every other driver's desired speed ``delta`` higher (at
+        least 1 m/s), the abnormal drivers' included (their desired speed is a guess too)."""
+        other = copy_env(model)
+        ego = other.controlled_vehicles[0]
+        for v in other.road.vehicles:
+            if v is not ego:
+                v.target_speed = max(float(v.target_speed) + delta, 1.0)
+        return other
 
     @staticmethod
     def _check_lane(net: Any, idx: tuple[str, str, int]) -> tuple[str, str, int]:

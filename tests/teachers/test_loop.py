@@ -190,8 +190,8 @@ def test_the_predictive_teachers_failures_propose_its_margin() -> None:
 
 def test_a_round_of_the_predictive_teachers_loop(tmp_path: Path) -> None:
     """Seed 910040 is a crash of the predictive teacher, 910041 an arrival: the crash is
-    reflected on (memory, and a wider margin tried on the validation seeds), and the loop-off
-    teacher is the predictive one with its defaults and no memory."""
+    reflected on (memory, and a doubt about desired speeds tried on the validation seeds), and
+    the loop-off teacher is the predictive one with its defaults and no memory."""
     from telldrive.teachers.predictive import PredictiveTeacher
 
     config = LoopConfig(
@@ -213,7 +213,8 @@ def test_a_round_of_the_predictive_teachers_loop(tmp_path: Path) -> None:
         kinds = [x.kind for x in loop.state.lessons]
         assert "memory" in kinds and "constraint" in kinds, loop.state.lessons
         constraint = next(x for x in loop.state.lessons if x.kind == "constraint")
-        assert "[param predict_margin_m = 1.25 (was 1)" in constraint.text
+        # the crash's reflection finds the model's assumed desired speeds let it through
+        assert "[param predict_speed_spread = 0.5 (was 0)" in constraint.text
     finally:
         loop.close()
     off = TeacherLoop(

@@ -252,3 +252,62 @@ def test_how_sure_its_advice_is_is_a_bounded_parameter_a_run_can_set() -> None:
     assert sum(soft.probabilities.values()) == pytest.approx(1.0)
     with pytest.raises(InvalidLesson, match="predict_others_p"):
         DEFAULT_PARAMS.changed(predict_others_p=0.25)  # 4 others: the choice would get 0.0
+
+
+def test_its_doubt_about_desired_speeds_refuses_what_only_the_assumed_speeds_let_through() -> None:
+    """Seed 910040 (the loop test's crash): the teacher's cruise at step 6 gets through its
+    model as assumed, and not through the same model with every other driver's desired speed
+    0.5 m/s higher and lower; reflection says so (``speeds_explain``), and the teacher with
+    ``predict_speed_spread`` 0.5 does not cruise there. Its reasoning names the doubt."""
+    from telldrive.teachers.loop import drive, propose_margin, speeds_explain
+    from telldrive.teachers.params import DEFAULT_PARAMS, InvalidLesson
+
+    teacher = PredictiveTeacher()
+    traces: list[Any] = []
+    (outcome,) = drive(teacher, "intersection", [910040], FAST, traces)
+    (trace,) = traces
+    assert outcome.crashed
+    assert speeds_explain(trace, teacher) == (6, 0.5)
+    param, sign, why = propose_margin(trace, teacher)  # type: ignore[misc]
+    assert (param, sign) == ("predict_speed_spread", +1)
+    assert "cruise at step 6" in why and "0.5 m/s off" in why
+    assert propose_margin(trace) == ("predict_margin_m", +1, "slow_down at step 7 ended in a crash")
+    scene = trace.scenes[6]
+    assert teacher.advise_one(scene).action == trace.actions[6] == "cruise"
+    doubt = PredictiveTeacher(params=DEFAULT_PARAMS.changed(predict_speed_spread=0.5))
+    advice = doubt.advise_one(scene)
+    assert advice.action != "cruise"
+    assert "0.5 m/s above and below" in advice.reasoning
+    with pytest.raises(InvalidLesson, match="predict_speed_spread"):
+        DEFAULT_PARAMS.changed(predict_speed_spread=3.5)
+
+
+def test_a_search_over_variants_finds_a_plan_only_where_every_variant_gets_through() -> None:
+    from telldrive.teachers.hindsight import Budget, copy_env, search
+
+    _, scene = _scene_after(999, 3)
+    teacher = PredictiveTeacher()
+    model = teacher.model(scene)
+    alone = search(model, Budget(500), 8, horizon=5)
+    assert alone is not None
+    assert search([model, teacher._shifted(model, 0.0)], Budget(500), 8, horizon=5) == alone
+    # with every other driver 3 m/s faster or slower as well, the plan gets through all three
+    variants = [model, teacher._shifted(model, 3.0), teacher._shifted(model, -3.0)]
+    k = next(i for i, v in enumerate(model.road.vehicles) if v is not model.vehicle)
+    assert [v.road.vehicles[k].target_speed for v in variants] == [
+        model.road.vehicles[k].target_speed,
+        model.road.vehicles[k].target_speed + 3.0,
+        max(model.road.vehicles[k].target_speed - 3.0, 1.0),
+    ]
+    assert [v.vehicle.target_speed for v in variants[1:]] == [model.vehicle.target_speed] * 2
+    plan = search(variants, Budget(1500), 8, horizon=5)
+    assert plan is not None
+    for v in variants:
+        env = copy_env(v)
+        for a in plan:
+            _, _, terminated, truncated, info = env.step(a)
+            assert not info["crashed"]
+            if terminated or truncated:
+                break
+    with pytest.raises(ValueError, match="at least one env"):
+        search([], Budget(10))
