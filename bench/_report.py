@@ -91,3 +91,25 @@ def run_name(run: Path) -> str:
     if run.name == "run" and run.parent.name.startswith("seed"):
         return f"{run.parent.parent.name}/{run.parent.name}"
     return run.name
+
+
+def paired_letters(x: str, base: str, seeds: range) -> list[str]:
+    """Table cells for one policy's episodes ``x`` (outcome letters S, C, T, one per seed of
+    ``seeds``) against ``base``'s on the same seeds: success [95% Wilson interval], crashes /
+    timeouts, the paired difference with its 95% interval ("-" for the base itself), and the
+    episodes that differ (``seed A>B``)."""
+    from telldrive.experiments.report import _diff, paired_diff
+    from telldrive.teachers.loop import wilson
+
+    n, wins = len(x), x.count("S")
+    lo, hi = wilson(wins, n)
+    diff = paired_diff(
+        [{"final": {"outcomes": x.lower()}}], [{"final": {"outcomes": base.lower()}}], "final"
+    )
+    differ = [f"{s} {a}>{b}" for s, a, b in zip(seeds, base, x, strict=True) if a != b]
+    return [
+        f"{100 * wins / n:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]",
+        f"{x.count('C')} / {x.count('T')}",
+        "-" if x is base else _diff(diff),
+        ", ".join(differ) or "-",
+    ]

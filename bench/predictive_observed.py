@@ -29,13 +29,11 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _report import header, write  # noqa: E402
+from _report import header, paired_letters, write  # noqa: E402
 from predictive_unknowns import episode  # noqa: E402
 
 from telldrive.driving import make_env  # noqa: E402
-from telldrive.experiments.report import _diff, paired_diff  # noqa: E402
 from telldrive.schemas import Scene  # noqa: E402
-from telldrive.teachers.loop import wilson  # noqa: E402
 from telldrive.teachers.predictive import PredictiveTeacher  # noqa: E402
 
 
@@ -115,17 +113,7 @@ def main() -> None:
         "|---|---|---|---|---|",
     ]
     for w, x in runs.items():
-        n, wins = len(x), x.count("S")
-        lo, hi = wilson(wins, n)
-        diff = paired_diff(
-            [{"final": {"outcomes": x.lower()}}], [{"final": {"outcomes": base.lower()}}], "final"
-        )
-        differ = [f"{s} {a}>{b}" for s, a, b in zip(seeds, base, x, strict=True) if a != b]
-        lines.append(
-            f"| {w:g} | {100 * wins / n:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] | "
-            f"{x.count('C')} / {x.count('T')} | {'-' if w == 0 else _diff(diff)} | "
-            f"{', '.join(differ) or '-'} |"
-        )
+        lines.append(f"| {w:g} | {' | '.join(paired_letters(x, base, seeds))} |")
     logged = len(weights) * len(seeds) - driven
     lines += [
         "",
