@@ -108,16 +108,14 @@ bench-teacher-loop-line: setup
 	$(PY) bench/teacher_loop.py --configs intersection --rounds 5 --episodes 100 --validation 100 \
 		--eval 200 --eval-seed 700000 --runs runs/teacher-loop-ls --out bench/results/teacher-loop-line.md
 
-# The predictive teacher in the loop, with hindsight, its crashes diagnosed on its own model
-# (margin or doubt about desired speeds): bench/results/teacher-loop-speeds.md. Its state is kept
-# at every round's end in bench/results/teacher-loop-speeds-state/ (commit it): the loop, 20-60
-# minutes a round here, goes on from there on another machine. (The loop before that diagnosis,
-# margins only, stopped after round 3: bench/results/teacher-loop-predictive.md and -state/.)
+# The predictive teacher in the loop, with hindsight: bench/results/teacher-loop-predictive.md.
+# Its state is kept at every round's end in bench/results/teacher-loop-predictive-state/ (commit
+# it): the loop, 20-55 minutes a round here, goes on from there on another machine.
 bench-teacher-loop-predictive: setup
 	$(PY) bench/teacher_loop.py --teacher predictive --configs intersection --hindsight \
 		--rounds 5 --episodes 100 --validation 100 --eval 200 --line-steps 1,2 \
-		--runs runs/teacher-loop-speeds --keep bench/results/teacher-loop-speeds-state \
-		--out bench/results/teacher-loop-speeds.md
+		--runs runs/teacher-loop-predictive --keep bench/results/teacher-loop-predictive-state \
+		--out bench/results/teacher-loop-predictive.md
 
 # How far the rule teacher's parameters alone go (coordinate search): bench/results/rule-params.md
 bench-rule-params: setup

@@ -100,3 +100,47 @@ def test_a_kept_loop_goes_on_elsewhere_as_if_never_stopped(tmp_path: Path) -> No
     )  # moved aside whole, not deleted
     assert _same(again) == _same(full)
     assert _memories(live) == _memories(full_db)
+
+
+def test_the_check_on_fresh_seeds_drives_the_kept_teacher_and_the_loop_off(
+    tmp_path: Path, monkeypatch: Any
+) -> None:
+    """bench/teacher_loop_check.py: before a round is kept it drives the loop off alone; once
+    one is, the teacher as the kept state holds it, paired on the same fresh seeds with the
+    loop off, whose episodes it does not drive again (resumable from --log)."""
+    tl = _loop()
+    spec = importlib.util.spec_from_file_location(
+        "bench_loop_check", BENCH / "teacher_loop_check.py"
+    )
+    assert spec is not None and spec.loader is not None
+    check = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(check)
+    kept, log, out = tmp_path / "kept", tmp_path / "check.jsonl", tmp_path / "check.md"
+    argv = ["x", "--state", str(kept), "--config", CONFIG, "--teacher", "rule"]
+    argv += ["--seeds", "330000", "--episodes", "6", "--log", str(log), "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", argv)
+    check.main()
+    assert "only the loop off was driven" in out.read_text()
+    assert len(log.read_text().splitlines()) == 6
+
+    tl.run_config(CONFIG, _args(tmp_path / "runs", kept, 1), lambda s: None)
+    check.main()
+    text = out.read_text()
+    assert "| loop off |" in text and "| closed loop (round1) |" in text
+    assert "for 6 episodes" in text  # the loop off's 6 came from the log
+    rows = [json.loads(x) for x in log.read_text().splitlines()]
+    closed = [r for r in rows if r["teacher"] != "off"]
+    assert len(closed) == 6 and closed[0]["teacher"].startswith("round1-")
+
+    from telldrive.teachers.loop import LoopConfig, TeacherLoop, drive
+
+    _, env_config = tl.CONFIGS[CONFIG]
+    loop = TeacherLoop(
+        LoopConfig(scenario="intersection", env_config=env_config),
+        tmp_path / "runs" / CONFIG / "loop",
+    )
+    try:
+        again = drive(loop.teacher(), "intersection", range(330000, 330006), env_config)
+    finally:
+        loop.close()
+    assert [r["outcome"] for r in closed] == [check.letter(o) for o in again]
