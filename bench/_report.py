@@ -77,10 +77,12 @@ def header(line_end: str = "") -> list[str]:
     return [line + line_end for line in lines]
 
 
-def write(path: Path, lines: list[str]) -> str:
-    """The report's lines as one Markdown file at ``path``, printed too; returns the text."""
+def write(path: Path | None, lines: list[str]) -> str:
+    """The report's lines as one Markdown file at ``path`` (none: only printed), printed too;
+    returns the text."""
     text = "\n".join(lines) + "\n"
-    path.write_text(text)
+    if path is not None:
+        path.write_text(text)
     print(text)
     return text
 

@@ -106,10 +106,7 @@ def main() -> None:
         f"Wall time of this invocation: {time.time() - t0:.0f} s for {driven} episodes driven; "
         f"{logged} more read from `{args.log}`.",
     ]
-    if args.out:
-        write(args.out, lines)
-    else:
-        print("\n".join(lines))
+    write(args.out, lines)
 
 
 if __name__ == "__main__":

@@ -122,10 +122,7 @@ def main() -> None:
     if closed_label is None:
         lines += ["", f"No round is kept in `{kept}` yet: only the loop off was driven."]
     lines += ["", f"Wall time of this invocation: {time.time() - t0:.0f} s for {driven} episodes."]
-    if args.out:
-        write(args.out, lines)
-    else:
-        print("\n".join(lines))
+    write(args.out, lines)
 
 
 if __name__ == "__main__":
