@@ -8,6 +8,7 @@ drives the teacher at each ``--spreads`` value on the intersection (seeds ``--se
 at a time, as ``predictive_unknowns`` drives) and pairs each with d = 0 episode for episode.
 
     python bench/predictive_doubt.py --seeds 800000 --episodes 120 --spreads 0,0.5,1,1.5 \\
+        --log bench/results/predictive-doubt/800000-120.jsonl \\
         --out bench/results/predictive-doubt.md
 
 Resumable: each episode is appended to ``--log`` and not driven again.

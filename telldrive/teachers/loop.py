@@ -445,7 +445,7 @@ def speeds_explain(trace: EpisodeTrace, teacher: Any) -> tuple[int, float] | Non
         root = [names.index(trace.actions[i])]
         if search(model, Budget(teacher.nodes), slack, horizon=h, root=root) is None:
             continue  # the model as assumed saw no way through either: decided earlier
-        variants = [teacher._shifted(model, d) for d in (spread, -spread)]
+        variants = teacher.variants(model, spread)
         if search(variants, Budget(teacher.nodes), slack, horizon=h, root=root) is None:
             return i, spread
         return None  # the latest step the model let through: the doubt would not have helped

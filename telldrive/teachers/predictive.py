@@ -30,8 +30,9 @@ Memory (``memory``, as the rule teacher reads it): where a past scene as similar
 ``memory_similarity`` (cosine of ``scene_features``) holds an action that ended in a crash,
 the search does not take that action first; where hindsight verified an action there (or
 reflection corrected the action to it), the search tries that action first. The reasoning
-names the memory. ``params.predict_margin_m`` is the margin (a ``ParamLesson`` sets it); the
-other parameters are the rule teacher's, where it decides.
+names the memory. ``params.predict_margin_m`` is the margin and ``params.predict_speed_spread``
+the doubt about the other drivers' desired speeds (``variants``; ``ParamLesson`` sets either);
+the other parameters are the rule teacher's, where it decides.
 
 It needs the scenario's config (its traffic mean speed, simulation frequency and duration):
 the Scene does not carry them, so it uses ``env_config`` (the scenario's defaults unless
@@ -158,7 +159,7 @@ class PredictiveTeacher:
             root = [names.index(a) for a in first] or None
         budget = Budget(self.nodes)
         spread = self.params.predict_speed_spread
-        models = [model, *(self._shifted(model, d) for d in (spread, -spread))] if spread else model
+        models = [model, *self.variants(model, spread)] if spread else model
         plan = search(models, budget, self.max_slack, horizon=self.horizon, root=root)
         self.nodes_used += budget.used
         n = len(scene.vehicles)
@@ -348,15 +349,19 @@ class PredictiveTeacher:
         return base
 
     @staticmethod
-    def _shifted(model: Any, delta: float) -> Any:
-        """A copy of ``model`` with every other driver's desired speed ``delta`` higher (at
-        least 1 m/s), the abnormal drivers' included (their desired speed is a guess too)."""
-        other = copy_env(model)
-        ego = other.controlled_vehicles[0]
-        for v in other.road.vehicles:
-            if v is not ego:
-                v.target_speed = max(float(v.target_speed) + delta, 1.0)
-        return other
+    def variants(model: Any, spread: float) -> list[Any]:
+        """Two copies of ``model``, every other driver's desired speed ``spread`` higher in the
+        first and ``spread`` lower in the second (at least 1 m/s), the abnormal drivers'
+        included (their desired speed is a guess too): what a doubt of ``spread`` also checks."""
+        out = []
+        for delta in (spread, -spread):
+            other = copy_env(model)
+            ego = other.controlled_vehicles[0]
+            for v in other.road.vehicles:
+                if v is not ego:
+                    v.target_speed = max(float(v.target_speed) + delta, 1.0)
+            out.append(other)
+        return out
 
     @staticmethod
     def _check_lane(net: Any, idx: tuple[str, str, int]) -> tuple[str, str, int]:

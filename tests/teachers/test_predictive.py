@@ -290,9 +290,9 @@ def test_a_search_over_variants_finds_a_plan_only_where_every_variant_gets_throu
     model = teacher.model(scene)
     alone = search(model, Budget(500), 8, horizon=5)
     assert alone is not None
-    assert search([model, teacher._shifted(model, 0.0)], Budget(500), 8, horizon=5) == alone
+    assert search([model, *teacher.variants(model, 0.0)], Budget(500), 8, horizon=5) == alone
     # with every other driver 3 m/s faster or slower as well, the plan gets through all three
-    variants = [model, teacher._shifted(model, 3.0), teacher._shifted(model, -3.0)]
+    variants = [model, *teacher.variants(model, 3.0)]
     k = next(i for i, v in enumerate(model.road.vehicles) if v is not model.vehicle)
     assert [v.road.vehicles[k].target_speed for v in variants] == [
         model.road.vehicles[k].target_speed,
