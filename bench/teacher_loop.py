@@ -162,6 +162,7 @@ def run_config(
         env_config=env_config,
         episodes=args.episodes,
         validation_episodes=args.validation,
+        validation_stages=tuple(args.validation_stages),
         hindsight=args.hindsight,
         line_steps=tuple(args.line_steps),
         teacher=args.teacher,
@@ -175,6 +176,8 @@ def run_config(
     setup: dict[str, Any] = {"eval_seed": args.eval_seed, "line_steps": list(args.line_steps)}
     if args.teacher != "rule":  # a rule run's setup as it was before this option
         setup["teacher"] = args.teacher
+    if args.validation_stages:  # likewise
+        setup["validation_stages"] = list(args.validation_stages)
     setup_path = root / "setup.json"
     # a runs dir from before these options had the fixed evaluation seeds and one step
     legacy = {"eval_seed": EVAL_SEED, "line_steps": [1]} if evals_path.exists() else setup
@@ -292,7 +295,15 @@ def report(results: list[dict[str, Any]], args: argparse.Namespace, wall: float)
             else "the expert's action as the correction"
         ),
         f"Evaluation seeds: {args.eval_seed} + k. Constraint proposals validated at "
-        f"{', '.join(map(str, args.line_steps))} times their step (the best kept if it helps)",
+        f"{', '.join(map(str, args.line_steps))} times their step (the best kept if it helps)"
+        + (
+            f"; the best, while undecided (its paired difference not negative, its interval "
+            f"holding 0, some episode changed), validated on more seeds: "
+            f"{', '.join(map(str, (args.validation, *args.validation_stages)))}, and kept if it "
+            f"helps on the last it reached"
+            if args.validation_stages
+            else ""
+        ),
         f"Wall time of this invocation: {wall:.0f} s (finished rounds are reused)",
         "",
         f"Per round: {args.episodes} reflection sessions (new seeds each round), updates tried "
@@ -364,7 +375,13 @@ def report(results: list[dict[str, Any]], args: argparse.Namespace, wall: float)
         for x in res["lessons"]:
             lines.append(
                 f"- v{x['version']} (round {x['round']}, {x['kind']}) **{x['status']}**, paired "
-                f"{100 * x['paired_diff']:+.1f} {ci(x['ci95'], True)}: {x['text']}"
+                f"{100 * x['paired_diff']:+.1f} {ci(x['ci95'], True)}"
+                + (
+                    f" on {x['validated_on']} seeds"
+                    if x.get("validated_on") not in (None, args.validation)
+                    else ""
+                )
+                + f": {x['text']}"
             )
         off_s = res.get("off_seconds") or 0.0
         lines += [
@@ -382,6 +399,13 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--validation", type=int, default=100)
+    ap.add_argument(
+        "--validation-stages",
+        type=lambda v: tuple(int(x) for x in v.split(",")) if v else (),
+        default=(),
+        help="larger validation sizes an undecided constraint goes on to, e.g. 200,400 "
+        "(LoopConfig.validation_stages; give the run its own --runs)",
+    )
     ap.add_argument("--eval", type=int, default=200)
     ap.add_argument(
         "--hindsight",
@@ -416,6 +440,12 @@ def main() -> None:
             ap.error(f"--configs: unknown config {name!r}; expected {', '.join(CONFIGS)}")
     if not args.line_steps or min(args.line_steps) < 1:
         ap.error("--line-steps: positive integers, comma-separated")
+    stages = (args.validation, *args.validation_stages)
+    if any(b <= a for a, b in zip(stages, stages[1:], strict=False)):
+        ap.error(
+            f"--validation-stages: ascending sizes above --validation ({args.validation}); "
+            f"got {','.join(map(str, args.validation_stages))}"
+        )
     for flag in ("rounds", "episodes", "validation", "eval"):
         if getattr(args, flag) < 1:
             ap.error(f"--{flag} must be at least 1")

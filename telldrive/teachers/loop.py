@@ -15,7 +15,10 @@ One round:
    until one is kept (at most ``MAX_TRIALS``). An update
    is kept when it helps (mean paired success difference > 0; >= 0 for the memory batch, which
    touches only the scenes it resembles), and rolled back otherwise, its paired difference and
-   95% interval recorded.
+   95% interval recorded. With ``LoopConfig.validation_stages`` a constraint whose difference is
+   not negative and not yet significant (its interval holds 0, and some episode changed) is
+   validated on more seeds, stage by stage, and decided on the last it reached: a gain of two
+   or three points needs some 400 paired seeds to be seen.
 
 The loop's state (parameters, the versioned lessons, the memory file) is a ``LoopState`` that
 ``save``/``load`` as JSON next to the SQLite memory, so a run resumes at the round it stopped.
@@ -96,6 +99,8 @@ class LessonRecord:
     ci95: tuple[float, float]
     lesson: dict[str, Any] | None = None  # the ParamLesson
     memory_ids: list[int] = field(default_factory=list)
+    #: validation seeds the decision was taken on (None: ``validation_episodes``)
+    validated_on: int | None = None
 
 
 @dataclass
@@ -536,6 +541,10 @@ class LoopConfig:
     env_config: dict[str, Any] = field(default_factory=dict)
     episodes: int = 100  # per round, on reflection seeds
     validation_episodes: int = 100
+    #: Larger validation sizes (ascending, each above ``validation_episodes``) that an
+    #: undecided constraint goes on to: not negative, not significant, some episode changed.
+    #: Empty: every update is decided on ``validation_episodes``, as before 2026-12-25
+    validation_stages: tuple[int, ...] = ()
     reflect_seed: int = 100_000
     validation_seed: int = 200_000
     closed: bool = True  # False: the ablation (no memory writes, no lessons)
@@ -550,6 +559,14 @@ class LoopConfig:
     #: which searches where it applies, the rule teacher elsewhere; its failures there propose
     #: ``predict_margin_m``)
     teacher: Literal["rule", "predictive"] = "rule"
+
+    def __post_init__(self) -> None:
+        sizes = (self.validation_episodes, *self.validation_stages)
+        if any(b <= a for a, b in zip(sizes, sizes[1:], strict=False)):
+            raise ValueError(
+                f"validation_stages must ascend above validation_episodes "
+                f"({self.validation_episodes}); got {list(self.validation_stages)}"
+            )
 
 
 @dataclass(frozen=True)
@@ -615,14 +632,21 @@ class TeacherLoop:
             memory=self.store if closed else None,
         )
 
-    def _validation_seeds(self) -> range:
+    def _validation_seeds(self, n: int | None = None, start: int = 0) -> range:
         c = self.config
-        return range(c.validation_seed, c.validation_seed + c.validation_episodes)
-
-    def validate(self, teacher: Any) -> list[Outcome]:
-        return drive(
-            teacher, self.config.scenario, self._validation_seeds(), self.config.env_config
+        return range(
+            c.validation_seed + start, c.validation_seed + (c.validation_episodes if n is None else n)
         )
+
+    def validate(
+        self, teacher: Any, n: int | None = None, done: list[Outcome] | None = None
+    ) -> list[Outcome]:
+        """The teacher's outcomes on the first ``n`` validation seeds (default
+        ``validation_episodes``); ``done``: its outcomes on the first of them already, which
+        are kept and not driven again."""
+        done = list(done or [])
+        seeds = self._validation_seeds(n, start=len(done))
+        return done + drive(teacher, self.config.scenario, seeds, self.config.env_config)
 
     def run_round(self, log: Callable[[str], None] = print) -> dict[str, Any]:
         """One round; returns what it did. A loop-off round only drives."""
@@ -640,11 +664,14 @@ class TeacherLoop:
         st.save(self.state_path)
         return rnd.summary
 
-    def _baseline(self) -> list[Outcome]:
-        """Validation outcomes of the teacher as it stands, driven when first needed."""
-        if self.state.validation is None:
-            self.state.validation = self.validate(self.teacher())
-        return self.state.validation
+    def _baseline(self, n: int | None = None) -> list[Outcome]:
+        """Validation outcomes of the teacher as it stands on the first ``n`` validation seeds
+        (default ``validation_episodes``), those not yet measured driven when first needed."""
+        n = self.config.validation_episodes if n is None else n
+        have = self.state.validation or []
+        if len(have) < n:
+            self.state.validation = self.validate(self.teacher(), n, have)
+        return (self.state.validation or [])[:n]
 
     def fingerprint(self) -> str:
         """What the teacher's decisions depend on: its parameters and its memory's records (hit
@@ -751,6 +778,7 @@ class TeacherLoop:
                 continue
             # the best step on the validation seeds; a tie goes to the smaller change
             best = max(range(len(tried)), key=lambda i: (tried[i][2], -i))
+            tried[best] = self._staged(rnd, *tried[best], baseline)
             keep = tried[best][2] > 0
             for i, (lesson, new, diff, ci) in enumerate(tried):
                 kept = keep and i == best
@@ -765,6 +793,33 @@ class TeacherLoop:
                     ci,
                     what=f"{lesson.param} {lesson.previous:g} -> {lesson.value:g}",
                     lesson=lesson.model_dump(),
+                    validated_on=len(new),
                 )
             if keep or trials >= MAX_TRIALS:
                 break  # one kept constraint per round
+
+    def _staged(
+        self,
+        rnd: _Round,
+        lesson: ParamLesson,
+        new: list[Outcome],
+        diff: float,
+        ci: tuple[float, float],
+        baseline: list[Outcome],
+    ) -> tuple[ParamLesson, list[Outcome], float, tuple[float, float]]:
+        """A constraint's validation carried on through ``validation_stages`` while it is
+        undecided: its difference not negative, its interval holding 0, and some episode's
+        success changed. Returns the trial as validated last."""
+        for size in self.config.validation_stages:
+            changed = any(a.success != b.success for a, b in zip(new, baseline, strict=True))
+            if size <= len(new) or diff < 0 or ci[0] > 0 or not changed:
+                break
+            rnd.log(
+                f"round {rnd.index}: {lesson.param} {lesson.previous:g} -> {lesson.value:g}: "
+                f"paired {diff:+.3f} [{ci[0]:+.3f}, {ci[1]:+.3f}] on {len(new)} seeds, "
+                f"undecided -> {size} seeds"
+            )
+            baseline = self._baseline(size)
+            new = self.validate(self.teacher(lesson.apply(self.state.params)), size, new)
+            diff, ci = paired(new, baseline)
+        return lesson, new, diff, ci

@@ -225,3 +225,62 @@ def test_a_round_of_the_predictive_teachers_loop(tmp_path: Path) -> None:
         assert isinstance(t, PredictiveTeacher) and t.memory is None and t.margin_m == 1.0
     finally:
         off.close()
+
+
+def test_an_undecided_constraint_is_validated_on_more_seeds(tmp_path: Path) -> None:
+    # The validation driving is replaced by outcomes by seed (a unit test of the staging
+    # logic; the driving itself is tested above): the teacher as it stands fails every tenth
+    # seed; the trial breaks one seed and fixes one in the first 100 (undecided: +0 with
+    # changes), then fixes every failure after them.
+    config = LoopConfig(
+        scenario="intersection", validation_episodes=100, validation_stages=(200, 400)
+    )
+    loop = TeacherLoop(config, tmp_path)
+    asked: list[int] = []
+
+    def outcome(teacher: RuleTeacher, k: int) -> Outcome:
+        fails = k % 10 == 0
+        if teacher.params != DEFAULT_PARAMS:  # the trial
+            fails = (fails and k != 0) or k == 5 if k < 100 else False
+        return Outcome(config.validation_seed + k, not fails, fails, 10)
+
+    def validate(teacher: RuleTeacher, n: int | None = None, done: list | None = None) -> list:
+        n = n or config.validation_episodes
+        asked.append(n)
+        have = list(done or [])
+        return have + [outcome(teacher, k) for k in range(len(have), n)]
+
+    loop.validate = validate  # type: ignore[method-assign]
+    rnd_log: list[str] = []
+    from telldrive.teachers.loop import _Round
+
+    rnd = _Round(0, [], {"updates": []}, rnd_log.append)
+    lesson = ParamLesson(
+        scenario="intersection",
+        param="predict_margin_m",
+        value=1.5,
+        previous=DEFAULT_PARAMS.predict_margin_m,
+        reason="test",
+        round=0,
+    )
+    try:
+        baseline = loop._baseline()
+        trial = validate(loop.teacher(lesson.apply(DEFAULT_PARAMS)))
+        diff, ci = paired(trial, baseline)
+        assert diff == 0 and ci[0] < 0 < ci[1]
+        _, new, diff, ci = loop._staged(rnd, lesson, trial, diff, ci, baseline)
+        # decided at 200 seeds (significantly better there), never driven on 400
+        assert len(new) == 200 and 400 not in asked
+        assert diff == pytest.approx(10 / 200) and ci[0] > 0
+        assert len(loop.state.validation or []) == 200  # the baseline was extended, not redriven
+        assert "undecided -> 200 seeds" in rnd_log[0]
+        # A trial that changes nothing, or is worse, is decided where it stands.
+        same = validate(loop.teacher())
+        assert len(loop._staged(rnd, lesson, same, 0.0, (0.0, 0.0), baseline)[1]) == 100
+        worse = [Outcome(o.seed, False, True, o.steps) for o in baseline]
+        d, c = paired(worse, baseline)
+        assert len(loop._staged(rnd, lesson, worse, d, c, baseline)[1]) == 100
+    finally:
+        loop.close()
+    with pytest.raises(ValueError, match="validation_stages"):
+        LoopConfig(scenario="intersection", validation_episodes=100, validation_stages=(50,))
