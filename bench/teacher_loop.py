@@ -35,6 +35,7 @@ is moved aside to <config>.interrupted-N and restored, so the round runs again f
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import time
 from dataclasses import asdict
@@ -166,6 +167,7 @@ def run_config(
         hindsight=args.hindsight,
         line_steps=tuple(args.line_steps),
         teacher=args.teacher,
+        workers=args.workers,
     )
     if kept is not None:
         restore(root, kept, config, log)
@@ -239,10 +241,8 @@ def run_config(
             r = summary["round"]
             previous = evals["off"] if r == 0 else evals[f"round{r}"]["outcomes"]
             reused = loop.fingerprint() == before and loop.config.closed
-            if reused:  # nothing was kept: the same teacher drives the same seeds alike
-                outcomes = [Outcome(**o) for o in previous]
-            else:
-                outcomes = drive(loop.teacher(), scenario, seeds, env_config)
+            # nothing was kept: the same teacher drives the same seeds alike
+            outcomes = [Outcome(**o) for o in previous] if reused else loop.drive(seeds)
             evals[f"round{r + 1}"] = {
                 "reused": reused,
                 "outcomes": [asdict(o) for o in outcomes],
@@ -426,6 +426,12 @@ def main() -> None:
         default="rule",
         help="the teacher in the loop (predictive: give it its own --runs and --out)",
     )
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes that drive the loop's sessions (the same results, less wall time)",
+    )
     ap.add_argument("--runs", default="runs/teacher-loop")
     ap.add_argument(
         "--keep",
@@ -441,12 +447,12 @@ def main() -> None:
     if not args.line_steps or min(args.line_steps) < 1:
         ap.error("--line-steps: positive integers, comma-separated")
     stages = (args.validation, *args.validation_stages)
-    if any(b <= a for a, b in zip(stages, stages[1:], strict=False)):
+    if any(b <= a for a, b in itertools.pairwise(stages)):
         ap.error(
             f"--validation-stages: ascending sizes above --validation ({args.validation}); "
             f"got {','.join(map(str, args.validation_stages))}"
         )
-    for flag in ("rounds", "episodes", "validation", "eval"):
+    for flag in ("rounds", "episodes", "validation", "eval", "workers"):
         if getattr(args, flag) < 1:
             ap.error(f"--{flag} must be at least 1")
 

@@ -277,6 +277,22 @@ class MemoryStore:
                 self._pending_hits.pop(rid, None)
             return len(hits)
 
+    def take_hits(self) -> dict[int, tuple[int, float]]:
+        """Hand over the hit counts not yet written (record id: (hits, latest hit time)) and
+        forget them here: a worker process that searched this file on another store's behalf
+        gives them to that store (``add_hits``), which writes them as its own."""
+        with self._lock:
+            hits = dict(self._pending_hits)
+            self._pending_hits.clear()
+            return hits
+
+    def add_hits(self, hits: dict[int, tuple[int, float]]) -> None:
+        """Count hits made elsewhere (``take_hits``) as this store's own pending ones."""
+        with self._lock:
+            for rid, (n, t) in hits.items():
+                m, u = self._pending_hits.get(rid, (0, 0.0))
+                self._pending_hits[rid] = (m + n, max(t, u))
+
     def discard_hits(self) -> int:
         """Forget the hit counts not yet written (searches since the last flush), so that a
         read-only use (a test of a teacher on this memory) leaves the file as it found it;

@@ -27,6 +27,7 @@ Everything is seeded: the same config gives the same rounds.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections import Counter
@@ -559,14 +560,59 @@ class LoopConfig:
     #: which searches where it applies, the rule teacher elsewhere; its failures there propose
     #: ``predict_margin_m``)
     teacher: Literal["rule", "predictive"] = "rule"
+    #: Processes that drive the loop's sessions (reflection, validation, ``TeacherLoop.drive``),
+    #: each a contiguous share of the seeds: the same outcomes, traces and memory hit counts as
+    #: one process (the episodes are independent), in less wall time
+    workers: int = 1
 
     def __post_init__(self) -> None:
+        if self.workers < 1:
+            raise ValueError(f"workers must be at least 1; got {self.workers}")
         sizes = (self.validation_episodes, *self.validation_stages)
-        if any(b <= a for a, b in zip(sizes, sizes[1:], strict=False)):
+        if any(b <= a for a, b in itertools.pairwise(sizes)):
             raise ValueError(
                 f"validation_stages must ascend above validation_episodes "
                 f"({self.validation_episodes}); got {list(self.validation_stages)}"
             )
+
+
+def _make_teacher(
+    config: LoopConfig, params: RuleParams, store: MemoryStore | None, lessons: list[str]
+) -> Any:
+    """The loop's teacher with these parameters, memory and kept lessons' texts; the loop
+    off: the same teacher with its defaults and no memory."""
+    closed = config.closed
+    rule = RuleTeacher(params=params, memory=store, lessons=lessons) if closed else RuleTeacher()
+    if config.teacher == "rule":
+        return rule
+    from telldrive.teachers.predictive import PredictiveTeacher
+
+    return PredictiveTeacher(
+        env_config=config.env_config,
+        fallback=rule,
+        params=rule.params,
+        memory=store if closed else None,
+    )
+
+
+def _drive_share(
+    config: LoopConfig,
+    store_config: StoreConfig,
+    params: RuleParams,
+    lessons: list[str],
+    seeds: list[int],
+    want_traces: bool,
+) -> tuple[list[Outcome], list[EpisodeTrace] | None, dict[int, tuple[int, float]]]:
+    """A worker's share of ``TeacherLoop.drive``: its outcomes, traces and the hit counts its
+    searches made, which it hands over instead of writing."""
+    store = MemoryStore(store_config).open()
+    try:
+        traces: list[EpisodeTrace] | None = [] if want_traces else None
+        teacher = _make_teacher(config, params, store, lessons)
+        out = drive(teacher, config.scenario, seeds, config.env_config, traces)
+        return out, traces, store.take_hits()
+    finally:
+        store.close()
 
 
 @dataclass(frozen=True)
@@ -597,8 +643,12 @@ class TeacherLoop:
             )
         ).open()
         self.expert = RuleTeacher()
+        self._pool: Any = None  # the worker processes of ``drive``, started when first needed
 
     def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
         self.store.close()
 
     @property
@@ -611,42 +661,66 @@ class TeacherLoop:
     def teacher(self, params: RuleParams | None = None) -> Any:
         """The teacher as the loop stands (``params`` instead of its own: a trial); the loop
         off: the same teacher with its defaults and no memory."""
-        closed = self.config.closed
-        rule = (
-            RuleTeacher(
-                params=params or self.state.params,
-                memory=self.store,
-                lessons=self.state.kept_texts(),
-            )
-            if closed
-            else RuleTeacher()
+        return _make_teacher(
+            self.config, params or self.state.params, self.store, self.state.kept_texts()
         )
-        if self.config.teacher == "rule":
-            return rule
-        from telldrive.teachers.predictive import PredictiveTeacher
 
-        return PredictiveTeacher(
-            env_config=self.config.env_config,
-            fallback=rule,
-            params=rule.params,
-            memory=self.store if closed else None,
-        )
+    def drive(
+        self,
+        seeds: Iterable[int],
+        params: RuleParams | None = None,
+        traces: list[EpisodeTrace] | None = None,
+    ) -> list[Outcome]:
+        """``drive`` with the teacher as the loop stands (or with ``params``: a trial), on
+        ``config.workers`` processes: the first share of the seeds here, the others each in a
+        worker with its own connection to the memory file, their hit counts added to this
+        store's. The outcomes, traces and hit counts are those of one process."""
+        seeds, c = list(seeds), self.config
+        if c.workers == 1 or len(seeds) < 2:
+            return drive(self.teacher(params), c.scenario, seeds, c.env_config, traces)
+        n = min(c.workers, len(seeds))
+        cuts = [len(seeds) * i // n for i in range(n + 1)]
+        shares = [seeds[a:b] for a, b in itertools.pairwise(cuts)]
+        if self._pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            ctx = multiprocessing.get_context("spawn")  # no inherited SQLite connections
+            self._pool = ProcessPoolExecutor(c.workers - 1, mp_context=ctx)
+        job = (c, self.store.config, params or self.state.params, self.state.kept_texts())
+        futures = [
+            self._pool.submit(_drive_share, *job, share, traces is not None) for share in shares[1:]
+        ]
+        mine: list[EpisodeTrace] | None = [] if traces is not None else None
+        out = drive(self.teacher(params), c.scenario, shares[0], c.env_config, mine)
+        theirs = [f.result() for f in futures]
+        for outcomes, _, hits in theirs:
+            out += outcomes
+            self.store.add_hits(hits)
+        if traces is not None:
+            traces.extend(mine or [])
+            for _, got, _ in theirs:
+                traces.extend(got or [])
+        return out
 
     def _validation_seeds(self, n: int | None = None, start: int = 0) -> range:
         c = self.config
         return range(
-            c.validation_seed + start, c.validation_seed + (c.validation_episodes if n is None else n)
+            c.validation_seed + start,
+            c.validation_seed + (c.validation_episodes if n is None else n),
         )
 
     def validate(
-        self, teacher: Any, n: int | None = None, done: list[Outcome] | None = None
+        self,
+        params: RuleParams | None = None,
+        n: int | None = None,
+        done: list[Outcome] | None = None,
     ) -> list[Outcome]:
-        """The teacher's outcomes on the first ``n`` validation seeds (default
-        ``validation_episodes``); ``done``: its outcomes on the first of them already, which
-        are kept and not driven again."""
+        """The outcomes of the teacher as it stands (with ``params``: a trial) on the first ``n``
+        validation seeds (default ``validation_episodes``); ``done``: its outcomes on the first
+        of them already, which are kept and not driven again."""
         done = list(done or [])
-        seeds = self._validation_seeds(n, start=len(done))
-        return done + drive(teacher, self.config.scenario, seeds, self.config.env_config)
+        return done + self.drive(self._validation_seeds(n, start=len(done)), params)
 
     def run_round(self, log: Callable[[str], None] = print) -> dict[str, Any]:
         """One round; returns what it did. A loop-off round only drives."""
@@ -654,7 +728,7 @@ class TeacherLoop:
         r = st.rounds_done
         seeds = range(c.reflect_seed + r * c.episodes, c.reflect_seed + (r + 1) * c.episodes)
         traces: list[EpisodeTrace] = []
-        outcomes = drive(self.teacher(), c.scenario, seeds, c.env_config, traces)
+        outcomes = self.drive(seeds, traces=traces)
         driven = Counter(o.label for o in outcomes)
         rnd = _Round(r, traces, {"round": r, "driven": driven, "updates": []}, log)
         if c.closed:
@@ -670,7 +744,7 @@ class TeacherLoop:
         n = self.config.validation_episodes if n is None else n
         have = self.state.validation or []
         if len(have) < n:
-            self.state.validation = self.validate(self.teacher(), n, have)
+            self.state.validation = self.validate(None, n, have)
         return (self.state.validation or [])[:n]
 
     def fingerprint(self) -> str:
@@ -740,7 +814,7 @@ class TeacherLoop:
         baseline = self._baseline()  # before the records change the teacher
         written = self.store.add(records)
         ids = [w.id for w in written.results if w.status != "evicted"]
-        new = self.validate(self.teacher())
+        new = self.validate()
         diff, ci = paired(new, baseline)
         keep = diff >= 0
         if keep:
@@ -772,7 +846,7 @@ class TeacherLoop:
             baseline = self._baseline()
             tried = []
             for lesson in line_search(proposal, self.config.line_steps):
-                new = self.validate(self.teacher(lesson.apply(st.params)))
+                new = self.validate(lesson.apply(st.params))
                 tried.append((lesson, new, *paired(new, baseline)))
             if not tried:
                 continue
@@ -820,6 +894,6 @@ class TeacherLoop:
                 f"undecided -> {size} seeds"
             )
             baseline = self._baseline(size)
-            new = self.validate(self.teacher(lesson.apply(self.state.params)), size, new)
+            new = self.validate(lesson.apply(self.state.params), size, new)
             diff, ci = paired(new, baseline)
         return lesson, new, diff, ci

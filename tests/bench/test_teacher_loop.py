@@ -29,6 +29,8 @@ def _args(runs: Path, keep: Path | None, rounds: int) -> argparse.Namespace:
         rounds=rounds,
         episodes=10,
         validation=4,
+        validation_stages=(),
+        workers=1,
         eval=4,
         hindsight=False,
         eval_seed=300_000,

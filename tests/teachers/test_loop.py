@@ -19,7 +19,7 @@ from telldrive.teachers.loop import (
     propose_constraint,
     wilson,
 )
-from telldrive.teachers.params import DEFAULT_PARAMS, ParamLesson, parse_param_lesson
+from telldrive.teachers.params import DEFAULT_PARAMS, ParamLesson, RuleParams, parse_param_lesson
 from telldrive.teachers.rule import RuleTeacher
 from tests.teachers.test_learning import waiting_scene
 from tests.teachers.test_rule import crossing_scene, highway_scene, vehicle
@@ -100,7 +100,7 @@ def test_paired_difference_and_intervals() -> None:
     assert 0.70 < lo < 0.80 < hi < 0.88
 
 
-def run_one_round(root: Path) -> TeacherLoop:
+def run_one_round(root: Path, workers: int = 1) -> TeacherLoop:
     # Intersection seeds 5003-5009 hold a timeout (5003) and a crash (5009) of the default
     # teacher: the round has something to reflect on.
     config = LoopConfig(
@@ -110,6 +110,7 @@ def run_one_round(root: Path) -> TeacherLoop:
         reflect_seed=5003,
         validation_seed=5007,
         memory_capacity=20,
+        workers=workers,
     )
     loop = TeacherLoop(config, root)
     loop.run_round(log=lambda s: None)
@@ -160,6 +161,28 @@ def test_a_round_reflects_validates_and_resumes(tmp_path: Path) -> None:
         assert other.state.params == again.params
     finally:
         other.close()
+
+
+def test_a_round_on_two_processes_is_the_round_on_one(tmp_path: Path) -> None:
+    def hits(loop: TeacherLoop) -> list[tuple[str, int]]:
+        loop.store.flush_hits()
+        page = loop.store.list_memories("intersection", 100, 0)
+        return [(m.z[:3].__repr__() + m.action, m.hit_count) for m in page.items]
+
+    one, two = run_one_round(tmp_path / "one"), run_one_round(tmp_path / "two", workers=2)
+    try:
+        assert [asdict(x) for x in two.state.lessons] == [asdict(x) for x in one.state.lessons]
+        assert two.state.params == one.state.params
+        assert two.state.validation == one.state.validation
+        assert hits(two) == hits(one) and sum(n for _, n in hits(one)) > 0
+        seeds = range(5003, 5008)
+        traces_one: list[EpisodeTrace] = []
+        traces_two: list[EpisodeTrace] = []
+        assert two.drive(seeds, traces=traces_two) == one.drive(seeds, traces=traces_one)
+        assert [t.actions for t in traces_two] == [t.actions for t in traces_one]
+    finally:
+        one.close()
+        two.close()
 
 
 def test_drive_batches_the_episodes_and_gets_those_of_one_by_one() -> None:
@@ -238,17 +261,17 @@ def test_an_undecided_constraint_is_validated_on_more_seeds(tmp_path: Path) -> N
     loop = TeacherLoop(config, tmp_path)
     asked: list[int] = []
 
-    def outcome(teacher: RuleTeacher, k: int) -> Outcome:
+    def outcome(params: RuleParams | None, k: int) -> Outcome:
         fails = k % 10 == 0
-        if teacher.params != DEFAULT_PARAMS:  # the trial
+        if params is not None and params != DEFAULT_PARAMS:  # the trial
             fails = (fails and k != 0) or k == 5 if k < 100 else False
         return Outcome(config.validation_seed + k, not fails, fails, 10)
 
-    def validate(teacher: RuleTeacher, n: int | None = None, done: list | None = None) -> list:
+    def validate(params: RuleParams | None = None, n: int | None = None, done=None) -> list:
         n = n or config.validation_episodes
         asked.append(n)
         have = list(done or [])
-        return have + [outcome(teacher, k) for k in range(len(have), n)]
+        return have + [outcome(params, k) for k in range(len(have), n)]
 
     loop.validate = validate  # type: ignore[method-assign]
     rnd_log: list[str] = []
@@ -265,7 +288,7 @@ def test_an_undecided_constraint_is_validated_on_more_seeds(tmp_path: Path) -> N
     )
     try:
         baseline = loop._baseline()
-        trial = validate(loop.teacher(lesson.apply(DEFAULT_PARAMS)))
+        trial = validate(lesson.apply(DEFAULT_PARAMS))
         diff, ci = paired(trial, baseline)
         assert diff == 0 and ci[0] < 0 < ci[1]
         _, new, diff, ci = loop._staged(rnd, lesson, trial, diff, ci, baseline)
@@ -275,7 +298,7 @@ def test_an_undecided_constraint_is_validated_on_more_seeds(tmp_path: Path) -> N
         assert len(loop.state.validation or []) == 200  # the baseline was extended, not redriven
         assert "undecided -> 200 seeds" in rnd_log[0]
         # A trial that changes nothing, or is worse, is decided where it stands.
-        same = validate(loop.teacher())
+        same = validate()
         assert len(loop._staged(rnd, lesson, same, 0.0, (0.0, 0.0), baseline)[1]) == 100
         worse = [Outcome(o.seed, False, True, o.steps) for o in baseline]
         d, c = paired(worse, baseline)
