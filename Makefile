@@ -8,7 +8,7 @@ STAMP  := $(VENV)/.installed
 .PHONY: demo test test-fast setup demo-setup system-deps debian-deps lint typecheck unit fuzz clean \
 	bench-teachers bench-teacher-loop bench-loop-cost bench-env bench-memory bench-teacher bench-train-wall \
 	bench-train bench-learning bench-learning-kinematics bench-distill bench-ceiling bench-paper bench-paper-quick bench-paper-llm llm-local \
-	bench-teacher-loop-line bench-teacher-loop-predictive bench-rule-params bench-loop-training bench-dagger
+	bench-teacher-loop-line bench-teacher-loop-predictive bench-teacher-loop-staged bench-rule-params bench-loop-training bench-dagger
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -116,6 +116,14 @@ bench-teacher-loop-predictive: setup
 		--rounds 5 --episodes 100 --validation 100 --eval 200 --line-steps 1,2 \
 		--runs runs/teacher-loop-predictive --keep bench/results/teacher-loop-predictive-state \
 		--out bench/results/teacher-loop-predictive.md
+
+# The same with an undecided lesson validated on 100, then 200, then 400 seeds, on 2 processes:
+# bench/results/teacher-loop-staged.md, its state kept in bench/results/teacher-loop-staged-state/
+bench-teacher-loop-staged: setup
+	$(PY) bench/teacher_loop.py --teacher predictive --configs intersection --hindsight \
+		--rounds 5 --episodes 100 --validation 100 --validation-stages 200,400 --eval 200 \
+		--line-steps 1,2 --workers 2 --runs runs/teacher-loop-staged \
+		--keep bench/results/teacher-loop-staged-state --out bench/results/teacher-loop-staged.md
 
 # How far the rule teacher's parameters alone go (coordinate search): bench/results/rule-params.md
 bench-rule-params: setup

@@ -51,11 +51,20 @@ def main() -> None:
     ap.add_argument("--teacher", default="predictive", choices=("rule", "predictive"))
     ap.add_argument("--seeds", type=int, default=330000, help="first seed")
     ap.add_argument("--episodes", type=int, default=400)
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes that drive the closed loop's teacher (TeacherLoop.drive: the same "
+        "outcomes)",
+    )
     ap.add_argument("--log", type=Path, default=Path("runs/teacher-loop-check.jsonl"))
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
+    if args.workers < 1:
+        ap.error("--workers must be at least 1")
     scenario, env_config = CONFIGS[args.config]
     kept = args.state / args.config
     seeds = list(range(args.seeds, args.seeds + args.episodes))
@@ -69,7 +78,12 @@ def main() -> None:
     teachers: dict[str, Any] = {"off": loop_off(args.teacher, env_config)}
     t0, driven = time.time(), 0
     with tempfile.TemporaryDirectory() as tmp:
-        config = LoopConfig(scenario=scenario, env_config=env_config, teacher=args.teacher)  # type: ignore[arg-type]
+        config = LoopConfig(
+            scenario=scenario,  # type: ignore[arg-type]
+            env_config=env_config,
+            teacher=args.teacher,
+            workers=args.workers,
+        )
         root = Path(tmp) / args.config
         restore(root, kept, config, lambda s: None)
         closed_label = None
@@ -83,7 +97,11 @@ def main() -> None:
                 todo = [s for s in seeds if (label, s) not in done]
                 for k in range(0, len(todo), CHUNK):
                     chunk = todo[k : k + CHUNK]
-                    found = drive(teacher, scenario, chunk, env_config)
+                    found = (
+                        loop.drive(chunk)
+                        if loop is not None and label == closed_label
+                        else drive(teacher, scenario, chunk, env_config)
+                    )
                     driven += len(found)
                     with args.log.open("a") as f:
                         for o in found:

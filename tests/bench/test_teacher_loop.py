@@ -126,6 +126,7 @@ def test_the_check_on_fresh_seeds_drives_the_kept_teacher_and_the_loop_off(
     assert len(log.read_text().splitlines()) == 6
 
     tl.run_config(CONFIG, _args(tmp_path / "runs", kept, 1), lambda s: None)
+    monkeypatch.setattr(sys, "argv", [*argv, "--workers", "2"])  # the same outcomes as one
     check.main()
     text = out.read_text()
     assert "| loop off |" in text and "| closed loop (round1) |" in text
