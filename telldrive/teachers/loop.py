@@ -562,7 +562,8 @@ class LoopConfig:
     teacher: Literal["rule", "predictive"] = "rule"
     #: Processes that drive the loop's sessions (reflection, validation, ``TeacherLoop.drive``),
     #: each a contiguous share of the seeds: the same outcomes, traces and memory hit counts as
-    #: one process (the episodes are independent), in less wall time
+    #: one process (the episodes are independent), in less wall time. The workers are spawned,
+    #: so a script that drives with them needs the ``if __name__ == "__main__":`` guard
     workers: int = 1
 
     def __post_init__(self) -> None:
