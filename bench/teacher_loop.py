@@ -314,8 +314,8 @@ def report(results: list[dict[str, Any]], args: argparse.Namespace, wall: float)
         "the same evaluation seeds, 95% interval. Rates with 95% Wilson intervals. 'eval "
         "reused': the round kept no update (the teacher's parameters and memory records are "
         "unchanged), so the previous round's evaluation stands: the same deterministic teacher "
-        "on the same seeds. Round time: reflection sessions, validations and evaluation, on a "
-        "machine shared by up to four such runs.",
+        "on the same seeds. Round time: the wall time of its reflection sessions, validations "
+        "and evaluation (other jobs may have shared the machine).",
         "",
     ]
     lines += ["## Targets", ""]

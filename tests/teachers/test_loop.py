@@ -164,17 +164,17 @@ def test_a_round_reflects_validates_and_resumes(tmp_path: Path) -> None:
 
 
 def test_a_round_on_two_processes_is_the_round_on_one(tmp_path: Path) -> None:
-    def hits(loop: TeacherLoop) -> list[tuple[str, int]]:
+    def hits(loop: TeacherLoop) -> list[tuple[int, str, int]]:
         loop.store.flush_hits()
         page = loop.store.list_memories("intersection", 100, 0)
-        return [(m.z[:3].__repr__() + m.action, m.hit_count) for m in page.items]
+        return [(m.id, m.action, m.hit_count) for m in page.items]
 
     one, two = run_one_round(tmp_path / "one"), run_one_round(tmp_path / "two", workers=2)
     try:
         assert [asdict(x) for x in two.state.lessons] == [asdict(x) for x in one.state.lessons]
         assert two.state.params == one.state.params
         assert two.state.validation == one.state.validation
-        assert hits(two) == hits(one) and sum(n for _, n in hits(one)) > 0
+        assert hits(two) == hits(one) and sum(n for *_, n in hits(one)) > 0
         seeds = range(5003, 5008)
         traces_one: list[EpisodeTrace] = []
         traces_two: list[EpisodeTrace] = []
