@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import logging
 import math
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -46,6 +47,8 @@ from telldrive.schemas import ActionName, MemoryCreate, ScenarioName, Scene
 from telldrive.teachers.params import DEFAULT_PARAMS, ParamLesson, RuleParams
 from telldrive.teachers.reflection import corrected_action
 from telldrive.teachers.rule import YIELD_REACH, RuleTeacher, assess
+
+logger = logging.getLogger(__name__)
 
 #: How far one lesson moves a parameter, and in which direction a failure moves it.
 STEPS: dict[str, float] = {
@@ -682,19 +685,14 @@ class TeacherLoop:
         n = min(c.workers, len(seeds))
         cuts = [len(seeds) * i // n for i in range(n + 1)]
         shares = [seeds[a:b] for a, b in itertools.pairwise(cuts)]
-        if self._pool is None:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-
-            ctx = multiprocessing.get_context("spawn")  # no inherited SQLite connections
-            self._pool = ProcessPoolExecutor(c.workers - 1, mp_context=ctx)
         job = (c, self.store.config, params or self.state.params, self.state.kept_texts())
-        futures = [
-            self._pool.submit(_drive_share, *job, share, traces is not None) for share in shares[1:]
-        ]
+        futures = [self._submit(*job, share, traces is not None) for share in shares[1:]]
         mine: list[EpisodeTrace] | None = [] if traces is not None else None
         out = drive(self.teacher(params), c.scenario, shares[0], c.env_config, mine)
-        theirs = [f.result() for f in futures]
+        theirs = [
+            self._share_result(f, share, params, traces is not None)
+            for f, share in zip(futures, shares[1:], strict=True)
+        ]
         for outcomes, _, hits in theirs:
             out += outcomes
             self.store.add_hits(hits)
@@ -703,6 +701,55 @@ class TeacherLoop:
             for _, got, _ in theirs:
                 traces.extend(got or [])
         return out
+
+    def _submit(self, *job: Any) -> Any:
+        """``_drive_share(*job)`` on the worker pool, started when first needed, and started
+        again if one of its processes died since the last ``drive``."""
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
+
+        def start() -> Any:
+            ctx = multiprocessing.get_context("spawn")  # no inherited SQLite connections
+            return ProcessPoolExecutor(self.config.workers - 1, mp_context=ctx)
+
+        if self._pool is None:
+            self._pool = start()
+        try:
+            return self._pool.submit(_drive_share, *job)
+        except BrokenProcessPool:
+            logger.warning("the teacher loop's worker pool was broken; starting a new one")
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = start()
+            return self._pool.submit(_drive_share, *job)
+
+    def _share_result(
+        self, future: Any, share: list[int], params: RuleParams | None, want_traces: bool
+    ) -> tuple[list[Outcome], list[EpisodeTrace] | None, dict[int, tuple[int, float]]]:
+        """A worker's share, or, where its process died (killed, out of memory), the same share
+        driven here: the episodes are deterministic, and a dead worker wrote no hit counts, so
+        the outcomes and counts are those of one process. The broken pool is dropped; the next
+        ``drive`` starts a new one."""
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            result: tuple[list[Outcome], list[EpisodeTrace] | None, dict[int, tuple[int, float]]]
+            result = future.result()
+            return result
+        except BrokenProcessPool:
+            logger.warning(
+                "a teacher-loop worker died; its %d seeds (%d-%d) are driven in this process",
+                len(share),
+                share[0],
+                share[-1],
+            )
+            if self._pool is not None:
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = None
+            traces: list[EpisodeTrace] | None = [] if want_traces else None
+            c = self.config
+            out = drive(self.teacher(params), c.scenario, share, c.env_config, traces)
+            return out, traces, {}
 
     def _validation_seeds(self, n: int | None = None, start: int = 0) -> range:
         c = self.config

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -180,6 +181,61 @@ def test_a_round_on_two_processes_is_the_round_on_one(tmp_path: Path) -> None:
         traces_two: list[EpisodeTrace] = []
         assert two.drive(seeds, traces=traces_two) == one.drive(seeds, traces=traces_one)
         assert [t.actions for t in traces_two] == [t.actions for t in traces_one]
+    finally:
+        one.close()
+        two.close()
+
+
+def test_a_dead_worker_costs_time_not_the_round(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A worker process killed (out of memory, by an operator) between two drives or during
+    one: its share is driven in the loop's own process, with a warning, and the outcomes and
+    memory hit counts are still those of one process; the next drive starts a new pool."""
+    import multiprocessing
+    import os
+    import signal
+    import time
+
+    import telldrive.teachers.loop as loop_module
+
+    config = LoopConfig(scenario="intersection", memory_capacity=20, workers=2)
+    one, two = TeacherLoop(config, tmp_path / "one"), TeacherLoop(config, tmp_path / "two")
+    one.config = LoopConfig(scenario="intersection", memory_capacity=20, workers=1)
+
+    def kill_workers() -> int:
+        children = multiprocessing.active_children()
+        for child in children:
+            if child.pid is not None:
+                os.kill(child.pid, signal.SIGKILL)
+        return len(children)
+
+    try:
+        seeds = list(range(5003, 5009))
+        want = one.drive(seeds)
+        assert two.drive(seeds) == want  # the pool started, a share each
+        assert kill_workers() == 1
+        deadline = time.monotonic() + 30
+        while not two._pool._broken and time.monotonic() < deadline:  # the pool notices
+            time.sleep(0.05)
+        with caplog.at_level("WARNING", logger="telldrive.teachers.loop"):
+            assert two.drive(seeds) == want  # killed while idle: a new pool
+            # killed during the drive (while this process drives its own share): its share
+            # is driven here
+            real, killed = loop_module.drive, list[int]()
+
+            def drive_and_kill(*args: Any, **kwargs: Any) -> Any:
+                if not killed:
+                    killed.append(kill_workers())
+                return real(*args, **kwargs)
+
+            monkeypatch.setattr(loop_module, "drive", drive_and_kill)
+            got = two.drive(seeds)
+            monkeypatch.setattr(loop_module, "drive", real)
+        assert got == want and killed == [1]
+        assert any("worker pool was broken" in r.getMessage() for r in caplog.records)
+        assert any("driven in this process" in r.getMessage() for r in caplog.records)
+        assert two.drive(seeds[:2]) == want[:2]  # and the loop drives on
     finally:
         one.close()
         two.close()
