@@ -30,6 +30,10 @@ with its id, vector, times and hit count) and the per-round evaluations. Commit 
 goes on on another machine: a config that --runs does not hold is restored from DIR, and one
 that --runs holds as it was left mid-round (its memory no longer what DIR's round end recorded)
 is moved aside to <config>.interrupted-N and restored, so the round runs again from its start.
+Its drives are not driven again: every drive without traces (validations, evaluations) is
+appended to DIR/<config>/drives.jsonl (--runs/<config>/loop/ without --keep) with its outcomes
+and memory hit counts, keyed by what decides it, and a round run again reads them from there
+(``TeacherLoop.drive_log``). Only its reflection sessions are driven again.
 """
 
 from __future__ import annotations
@@ -202,7 +206,10 @@ def run_config(
         if kept is not None and not (root / "loop" / "loop_state.json").exists():
             keep(root, None, kept)
     off = [Outcome(**o) for o in evals["off"]]
-    loop = TeacherLoop(config, root / "loop")
+    # the drives made so far, beside the kept copy where there is one: a round cut off
+    # mid-way, run again (here or on another machine), drives only what it had not driven
+    drive_log = (kept if kept is not None else root / "loop") / "drives.jsonl"
+    loop = TeacherLoop(config, root / "loop", drive_log=drive_log)
 
     def result() -> dict[str, Any]:
         done = min(loop.state.rounds_done, args.rounds)

@@ -32,7 +32,7 @@ import json
 import logging
 import math
 from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -619,6 +619,45 @@ def _drive_share(
         store.close()
 
 
+def _read_drive_log(
+    path: Path,
+) -> dict[str, tuple[list[Outcome], dict[int, tuple[int, float]]]]:
+    """``TeacherLoop.drive_log``'s drives by key; a last line cut off by a crash is ignored."""
+    drives = {}
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line cut off mid-write
+        outcomes = [Outcome(seed, bool(s), bool(c), n) for seed, s, c, n in row["outcomes"]]
+        hits = {int(rid): (n, t) for rid, (n, t) in row["hits"].items()}
+        drives[row["key"]] = (outcomes, hits)
+    return drives
+
+
+def _append_drive_log(
+    path: Path, key: str, outcomes: list[Outcome], hits: dict[int, tuple[int, float]]
+) -> None:
+    """Append one drive to the log, compactly: [seed, success, crashed, steps] per episode."""
+    import os
+
+    row = {
+        "key": key,
+        "outcomes": [[o.seed, int(o.success), int(o.crashed), o.steps] for o in outcomes],
+        "hits": {str(rid): [n, t] for rid, (n, t) in hits.items()},
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torn = False  # a last line cut off mid-write is ended first, so that it spoils no other
+    if path.exists() and path.stat().st_size:
+        with path.open("rb") as f:
+            f.seek(-1, os.SEEK_END)
+            torn = f.read(1) != b"\n"
+    with path.open("a") as f:
+        f.write(("\n" if torn else "") + json.dumps(row, separators=(",", ":")) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
 @dataclass(frozen=True)
 class _Round:
     """One round as its updates see it: its index, the episodes driven, the summary they add
@@ -633,9 +672,16 @@ class _Round:
 class TeacherLoop:
     """Rounds of drive -> reflect -> validate -> keep or roll back, resumable from ``root``."""
 
-    def __init__(self, config: LoopConfig, root: Path) -> None:
+    def __init__(self, config: LoopConfig, root: Path, drive_log: Path | None = None) -> None:
         self.config = config
         self.root = root
+        #: ``drive_log``: an append-only record of the drives made (outcomes and hit counts,
+        #: keyed by what decides them), so that a round cut off mid-way and run again drives
+        #: only what it had not driven yet (``TeacherLoop.drive``)
+        self.drive_log = drive_log
+        self._drives: dict[str, tuple[list[Outcome], dict[int, tuple[int, float]]]] = {}
+        if drive_log is not None and drive_log.exists():
+            self._drives = _read_drive_log(drive_log)
         root.mkdir(parents=True, exist_ok=True)
         self.state_path = root / "loop_state.json"
         self.state = LoopState.load(self.state_path) if self.state_path.exists() else LoopState()
@@ -678,8 +724,53 @@ class TeacherLoop:
         """``drive`` with the teacher as the loop stands (or with ``params``: a trial), on
         ``config.workers`` processes: the first share of the seeds here, the others each in a
         worker with its own connection to the memory file, their hit counts added to this
-        store's. The outcomes, traces and hit counts are those of one process."""
-        seeds, c = list(seeds), self.config
+        store's. The outcomes, traces and hit counts are those of one process.
+
+        With a ``drive_log``, a drive without traces that was made before with the same key
+        (the seeds, the parameters, the kept lessons, the memory's records and the config) is
+        not driven again: its outcomes and its hit counts come from the log (the teacher is
+        deterministic). A new one is appended to the log."""
+        seeds = list(seeds)
+        if self.drive_log is None or traces is not None or not seeds:
+            return self._drive(seeds, params, traces)
+        key = self._drive_key(seeds, params)
+        if (done := self._drives.get(key)) is not None:
+            outcomes, hits = done
+            self.store.add_hits(hits)
+            return list(outcomes)
+        pending = self.store.take_hits()  # set aside: this drive's own counts are logged
+        try:
+            out = self._drive(seeds, params, None)
+        finally:
+            hits = self.store.take_hits()
+            self.store.add_hits(pending)
+            self.store.add_hits(hits)
+        self._drives[key] = (list(out), hits)
+        _append_drive_log(self.drive_log, key, out, hits)
+        return out
+
+    def _drive_key(self, seeds: list[int], params: RuleParams | None) -> str:
+        """What a drive's outcomes depend on: the config (its worker count aside), the
+        teacher's parameters and kept lessons, its memory's records, and the seeds."""
+        import hashlib
+
+        config = {k: v for k, v in asdict(self.config).items() if k != "workers"}
+        what = {
+            "config": config,
+            "params": (params or self.state.params).model_dump(mode="json"),
+            "lessons": self.state.kept_texts(),
+            "memory": self._memory_fingerprint(),
+            "seeds": seeds,
+        }
+        return hashlib.sha256(json.dumps(what, sort_keys=True).encode()).hexdigest()
+
+    def _drive(
+        self,
+        seeds: list[int],
+        params: RuleParams | None,
+        traces: list[EpisodeTrace] | None,
+    ) -> list[Outcome]:
+        c = self.config
         if c.workers == 1 or len(seeds) < 2:
             return drive(self.teacher(params), c.scenario, seeds, c.env_config, traces)
         n = min(c.workers, len(seeds))
@@ -801,14 +892,28 @@ class TeacherLoop:
         import hashlib
 
         h = hashlib.sha256(self.state.params.model_dump_json().encode())
+        for row in self._memory_rows():
+            h.update(row)
+        return h.hexdigest()
+
+    def _memory_fingerprint(self) -> str:
+        """The memory's records as the teacher reads them (hit counts aside), hashed."""
+        import hashlib
+
+        h = hashlib.sha256()
+        for row in self._memory_rows():
+            h.update(row)
+        return h.hexdigest()
+
+    def _memory_rows(self) -> Iterator[bytes]:
         offset = 0
         while True:
             page = self.store.list_memories(self.config.scenario, 500, offset)
             for m in page.items:
-                h.update(f"{m.id}|{m.action}|{m.crashed}|{m.source}|{m.z}".encode())
+                yield f"{m.id}|{m.action}|{m.crashed}|{m.source}|{m.z}".encode()
             offset += len(page.items)
             if not page.items or offset >= page.total:
-                return h.hexdigest()
+                return
 
     def _version(self) -> int:
         return len(self.state.lessons) + 1

@@ -1,12 +1,14 @@
 """bench/teacher_loop.py --keep: a loop stopped after a round and continued from its compact
 copy in a fresh --runs (another machine) ends as the uninterrupted loop does; a --runs left
-mid-round is moved aside, not deleted, and the round runs again from the kept state."""
+mid-round is moved aside, not deleted, and the round runs again from the kept state, driving
+again only what its kept drive log does not hold."""
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
 import json
+import shutil
 import sys
 from pathlib import Path
 from typing import Any
@@ -71,7 +73,8 @@ def test_a_kept_loop_goes_on_elsewhere_as_if_never_stopped(tmp_path: Path) -> No
     kept = tmp_path / "kept"
     tl.run_config(CONFIG, _args(tmp_path / "here", kept, 1), log.append)
     names = sorted(p.name for p in (kept / CONFIG).iterdir())
-    assert names == sorted(tl.KEPT)
+    assert names == sorted([*tl.KEPT, "drives.jsonl"])
+    shutil.copytree(kept, tmp_path / "kept-round1")
     dump = json.loads((kept / CONFIG / "memory.json").read_text())
     assert dump["memories"] and all(len(m["z"]) > 0 for m in dump["memories"])
 
@@ -102,6 +105,16 @@ def test_a_kept_loop_goes_on_elsewhere_as_if_never_stopped(tmp_path: Path) -> No
     )  # moved aside whole, not deleted
     assert _same(again) == _same(full)
     assert _memories(live) == _memories(full_db)
+
+    # A sitting cut off in round 2, after its drives were logged (and committed with the kept
+    # round-1 state): the next, on a fresh machine, runs round 2 again from the kept state and
+    # drives none of its validations or its evaluation again, to the same end.
+    cut = tmp_path / "kept-round1"
+    drives = (kept / CONFIG / "drives.jsonl").read_text()
+    (cut / CONFIG / "drives.jsonl").write_text(drives)
+    rerun = tl.run_config(CONFIG, _args(tmp_path / "next", cut, 2), log.append)
+    assert (cut / CONFIG / "drives.jsonl").read_text() == drives  # nothing new was driven
+    assert _same(rerun) == _same(full)
 
 
 def test_the_check_on_fresh_seeds_drives_the_kept_teacher_and_the_loop_off(

@@ -101,7 +101,7 @@ def test_paired_difference_and_intervals() -> None:
     assert 0.70 < lo < 0.80 < hi < 0.88
 
 
-def run_one_round(root: Path, workers: int = 1) -> TeacherLoop:
+def run_one_round(root: Path, workers: int = 1, drive_log: Path | None = None) -> TeacherLoop:
     # Intersection seeds 5003-5009 hold a timeout (5003) and a crash (5009) of the default
     # teacher: the round has something to reflect on.
     config = LoopConfig(
@@ -113,7 +113,7 @@ def run_one_round(root: Path, workers: int = 1) -> TeacherLoop:
         memory_capacity=20,
         workers=workers,
     )
-    loop = TeacherLoop(config, root)
+    loop = TeacherLoop(config, root, drive_log=drive_log)
     loop.run_round(log=lambda s: None)
     return loop
 
@@ -184,6 +184,47 @@ def test_a_round_on_two_processes_is_the_round_on_one(tmp_path: Path) -> None:
     finally:
         one.close()
         two.close()
+
+
+def test_a_round_cut_off_and_run_again_drives_only_what_it_had_not(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With a drive log, a round run again (after a crash, on another machine) reads the
+    drives it had made from the log: only its reflection sessions and the drives after the
+    cut are driven again, and the round decides as the uninterrupted one did, memory hit
+    counts included. A line cut off mid-write is ignored."""
+    import telldrive.teachers.loop as loop_module
+
+    def hits(loop: TeacherLoop) -> list[tuple[int, int]]:
+        loop.store.flush_hits()
+        return [(m.id, m.hit_count) for m in loop.store.list_memories("intersection", 100, 0).items]
+
+    real, calls = loop_module.drive, list[int]()
+
+    def counted(*args: Any, **kwargs: Any) -> Any:
+        calls.append(len(args[2]))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(loop_module, "drive", counted)
+    log = tmp_path / "drives.jsonl"
+    whole = run_one_round(tmp_path / "whole", drive_log=log)
+    driven = len(calls)
+    lines = log.read_text().splitlines()
+    assert driven >= 3 and len(lines) == driven - 1  # every drive but the reflection's
+    cut = tmp_path / "cut.jsonl"
+    cut.write_text("\n".join(lines[:2]) + "\n" + lines[2][: len(lines[2]) // 2])
+    calls.clear()
+    again = run_one_round(tmp_path / "again", drive_log=cut)
+    try:
+        assert len(calls) == driven - 2  # the reflection and the drives after the cut
+        assert [asdict(x) for x in again.state.lessons] == [asdict(x) for x in whole.state.lessons]
+        assert again.state.params == whole.state.params
+        assert again.state.validation == whole.state.validation
+        assert hits(again) == hits(whole) and sum(n for _, n in hits(whole)) > 0
+        assert len(cut.read_text().splitlines()) == len(lines) + 1  # the torn line stays
+    finally:
+        whole.close()
+        again.close()
 
 
 def test_a_dead_worker_costs_time_not_the_round(
