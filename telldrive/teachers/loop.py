@@ -27,6 +27,7 @@ Everything is seeded: the same config gives the same rounds.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import logging
@@ -35,7 +36,7 @@ from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 from telldrive.driving import action_index
 from telldrive.driving.risk import omega
@@ -49,6 +50,7 @@ from telldrive.teachers.reflection import corrected_action
 from telldrive.teachers.rule import YIELD_REACH, RuleTeacher, assess
 
 logger = logging.getLogger(__name__)
+_T = TypeVar("_T")
 
 #: How far one lesson moves a parameter, and in which direction a failure moves it.
 STEPS: dict[str, float] = {
@@ -658,6 +660,13 @@ def _append_drive_log(
         os.fsync(f.fileno())
 
 
+def _hindsight_share(
+    env_config: dict[str, Any], jobs: list[tuple[EpisodeTrace, int]]
+) -> list[MemoryCreate | None]:
+    """A worker's share of ``TeacherLoop.hindsight``: each failed session's record, or None."""
+    return [hindsight_record(trace, env_config, episode) for trace, episode in jobs]
+
+
 @dataclass(frozen=True)
 class _Round:
     """One round as its updates see it: its index, the episodes driven, the summary they add
@@ -777,7 +786,9 @@ class TeacherLoop:
         cuts = [len(seeds) * i // n for i in range(n + 1)]
         shares = [seeds[a:b] for a, b in itertools.pairwise(cuts)]
         job = (c, self.store.config, params or self.state.params, self.state.kept_texts())
-        futures = [self._submit(*job, share, traces is not None) for share in shares[1:]]
+        futures = [
+            self._submit(_drive_share, *job, share, traces is not None) for share in shares[1:]
+        ]
         mine: list[EpisodeTrace] | None = [] if traces is not None else None
         out = drive(self.teacher(params), c.scenario, shares[0], c.env_config, mine)
         theirs = [
@@ -793,9 +804,9 @@ class TeacherLoop:
                 traces.extend(got or [])
         return out
 
-    def _submit(self, *job: Any) -> Any:
-        """``_drive_share(*job)`` on the worker pool, started when first needed, and started
-        again if one of its processes died since the last ``drive``."""
+    def _submit(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """``fn(*args)`` on the worker pool, started when first needed, and started again if
+        one of its processes died since it was last used."""
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
         from concurrent.futures.process import BrokenProcessPool
@@ -807,40 +818,60 @@ class TeacherLoop:
         if self._pool is None:
             self._pool = start()
         try:
-            return self._pool.submit(_drive_share, *job)
+            return self._pool.submit(fn, *args)
         except BrokenProcessPool:
             logger.warning("the teacher loop's worker pool was broken; starting a new one")
             self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = start()
-            return self._pool.submit(_drive_share, *job)
+            return self._pool.submit(fn, *args)
+
+    def _collect(self, future: Any, redo: Callable[[], _T], what: str) -> _T:
+        """A worker's result, or, where its process died (killed, out of memory), ``redo()``
+        here: the work is deterministic (and a dead worker wrote no hit counts), so the result is
+        that of one process. The broken pool is dropped; the next use starts a new one."""
+        from concurrent.futures.process import BrokenProcessPool
+
+        try:
+            result: _T = future.result()
+            return result
+        except BrokenProcessPool:
+            logger.warning("a teacher-loop worker died; %s in this process", what)
+            if self._pool is not None:
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                self._pool = None
+            return redo()
 
     def _share_result(
         self, future: Any, share: list[int], params: RuleParams | None, want_traces: bool
     ) -> tuple[list[Outcome], list[EpisodeTrace] | None, dict[int, tuple[int, float]]]:
-        """A worker's share, or, where its process died (killed, out of memory), the same share
-        driven here: the episodes are deterministic, and a dead worker wrote no hit counts, so
-        the outcomes and counts are those of one process. The broken pool is dropped; the next
-        ``drive`` starts a new one."""
-        from concurrent.futures.process import BrokenProcessPool
+        """A worker's share of ``drive``, driven here if the worker died."""
 
-        try:
-            result: tuple[list[Outcome], list[EpisodeTrace] | None, dict[int, tuple[int, float]]]
-            result = future.result()
-            return result
-        except BrokenProcessPool:
-            logger.warning(
-                "a teacher-loop worker died; its %d seeds (%d-%d) are driven in this process",
-                len(share),
-                share[0],
-                share[-1],
-            )
-            if self._pool is not None:
-                self._pool.shutdown(wait=False, cancel_futures=True)
-                self._pool = None
+        def redo() -> tuple[list[Outcome], list[EpisodeTrace] | None, dict[int, tuple[int, float]]]:
             traces: list[EpisodeTrace] | None = [] if want_traces else None
             c = self.config
             out = drive(self.teacher(params), c.scenario, share, c.env_config, traces)
             return out, traces, {}
+
+        what = f"its {len(share)} seeds ({share[0]}-{share[-1]}) are driven"
+        return self._collect(future, redo, what)
+
+    def hindsight(self, traces: list[EpisodeTrace], first: int) -> list[MemoryCreate]:
+        """``hindsight_record`` of every failed session of a round (episode numbers from
+        ``first``), in order, its replays on ``config.workers`` processes: contiguous shares of
+        the failures, the first here. The records are those of one process."""
+        c = self.config
+        jobs = [(tr, first + k) for k, tr in enumerate(traces) if not tr.success and tr.scenes]
+        n = min(c.workers, len(jobs))
+        if n < 2:
+            return [r for r in _hindsight_share(c.env_config, jobs) if r is not None]
+        cuts = [len(jobs) * i // n for i in range(n + 1)]
+        shares = [jobs[a:b] for a, b in itertools.pairwise(cuts)]
+        futures = [self._submit(_hindsight_share, c.env_config, share) for share in shares[1:]]
+        out = _hindsight_share(c.env_config, shares[0])
+        for future, share in zip(futures, shares[1:], strict=True):
+            redo = functools.partial(_hindsight_share, c.env_config, share)
+            out += self._collect(future, redo, f"its {len(share)} hindsight replays run")
+        return [r for r in out if r is not None]
 
     def _validation_seeds(self, n: int | None = None, start: int = 0) -> range:
         c = self.config
@@ -951,11 +982,7 @@ class TeacherLoop:
         crashes = f"from {sum(t.crashed for t in traces)} crashes"
         text = f"{len(records)} memory records {crashes}"
         if self.config.hindsight:
-            found = [
-                rec
-                for k, tr in enumerate(traces)
-                if (rec := hindsight_record(tr, self.config.env_config, first + k)) is not None
-            ]
+            found = self.hindsight(traces, first)
             failed = sum(not t.success for t in traces)
             text = (
                 f"{len(records) + len(found)} memory records: {len(records)} {crashes}, "

@@ -101,7 +101,9 @@ def test_paired_difference_and_intervals() -> None:
     assert 0.70 < lo < 0.80 < hi < 0.88
 
 
-def run_one_round(root: Path, workers: int = 1, drive_log: Path | None = None) -> TeacherLoop:
+def run_one_round(
+    root: Path, workers: int = 1, drive_log: Path | None = None, hindsight: bool = False
+) -> TeacherLoop:
     # Intersection seeds 5003-5009 hold a timeout (5003) and a crash (5009) of the default
     # teacher: the round has something to reflect on.
     config = LoopConfig(
@@ -112,6 +114,7 @@ def run_one_round(root: Path, workers: int = 1, drive_log: Path | None = None) -
         validation_seed=5007,
         memory_capacity=20,
         workers=workers,
+        hindsight=hindsight,
     )
     loop = TeacherLoop(config, root, drive_log=drive_log)
     loop.run_round(log=lambda s: None)
@@ -170,8 +173,12 @@ def test_a_round_on_two_processes_is_the_round_on_one(tmp_path: Path) -> None:
         page = loop.store.list_memories("intersection", 100, 0)
         return [(m.id, m.action, m.hit_count) for m in page.items]
 
-    one, two = run_one_round(tmp_path / "one"), run_one_round(tmp_path / "two", workers=2)
+    # with hindsight: the failures' replays are shared between the processes too
+    one = run_one_round(tmp_path / "one", hindsight=True)
+    two = run_one_round(tmp_path / "two", workers=2, hindsight=True)
     try:
+        memory = next(x for x in one.state.lessons if x.kind == "memory")
+        assert "2 failures replayed" in memory.text, memory.text  # one in each process
         assert [asdict(x) for x in two.state.lessons] == [asdict(x) for x in one.state.lessons]
         assert two.state.params == one.state.params
         assert two.state.validation == one.state.validation
