@@ -660,6 +660,12 @@ def _append_drive_log(
         os.fsync(f.fileno())
 
 
+def _contiguous_shares(items: list[_T], n: int) -> list[list[_T]]:
+    """``items`` cut into ``n`` contiguous shares of nearly equal size, in order."""
+    cuts = [len(items) * i // n for i in range(n + 1)]
+    return [items[a:b] for a, b in itertools.pairwise(cuts)]
+
+
 def _hindsight_share(
     env_config: dict[str, Any], jobs: list[tuple[EpisodeTrace, int]]
 ) -> list[MemoryCreate | None]:
@@ -783,8 +789,7 @@ class TeacherLoop:
         if c.workers == 1 or len(seeds) < 2:
             return drive(self.teacher(params), c.scenario, seeds, c.env_config, traces)
         n = min(c.workers, len(seeds))
-        cuts = [len(seeds) * i // n for i in range(n + 1)]
-        shares = [seeds[a:b] for a, b in itertools.pairwise(cuts)]
+        shares = _contiguous_shares(seeds, n)
         job = (c, self.store.config, params or self.state.params, self.state.kept_texts())
         futures = [
             self._submit(_drive_share, *job, share, traces is not None) for share in shares[1:]
@@ -864,8 +869,7 @@ class TeacherLoop:
         n = min(c.workers, len(jobs))
         if n < 2:
             return [r for r in _hindsight_share(c.env_config, jobs) if r is not None]
-        cuts = [len(jobs) * i // n for i in range(n + 1)]
-        shares = [jobs[a:b] for a, b in itertools.pairwise(cuts)]
+        shares = _contiguous_shares(jobs, n)
         futures = [self._submit(_hindsight_share, c.env_config, share) for share in shares[1:]]
         out = _hindsight_share(c.env_config, shares[0])
         for future, share in zip(futures, shares[1:], strict=True):
